@@ -1,0 +1,91 @@
+"""The scene contract shared by the data pipeline, the model, training and the service.
+
+A *scene* is one forecast objective: a target vehicle plus up to 10 neighbours, observed over a history
+window and (in data sets) followed over a 5 s horizon. Every piece of the project speaks this layout.
+
+One scene is a :class:`torch_geometric.data.Data` whose node-level attributes (first dimension ``n``,
+the number of agents in the scene) are:
+
+==============  ==================  ==========================================================
+attribute       shape / dtype       meaning
+==============  ==================  ==========================================================
+``x``           (n, T, 9) float32   history features, SI units, in :data:`FEATURES` order
+``hist_mask``   (n, T) bool         agent observed at that history step
+``y``           (n, H, 7) float32   future kinematics, in :data:`KINEMATICS` order (zeros where
+                                    ``fut_mask`` is False)
+``fut_mask``    (n, H) bool         agent observed at that future step
+``is_target``   (n,) bool           exactly one True per scene: the target vehicle
+``length``      (n,) float32        vehicle length [m]
+``width``       (n,) float32        vehicle width [m]
+``agent_class`` (n,) int64          index into :data:`AGENT_CLASSES`
+``track_id``    (n,) int64          track id in the recording (or the client's agent index)
+==============  ==================  ==========================================================
+
+Graph-level attributes (first dimension 1, concatenated to ``B`` by PyG batching):
+``origin`` (1, 2) float64 world position of the target at prediction time, ``flip`` (1,) bool (highway
+frame mirrored so travel is along +x), ``recording_id`` (1,) int64, ``frame`` (1,) int64 (frame of the
+prediction time in the original 25 Hz recording).
+
+Conventions:
+- ``T`` history steps at ``DT`` spacing, the last one (index ``T - 1``) is the prediction time t0;
+  ``T = HISTORY_STEPS[dataset]`` (highD 10 = 2 s, rounD 15 = 3 s). Future step ``k`` (0-based) is
+  t0 + (k + 1) * DT, ``H = HORIZON_STEPS`` = 25 (5 s).
+- Every agent of a scene is present at t0 (``hist_mask[:, -1]`` is all True); earlier steps may be
+  absent (masked, features zero there).
+- Positions are relative to the target's position at t0. On highways the frame is mirrored
+  (y -> -y, and x -> -x for driving direction 1) so that the target travels along +x with y up
+  (left of travel is +y); on roundabouts the frame is only translated (y up, x east).
+- ``psi`` is the yaw angle in radians, counter-clockwise from +x of the scene frame, wrapped to
+  (-pi, pi]. ``theta`` likewise, about the roundabout centre.
+- Batching many scenes is plain PyG: ``torch_geometric.loader.DataLoader`` / ``Batch.from_data_list``
+  give ``batch`` (N,) scene index per node and ``num_graphs``; node tensors are concatenated.
+"""
+
+from __future__ import annotations
+
+from typing import Final, Literal
+
+__all__ = [
+    "AGENT_CLASSES",
+    "DATASETS",
+    "DOWNSAMPLE",
+    "DT",
+    "FEATURES",
+    "FEATURE_DIM",
+    "HISTORY_STEPS",
+    "HORIZON_STEPS",
+    "KINEMATICS",
+    "MAX_NEIGHBOURS",
+    "RAW_FRAME_RATE",
+    "ROAD_FEATURES",
+    "Dataset",
+]
+
+Dataset = Literal["highd", "round"]
+DATASETS: Final[tuple[str, ...]] = ("highd", "round")
+
+RAW_FRAME_RATE: Final[float] = 25.0
+DOWNSAMPLE: Final[int] = 5
+DT: Final[float] = DOWNSAMPLE / RAW_FRAME_RATE  # 0.2 s
+HORIZON_STEPS: Final[int] = 25  # 5 s
+HISTORY_STEPS: Final[dict[str, int]] = {"highd": 10, "round": 15}  # 2 s, 3 s
+MAX_NEIGHBOURS: Final[int] = 10
+
+KINEMATICS: Final[tuple[str, ...]] = ("x", "y", "vx", "vy", "ax", "ay", "psi")
+ROAD_FEATURES: Final[dict[str, tuple[str, str]]] = {
+    "highd": ("d_y", "d_r"),  # lateral deviation from lane centre / road centre, in [-1, 1]
+    "round": ("r", "theta"),  # distance [m] and angle [rad] about the roundabout centre
+}
+FEATURES: Final[dict[str, tuple[str, ...]]] = {name: KINEMATICS + extra for name, extra in ROAD_FEATURES.items()}
+FEATURE_DIM: Final[int] = len(KINEMATICS) + 2  # 9
+
+AGENT_CLASSES: Final[tuple[str, ...]] = (
+    "car",
+    "van",
+    "truck",
+    "bus",
+    "trailer",
+    "motorcycle",
+    "bicycle",
+    "pedestrian",
+)
