@@ -1,0 +1,265 @@
+r"""Build one scene (the :mod:`mtpgo.scene` contract) from world-frame agent histories.
+
+This is the single scene-building path: preprocessing of recordings and the prediction service both call
+:func:`build_scene`, so a model sees exactly the same features in training and in production.
+
+Frames.
+    *World frame*: metres, y up (see :mod:`mtpgo.data.features`); highway travel along world +x for
+    driving direction 2 and along -x for direction 1.
+
+    *Scene frame*: the world frame translated so that the target's position at t0 is the origin, and,
+    on highways with driving direction 1, rotated by 180 degrees (x -> -x and y -> -y of the world
+    frame, which is x -> -x alone of highD's y-down image frame). In the scene frame the target always
+    travels along +x with its left side towards +y; the rotation keeps the frame right-handed, so left
+    stays left. On roundabouts the scene frame is only translated. With ``s = -1`` if flipped else
+    ``+1`` and origin ``o``:
+
+    .. math::
+        p_{scene} = s (p_{world} - o), \quad v_{scene} = s\, v_{world}, \quad
+        a_{scene} = s\, a_{world}, \quad \psi_{scene} = \mathrm{wrap}(\psi_{world} + \pi [s = -1])
+
+    Road features (``d_y, d_r`` or ``r, theta``) are computed from world positions and are not
+    transformed (the highway deviations are already signed relative to the travel direction).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from torch_geometric.data import Data
+
+from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, road_features, wrap_angle
+from mtpgo.scene import AGENT_CLASSES, DATASETS, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS, KINEMATICS
+
+__all__ = ["AgentHistory", "SceneFrame", "build_scene", "class_index"]
+
+_K = len(KINEMATICS)  # 7
+ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
+
+
+def class_index(agent_class: int | str) -> int:
+    """Index into :data:`mtpgo.scene.AGENT_CLASSES` of a class name (case-insensitive) or index."""
+    if isinstance(agent_class, str):
+        name = agent_class.strip().lower()
+        if name not in AGENT_CLASSES:
+            raise ValueError(f"unknown agent class {agent_class!r}; valid: {', '.join(AGENT_CLASSES)}")
+        return AGENT_CLASSES.index(name)
+    idx = int(agent_class)
+    if not 0 <= idx < len(AGENT_CLASSES):
+        raise ValueError(f"agent class index {idx} out of range 0..{len(AGENT_CLASSES) - 1}")
+    return idx
+
+
+@dataclass(frozen=True)
+class AgentHistory:
+    """One agent's observations in the world frame, sampled at ``DT`` = 0.2 s.
+
+    Args:
+        states: (T_i, 7) world-frame kinematics ``[x, y, vx, vy, ax, ay, psi]`` (m, m/s, m/s^2, rad);
+            the last row is the prediction time t0. Rows where ``present`` is False are ignored.
+            ``T_i`` may differ from the data set's history length: longer histories keep their last
+            ``T`` rows, shorter ones are padded at the start with absent steps.
+        present: (T_i,) bool, observed at that step. Must be True at t0.
+        length: vehicle length [m].
+        width: vehicle width [m].
+        agent_class: class name or index into :data:`mtpgo.scene.AGENT_CLASSES`.
+        track_id: track id in the recording (or the client's agent index).
+        future: optional (H_i, 7) world-frame kinematics at t0 + (k + 1) DT; at most 25 rows are kept.
+        future_present: optional (H_i,) bool; defaults to all True when ``future`` is given.
+    """
+
+    states: NDArray[np.float64]
+    present: NDArray[np.bool_]
+    length: float
+    width: float
+    agent_class: int | str
+    track_id: int
+    future: NDArray[np.float64] | None = None
+    future_present: NDArray[np.bool_] | None = None
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    """The scene frame of one scene: ``p_scene = s (p_world - origin)``, ``s = -1 if flip else 1``.
+
+    Args:
+        origin: world (x, y) [m] of the target at t0.
+        flip: True where the frame is rotated by 180 degrees (highway driving direction 1).
+    """
+
+    origin: tuple[float, float]
+    flip: bool
+
+    @property
+    def sign(self) -> float:
+        """``s``: -1.0 if flipped else 1.0."""
+        return -1.0 if self.flip else 1.0
+
+    @classmethod
+    def from_data(cls, data: Data, index: int = 0) -> SceneFrame:
+        """The frame of scene ``index`` of a :class:`Data` or a PyG ``Batch`` (``origin``, ``flip``)."""
+        origin = data.origin[index].tolist()
+        return cls(origin=(float(origin[0]), float(origin[1])), flip=bool(data.flip[index]))
+
+    def to_scene(self, xy: ArrayT) -> ArrayT:
+        """World positions (..., 2) -> scene positions (..., 2); numpy or torch, dtype kept."""
+        origin = _like(self.origin, xy)
+        return (xy - origin) * self.sign
+
+    def to_world(self, xy: ArrayT) -> ArrayT:
+        """Scene positions (..., 2) -> world positions (..., 2); numpy or torch, dtype kept."""
+        origin = _like(self.origin, xy)
+        return xy * self.sign + origin
+
+    def vec_to_world(self, v: ArrayT) -> ArrayT:
+        """Scene vectors (velocities, accelerations) (..., 2) -> world vectors."""
+        return v * self.sign
+
+    def cov_to_world(self, cov: ArrayT) -> ArrayT:
+        r"""Scene position covariances (..., 2, 2) -> world: :math:`R \Sigma R^T` with :math:`R = sI`.
+
+        A rotation by 180 degrees leaves a covariance unchanged, so this returns a copy of ``cov``;
+        it exists so that callers do not rely on that fact.
+        """
+        return cov * (self.sign * self.sign)
+
+    def angle_to_world(self, psi: ArrayT) -> ArrayT:
+        """Scene yaw angles [rad] -> world yaw angles, wrapped to (-pi, pi]."""
+        if not self.flip:
+            return psi
+        if isinstance(psi, torch.Tensor):
+            wrapped = torch.remainder(psi, 2 * np.pi) - np.pi  # = wrap(psi + pi) in [-pi, pi)
+            return torch.where(wrapped == -np.pi, torch.full_like(wrapped, np.pi), wrapped)
+        return wrap_angle(psi + np.pi).astype(psi.dtype)
+
+
+def _like(values: tuple[float, float], ref: ArrayT) -> ArrayT:
+    if isinstance(ref, torch.Tensor):
+        return torch.tensor(values, dtype=ref.dtype, device=ref.device)
+    return np.asarray(values, dtype=ref.dtype if np.issubdtype(ref.dtype, np.floating) else np.float64)
+
+
+def _check_dataset_road(dataset: str, road: Road) -> None:
+    if dataset not in DATASETS:
+        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
+    expected = HighwayRoad if dataset == "highd" else RoundaboutRoad
+    if not isinstance(road, expected):
+        raise ValueError(f"dataset {dataset!r} needs a {expected.__name__}, got {type(road).__name__}")
+
+
+def _align(
+    rows: ArrayLike, mask: ArrayLike | None, steps: int, name: str, *, keep_end: bool
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Fit (T_i, 7) rows and their mask to ``steps`` rows (end-aligned for histories, start for futures)."""
+    a = np.asarray(rows, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != _K:
+        raise ValueError(f"{name} must have shape (T, {_K}), got {a.shape}")
+    m = np.ones(len(a), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    if m.shape != (len(a),):
+        raise ValueError(f"{name} mask must have shape ({len(a)},), got {m.shape}")
+    if np.any(m & ~np.all(np.isfinite(a), axis=1)):
+        raise ValueError(f"{name} has non-finite values at steps marked present")
+    out = np.zeros((steps, _K))
+    out_m = np.zeros(steps, dtype=bool)
+    n = min(steps, len(a))
+    if keep_end:
+        if n:
+            out[steps - n :], out_m[steps - n :] = a[len(a) - n :], m[len(a) - n :]
+    else:
+        out[:n], out_m[:n] = a[:n], m[:n]
+    return out, out_m
+
+
+def _to_scene_kinematics(states: NDArray[np.float64], frame: SceneFrame) -> NDArray[np.float64]:
+    """World (..., 7) kinematics -> scene frame (positions, velocities, accelerations, yaw)."""
+    out = np.empty_like(states)
+    out[..., 0:2] = frame.to_scene(states[..., 0:2])
+    out[..., 2:6] = states[..., 2:6] * frame.sign
+    out[..., 6] = wrap_angle(states[..., 6] + (np.pi if frame.flip else 0.0))
+    return out
+
+
+def build_scene(
+    agents: Sequence[AgentHistory],
+    road: Road,
+    dataset: str,
+    target: int = 0,
+    *,
+    recording_id: int = 0,
+    frame: int = 0,
+) -> tuple[Data, SceneFrame]:
+    """Build the :mod:`mtpgo.scene` layout of one scene.
+
+    Args:
+        agents: the ``n`` agents, each present at t0, in the order of the output nodes.
+        road: road context in the world frame (:class:`HighwayRoad` for ``highd``, the target's
+            driving direction; :class:`RoundaboutRoad` for ``round``).
+        dataset: ``"highd"`` or ``"round"`` (sets ``T`` and the road features).
+        target: index of the target agent in ``agents``.
+        recording_id: stored as the graph-level ``recording_id``.
+        frame: frame of t0 in the 25 Hz recording, stored as the graph-level ``frame``.
+
+    Returns:
+        ``(data, scene_frame)``: the scene (node attributes ``x`` (n, T, 9), ``hist_mask`` (n, T),
+        ``y`` (n, 25, 7), ``fut_mask`` (n, 25), ``is_target``, ``length``, ``width``, ``agent_class``,
+        ``track_id``; graph attributes ``origin`` (1, 2), ``flip`` (1,), ``recording_id`` (1,),
+        ``frame`` (1,)) and its :class:`SceneFrame` for mapping predictions back to the world.
+
+    Raises:
+        ValueError: unknown dataset, wrong road type, no agents, a bad target index, wrong shapes,
+            non-finite present values, or an agent absent at t0.
+    """
+    _check_dataset_road(dataset, road)
+    if not agents:
+        raise ValueError("a scene needs at least one agent")
+    if not 0 <= target < len(agents):
+        raise ValueError(f"target index {target} out of range for {len(agents)} agents")
+    steps, horizon, n = HISTORY_STEPS[dataset], HORIZON_STEPS, len(agents)
+
+    hist = np.zeros((n, steps, _K))
+    hist_mask = np.zeros((n, steps), dtype=bool)
+    fut = np.zeros((n, horizon, _K))
+    fut_mask = np.zeros((n, horizon), dtype=bool)
+    for i, agent in enumerate(agents):
+        hist[i], hist_mask[i] = _align(agent.states, agent.present, steps, f"agent {i} states", keep_end=True)
+        if not hist_mask[i, -1]:
+            raise ValueError(f"agent {i} (track {agent.track_id}) is not present at the prediction time")
+        if agent.future is not None:
+            fut[i], fut_mask[i] = _align(
+                agent.future, agent.future_present, horizon, f"agent {i} future", keep_end=False
+            )
+
+    origin = (float(hist[target, -1, 0]), float(hist[target, -1, 1]))
+    flip = isinstance(road, HighwayRoad) and road.driving_direction == 1
+    scene_frame = SceneFrame(origin=origin, flip=flip)
+
+    x = np.zeros((n, steps, FEATURE_DIM))
+    x[..., :_K] = _to_scene_kinematics(hist, scene_frame)
+    x[..., _K:] = road_features(hist[..., 0:2], road)
+    x[~hist_mask] = 0.0
+    y = _to_scene_kinematics(fut, scene_frame)
+    y[~fut_mask] = 0.0
+
+    is_target = torch.zeros(n, dtype=torch.bool)
+    is_target[target] = True
+    data = Data(
+        x=torch.from_numpy(x).float(),
+        hist_mask=torch.from_numpy(hist_mask),
+        y=torch.from_numpy(y).float(),
+        fut_mask=torch.from_numpy(fut_mask),
+        is_target=is_target,
+        length=torch.tensor([float(a.length) for a in agents], dtype=torch.float32),
+        width=torch.tensor([float(a.width) for a in agents], dtype=torch.float32),
+        agent_class=torch.tensor([class_index(a.agent_class) for a in agents], dtype=torch.int64),
+        track_id=torch.tensor([int(a.track_id) for a in agents], dtype=torch.int64),
+        origin=torch.tensor([origin], dtype=torch.float64),
+        flip=torch.tensor([scene_frame.flip], dtype=torch.bool),
+        recording_id=torch.tensor([recording_id], dtype=torch.int64),
+        frame=torch.tensor([frame], dtype=torch.int64),
+    )
+    return data, scene_frame
