@@ -1,0 +1,340 @@
+"""The wire format of the prediction service: every request and response body, as pydantic v2 models.
+
+This module is the single source of the service's JSON: the routes validate against it, the OpenAPI
+document (``/openapi.json``, ``/docs``) is generated from it, and the client SDK mirrors it. Every field
+carries a ``description`` (they become the API docs) and the request models carry a worked example.
+
+Conventions on the wire:
+
+- Units are SI: metres, seconds, metres per second (squared), radians.
+- Positions are the centre of the vehicle in the *client's own* frame. Highway scenes use the frame of
+  the highD recordings (x along the road, y across it, lane markings given as y coordinates in that same
+  frame); roundabout scenes any planar frame in metres (the rounD one: x east, y north). Predictions come
+  back in the same frame.
+- ``heading`` is the yaw angle ``atan2(dy, dx)`` of the vehicle's nose in that frame.
+- Times are the client's own time base (any offset); the prediction time ``t0`` of a scene is the last
+  time stamp of its histories, and future step ``k`` (0-based) is at ``t0 + (k + 1) * 0.2`` s.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Final, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+
+from mtpgo.scene import AGENT_CLASSES
+from mtpgo.service.examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
+
+__all__ = [
+    "AgentInput",
+    "AgentPrediction",
+    "Component",
+    "ErrorDetail",
+    "ErrorResponse",
+    "HealthStatus",
+    "HighwayRoad",
+    "ModelInfo",
+    "ModelList",
+    "PredictOptions",
+    "PredictRequest",
+    "PredictResponse",
+    "RoadContext",
+    "RoundaboutRoad",
+    "SceneInput",
+    "ScenePrediction",
+    "SkippedCheckpoint",
+    "State",
+    "Timing",
+]
+
+AgentId = Annotated[int | str, Field(description="Client's agent id (integer or string), echoed back.")]
+Backend = Literal["onnx", "torch"]
+ROAD_TYPES: Final[tuple[str, ...]] = ("highway", "roundabout")
+RoadType = Literal["highway", "roundabout"]
+
+
+def _check_class(value: str) -> str:
+    if value not in AGENT_CLASSES:
+        raise ValueError(f"unknown agent class {value!r}; valid classes: {', '.join(AGENT_CLASSES)}")
+    return value
+
+
+AgentClass = Annotated[
+    str,
+    AfterValidator(_check_class),
+    Field(description="Road-user class.", json_schema_extra={"enum": list(AGENT_CLASSES)}),
+]
+
+
+class _Wire(BaseModel):
+    """Base of every wire model: finite floats only, unknown fields rejected."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# ---------------------------------------------------------------------------------------------- requests
+
+
+class State(_Wire):
+    """One observed state of an agent."""
+
+    t: float = Field(
+        ge=-1e10,
+        le=1e10,
+        description="Time stamp [s] in the client's time base; strictly increasing, uniform.",
+    )
+    x: float = Field(
+        ge=-1e6, le=1e6, description="Position x [m] of the vehicle centre in the client's frame."
+    )
+    y: float = Field(
+        ge=-1e6, le=1e6, description="Position y [m] of the vehicle centre in the client's frame."
+    )
+    vx: float | None = Field(
+        default=None, ge=-1e3, le=1e3, description="Velocity x [m/s]; estimated from positions when omitted."
+    )
+    vy: float | None = Field(
+        default=None, ge=-1e3, le=1e3, description="Velocity y [m/s]; estimated from positions when omitted."
+    )
+    ax: float | None = Field(
+        default=None,
+        ge=-1e3,
+        le=1e3,
+        description="Acceleration x [m/s^2]; estimated from velocities when omitted.",
+    )
+    ay: float | None = Field(
+        default=None,
+        ge=-1e3,
+        le=1e3,
+        description="Acceleration y [m/s^2]; estimated from velocities when omitted.",
+    )
+    heading: float | None = Field(
+        default=None,
+        ge=-1e3,
+        le=1e3,
+        description="Yaw [rad], atan2 convention in the client's frame; from the velocity direction when "
+        "omitted (held over standstill).",
+    )
+
+
+class AgentInput(_Wire):
+    """One agent of a scene with its recent history."""
+
+    id: AgentId
+    agent_class: AgentClass = Field(default="car", alias="class")
+    length: float = Field(gt=0.0, le=50.0, description="Vehicle length [m].")
+    width: float = Field(gt=0.0, le=10.0, description="Vehicle width [m].")
+    history: list[State] = Field(
+        min_length=1,
+        description="Observed states, oldest first, at 0.2 s or a finer uniform rate (25 Hz, 10 Hz, ...), "
+        "resampled to 0.2 s by the service. The last state must be at the scene's prediction time. "
+        "Only the last 2 s (highway) or 3 s (roundabout) feed the model.",
+    )
+
+    model_config = ConfigDict(populate_by_name=True)
+
+
+class HighwayRoad(_Wire):
+    """Road context of a highway scene (the highD layout)."""
+
+    type: Literal["highway"] = Field(description="Road type tag.")
+    lane_markings: list[float] = Field(
+        min_length=2,
+        description="y coordinates [m] of the lane markings of the carriageway the agents drive on, "
+        "in the client's frame, from one road edge to the other (at least the two edges).",
+    )
+    driving_direction: Literal[1, 2] = Field(
+        description="highD driving direction: 1 = travelling toward -x (upper carriageway), 2 = toward +x."
+    )
+
+    @model_validator(mode="after")
+    def _sorted_markings(self) -> HighwayRoad:
+        diffs = [b - a for a, b in zip(self.lane_markings, self.lane_markings[1:], strict=False)]
+        if not (all(d > 0 for d in diffs) or all(d < 0 for d in diffs)):
+            raise ValueError("lane_markings must be strictly monotonic (one road edge to the other)")
+        return self
+
+
+class RoundaboutRoad(_Wire):
+    """Road context of a roundabout scene (the rounD layout)."""
+
+    type: Literal["roundabout"] = Field(description="Road type tag.")
+    centre: tuple[float, float] = Field(description="Roundabout centre [x, y] in metres, client's frame.")
+
+
+RoadContext = Annotated[
+    HighwayRoad | RoundaboutRoad,
+    Field(discriminator="type", description="Road context the features need; `type` selects the layout."),
+]
+
+
+class SceneInput(_Wire):
+    """One traffic scene: every agent's history plus the road context."""
+
+    id: str | None = Field(default=None, max_length=200, description="Client's scene id, echoed back.")
+    road: RoadContext
+    agents: list[AgentInput] = Field(min_length=1, description="Agents of the scene, distinct ids.")
+    target: AgentId | None = Field(
+        default=None,
+        description="Agent whose position at t0 anchors the model's scene frame (default: the first "
+        "agent). Every agent is predicted regardless.",
+    )
+    model: str | None = Field(
+        default=None, description="Model id for this scene; overrides the request's `model`.", max_length=200
+    )
+
+
+class PredictOptions(_Wire):
+    """What to return."""
+
+    agents: list[AgentId] | None = Field(
+        default=None, description="Ids of the agents to return (default: every agent of every scene)."
+    )
+    components: int | None = Field(
+        default=None,
+        ge=1,
+        description="Return only the k mixture components of largest weight, renormalised to sum to 1 "
+        "(default: all of the model's components; values above that return them all).",
+    )
+    covariances: bool = Field(default=True, description="Include the 2x2 position covariances.")
+    decimals: int = Field(default=6, ge=0, le=12, description="Decimal places of every returned number.")
+
+
+class PredictRequest(_Wire):
+    """Body of ``POST /predict``."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_REQUEST]})
+
+    scenes: list[SceneInput] = Field(
+        min_length=1,
+        description="Scenes to predict (a body that is a single scene object is accepted as a list of one).",
+    )
+    model: str | None = Field(
+        default=None,
+        max_length=200,
+        description="Model id, `<dataset>/<motion>-<solver>` (see `GET /models`); default: the service's "
+        "default model for each scene's road type.",
+    )
+    options: PredictOptions = Field(default_factory=lambda: PredictOptions(), description="Output options.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _wrap_single_scene(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "agents" in data and "scenes" not in data:
+            return {"scenes": [data]}
+        return data
+
+
+# --------------------------------------------------------------------------------------------- responses
+
+
+class Timing(BaseModel):
+    """Where the time went, in milliseconds (also sent as the ``Server-Timing`` header)."""
+
+    queue_ms: float = Field(description="Time waiting for the model's inference thread.")
+    inference_ms: float = Field(description="Time of the graph batch this work ran in.")
+    total_ms: float = Field(description="Wall time from request arrival to response.")
+    batch_size: int = Field(description="Agents in the graph batch (requests merged by the batcher).")
+    batch_scenes: int = Field(description="Scenes in the graph batch.")
+
+
+class Component(BaseModel):
+    """One Gaussian component of an agent's predicted mixture."""
+
+    weight: float = Field(ge=-1e10, le=1e10, description="Mixture weight (constant over the horizon).")
+    means: list[list[float]] = Field(description="Mean positions [m], 25 x [x, y], client's frame.")
+    covariances: list[list[list[float]]] | None = Field(
+        default=None,
+        description="Position covariances [m^2], 25 x 2 x 2, client's frame (null when not requested).",
+    )
+
+
+class AgentPrediction(BaseModel):
+    """The predicted mixture of one agent, components by decreasing weight."""
+
+    id: AgentId
+    components: list[Component] = Field(description="Mixture components, largest weight first.")
+
+
+class ScenePrediction(BaseModel):
+    """Predictions for one scene."""
+
+    id: str | None = Field(default=None, description="The scene id the client sent.")
+    model: str = Field(description="Id of the model that produced the prediction.")
+    backend: Backend = Field(description="Runtime that executed it.")
+    t0: float = Field(description="Prediction time [s], client's time base.")
+    timestamps: list[float] = Field(description="Time [s] of each of the 25 future steps, client's base.")
+    agents: list[AgentPrediction] = Field(description="One entry per returned agent, in request order.")
+    timing: Timing
+
+
+class PredictResponse(BaseModel):
+    """Body of a successful ``POST /predict``."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_RESPONSE]})
+
+    scenes: list[ScenePrediction] = Field(description="One entry per requested scene, in request order.")
+    timing: Timing = Field(description="Request timing: max queue and inference over its scenes.")
+
+
+class ModelInfo(BaseModel):
+    """A loaded model."""
+
+    model_config = ConfigDict(protected_namespaces=())
+
+    id: str = Field(description="Model id, `<dataset>/<motion>-<solver>`.")
+    dataset: Literal["highd", "round"] = Field(description="Training data set.")
+    road: RoadType = Field(description="Road type the model serves.")
+    motion: str = Field(description="Motion model (1xi 2xi 3xi cl ct uc st node1 node2 cv ca).")
+    solver: str = Field(description="ODE solver (ef mp heun rk3 ssprk3 rk4 dopri5 adams).")
+    backend: Backend = Field(description="Runtime serving it: onnx when its rollout exports, else torch.")
+    default: bool = Field(description="Whether it is the default model for its road type.")
+    components: int = Field(description="Mixture components M.")
+    history_steps: int = Field(description="History steps at 0.2 s the model reads.")
+    horizon_steps: int = Field(description="Predicted steps at 0.2 s.")
+    input_bounds: dict[str, float] = Field(description="Symmetric clamp of each motion-model input.")
+    parameters: int = Field(description="Trainable parameter count.")
+    training: dict[str, Any] = Field(description="Training data and run facts from the checkpoint.")
+    metrics: dict[str, float] = Field(description="Test metrics from the checkpoint (ADE, FDE, ...).")
+    checkpoint: str = Field(description="Checkpoint file name inside the model store.")
+    sha256: str = Field(description="SHA-256 of the checkpoint file.")
+
+
+class SkippedCheckpoint(BaseModel):
+    """A checkpoint of the store that could not be served."""
+
+    checkpoint: str = Field(description="File name inside the model store.")
+    reason: str = Field(description="Why it was skipped.")
+
+
+class ModelList(BaseModel):
+    """Body of ``GET /models``."""
+
+    models: list[ModelInfo] = Field(description="Loaded models, sorted by id.")
+    defaults: dict[str, str | None] = Field(description="Default model id per road type (null: none).")
+    skipped: list[SkippedCheckpoint] = Field(description="Checkpoints that failed to load.")
+
+
+class HealthStatus(BaseModel):
+    """Body of the health endpoints."""
+
+    status: Literal["ok", "not_ready"] = Field(description="`ok` when the probe passes.")
+    ready: bool = Field(description="Models loaded and warmed up.")
+    reason: str | None = Field(default=None, description="Why the service is not ready.")
+    models: int = Field(default=0, description="Models loaded.")
+    skipped: int = Field(default=0, description="Checkpoints skipped.")
+
+
+class ErrorDetail(BaseModel):
+    """One problem with the request."""
+
+    path: str = Field(description="JSON path of the offending field, e.g. `scenes[0].agents[1].history`.")
+    message: str = Field(description="What is wrong.")
+    type: str = Field(description="Machine-readable kind of problem.")
+
+
+class ErrorResponse(BaseModel):
+    """Body of every 4xx/5xx answer."""
+
+    code: str = Field(description="Error code, e.g. `validation_error`, `model_not_found`, `queue_full`.")
+    message: str = Field(description="Human-readable summary.")
+    errors: list[ErrorDetail] = Field(default_factory=list, description="Per-field problems.")
