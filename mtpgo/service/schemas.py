@@ -7,10 +7,11 @@ carries a ``description`` (they become the API docs) and the request models carr
 Conventions on the wire:
 
 - Units are SI: metres, seconds, metres per second (squared), radians.
-- Positions are the centre of the vehicle in the *client's own* frame. Highway scenes use the frame of
-  the highD recordings (x along the road, y across it, lane markings given as y coordinates in that same
-  frame); roundabout scenes any planar frame in metres (the rounD one: x east, y north). Predictions come
-  back in the same frame.
+- Positions are the centre of the vehicle in the *client's own* planar frame, metres. A scene says whether
+  that frame's y axis points up (right-handed, the default: rounD's x east / y north) or down (image-like
+  frames such as highD's native one); the service mirrors y on the way in and out. Highway scenes need
+  x along the road, with the lane markings as y coordinates in the same frame. Predictions come back in
+  the client's frame.
 - ``heading`` is the yaw angle ``atan2(dy, dx)`` of the vehicle's nose in that frame.
 - Times are the client's own time base (any offset); the prediction time ``t0`` of a scene is the last
   time stamp of its histories, and future step ``k`` (0-based) is at ``t0 + (k + 1) * 0.2`` s.
@@ -139,18 +140,18 @@ class HighwayRoad(_Wire):
     type: Literal["highway"] = Field(description="Road type tag.")
     lane_markings: list[float] = Field(
         min_length=2,
-        description="y coordinates [m] of the lane markings of the carriageway the agents drive on, "
-        "in the client's frame, from one road edge to the other (at least the two edges).",
+        description="y coordinates [m] of every lane marking of the carriageway the target drives on, "
+        "in the client's frame, both road edges included (k + 1 markings for k lanes, any order).",
     )
     driving_direction: Literal[1, 2] = Field(
-        description="highD driving direction: 1 = travelling toward -x (upper carriageway), 2 = toward +x."
+        description="highD driving direction of the target: 1 = travelling toward -x (the upper road of a "
+        "highD image), 2 = toward +x."
     )
 
     @model_validator(mode="after")
-    def _sorted_markings(self) -> HighwayRoad:
-        diffs = [b - a for a, b in zip(self.lane_markings, self.lane_markings[1:], strict=False)]
-        if not (all(d > 0 for d in diffs) or all(d < 0 for d in diffs)):
-            raise ValueError("lane_markings must be strictly monotonic (one road edge to the other)")
+    def _distinct_markings(self) -> HighwayRoad:
+        if len(set(self.lane_markings)) != len(self.lane_markings):
+            raise ValueError(f"lane_markings must be distinct, got {self.lane_markings}")
         return self
 
 
@@ -172,6 +173,11 @@ class SceneInput(_Wire):
 
     id: str | None = Field(default=None, max_length=200, description="Client's scene id, echoed back.")
     road: RoadContext
+    y_axis: Literal["up", "down"] = Field(
+        default="up",
+        description="Direction of the y axis of the client's frame: `up` (right-handed, x east / y north) "
+        "or `down` (image frames such as highD's native one, x right / y down).",
+    )
     agents: list[AgentInput] = Field(min_length=1, description="Agents of the scene, distinct ids.")
     target: AgentId | None = Field(
         default=None,
