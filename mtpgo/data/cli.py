@@ -1,0 +1,92 @@
+"""``mtpgo data ...``: ``prepare`` (recordings -> scene cache) and ``report`` (physical sanity statistics).
+
+``mtpgo data synth`` (the SUMO generator) is registered by :func:`mtpgo.data.synth.cli.register_synth`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from mtpgo.scene import DATASETS
+
+__all__ = ["register"]
+
+log = logging.getLogger(__name__)
+
+
+def _centre(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--centre must be X,Y in metres, got {text!r}") from None
+    return x, y
+
+
+def _fractions(text: str) -> tuple[float, float, float]:
+    try:
+        train, val, test = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--split must be TRAIN,VAL,TEST fractions, got {text!r}") from None
+    return train, val, test
+
+
+def _prepare(args: argparse.Namespace) -> int:
+    from mtpgo.data.cache import prepare
+    from mtpgo.data.preprocess import PreprocessConfig
+
+    config = PreprocessConfig(
+        dataset=args.dataset,
+        stride=args.stride,
+        seed=args.seed,
+        split=args.split,
+        min_target_future=args.min_target_future,
+    )
+    manifest = prepare(args.raw, args.out, config, centre=args.centre, workers=args.workers, force=args.force)
+    summary = {k: manifest[k] for k in ("dataset", "key", "cached", "samples", "recordings")}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from mtpgo.data.readers import read_recordings
+    from mtpgo.data.report import format_stats, recording_stats
+
+    for recording in read_recordings(args.raw, args.dataset, centre=args.centre):
+        stats = recording_stats(recording, frame_step=args.frame_step)
+        print(json.dumps(stats.as_dict()) if args.json else format_stats(stats))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``mtpgo data`` with its subcommands to the top-level ``subparsers``."""
+    data = subparsers.add_parser("data", help="read, generate, check and preprocess recordings")
+    data_sub = data.add_subparsers(dest="data_command", required=True)
+
+    prep = data_sub.add_parser("prepare", help="preprocess highD/rounD recordings into the scene cache")
+    prep.add_argument("--dataset", required=True, choices=DATASETS)
+    prep.add_argument("--raw", required=True, type=Path, help="folder of NN_tracks.csv ... (or its data/)")
+    prep.add_argument("--out", required=True, type=Path, help="cache folder (one sub-folder per dataset)")
+    prep.add_argument("--centre", type=_centre, help="roundabout centre X,Y [m] in the tracks' frame")
+    prep.add_argument("--stride", type=int, default=5, help="prediction every K down-sampled frames")
+    prep.add_argument("--seed", type=int, default=0, help="seed of the recording-level split")
+    prep.add_argument("--split", type=_fractions, default=(0.7, 0.15, 0.15), help="TRAIN,VAL,TEST")
+    prep.add_argument("--min-target-future", type=int, default=25, help="future steps a target needs")
+    prep.add_argument("--workers", type=int, default=None, help="processes (default: CPUs, <= recordings)")
+    prep.add_argument("--force", action="store_true", help="rebuild even if the cache key matches")
+    prep.set_defaults(func=_prepare)
+
+    rep = data_sub.add_parser("report", help="physical sanity statistics of recordings")
+    rep.add_argument("--dataset", required=True, choices=DATASETS)
+    rep.add_argument("--raw", required=True, type=Path)
+    rep.add_argument("--centre", type=_centre, help="roundabout centre X,Y [m] (else from the data)")
+    rep.add_argument("--frame-step", type=int, default=1, help="check gaps/overlaps every K frames")
+    rep.add_argument("--json", action="store_true", help="one JSON object per recording")
+    rep.set_defaults(func=_report)
+
+    # --- `mtpgo data synth`: owned by the SUMO generator (mtpgo/data/synth/cli.py). ---
+    from mtpgo.data.synth.cli import register_synth
+
+    register_synth(data_sub)
