@@ -1,0 +1,78 @@
+"""Differentially constrained motion models and their registry.
+
+``MOTION_MODELS`` is the one table of models (names as in DESIGN.md section 5); tests and every
+construction path go through it or :func:`build_motion_model`.
+"""
+
+from __future__ import annotations
+
+from mtpgo.models.motion.base import JACOBIANS, MotionModel
+from mtpgo.models.motion.baselines import ConstantAcceleration, ConstantVelocity
+from mtpgo.models.motion.integrators import (
+    DoubleIntegrator,
+    IntegratorModel,
+    SingleIntegrator,
+    TripleIntegrator,
+)
+from mtpgo.models.motion.neural import FirstOrderNODE, NeuralODEModel, ScalarMLP, SecondOrderNODE
+from mtpgo.models.motion.orientation import Curvature, Curvilinear, OrientationModel, SingleTrack, Unicycle
+
+__all__ = [
+    "JACOBIANS",
+    "LEARNED_MOTION_MODELS",
+    "MOTION_MODELS",
+    "ConstantAcceleration",
+    "ConstantVelocity",
+    "Curvature",
+    "Curvilinear",
+    "DoubleIntegrator",
+    "FirstOrderNODE",
+    "IntegratorModel",
+    "MotionModel",
+    "NeuralODEModel",
+    "OrientationModel",
+    "ScalarMLP",
+    "SecondOrderNODE",
+    "SingleIntegrator",
+    "SingleTrack",
+    "TripleIntegrator",
+    "Unicycle",
+    "build_motion_model",
+]
+
+MOTION_MODELS: dict[str, type[MotionModel]] = {
+    "1xi": SingleIntegrator,
+    "2xi": DoubleIntegrator,
+    "3xi": TripleIntegrator,
+    "cl": Curvilinear,
+    "ct": Curvature,
+    "uc": Unicycle,
+    "st": SingleTrack,
+    "node1": FirstOrderNODE,
+    "node2": SecondOrderNODE,
+    "cv": ConstantVelocity,
+    "ca": ConstantAcceleration,
+}
+
+LEARNED_MOTION_MODELS: dict[str, type[MotionModel]] = {
+    name: cls for name, cls in MOTION_MODELS.items() if cls.learnable
+}
+
+
+def build_motion_model(name: str, bounds: tuple[float, float] | None = None) -> MotionModel:
+    """Build a motion model by registry name.
+
+    Args:
+        name: one of :data:`MOTION_MODELS` (``1xi 2xi 3xi cl ct uc st node1 node2 cv ca``).
+        bounds: symmetric input bounds ``(b1, b2)``; ``None`` takes the model's ``default_bounds``.
+
+    Raises:
+        ValueError: for an unknown name (the message lists the valid ones) or invalid bounds.
+    """
+    try:
+        cls = MOTION_MODELS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown motion model {name!r}; valid motion models: {', '.join(MOTION_MODELS)}"
+        ) from None
+    return cls(bounds)

@@ -1,0 +1,206 @@
+"""The motion-model base class: input clamping, the solver call and the EKF time update.
+
+A motion model is a controllable ODE :math:`\\dot x = f(x, u; s)` with state ``x`` (positions first),
+input ``u = [u1, u2]`` predicted by the network (held constant over a step) and per-agent static
+parameters ``s`` (the single-track model's axle distances; empty for the others). A subclass declares its
+facts as class attributes and implements :meth:`MotionModel.derivative`,
+:meth:`MotionModel.state_jacobian` (closed form), :meth:`MotionModel.initial_state` and
+:meth:`MotionModel.kinematics`; everything else lives here.
+
+Shapes: ``state`` (..., S), ``u`` (..., 2), ``static`` (..., P) broadcastable against them (typically
+state (N, M, S) for N agents and M mixture components, static (N, 1, P)).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import torch
+from torch import Tensor, nn
+
+from mtpgo.models.ekf import process_noise_term, reference_jacobian, time_update
+from mtpgo.models.solvers import Solver
+
+__all__ = ["JACOBIANS", "MotionModel"]
+
+JACOBIANS: tuple[str, ...] = ("closed", "autodiff")
+
+
+class MotionModel(nn.Module):
+    """Base class of the differentially constrained motion models.
+
+    Class attributes (the facts a subclass declares):
+        name: registry name.
+        state_names: state variables, ``x`` and ``y`` first.
+        input_names: the two inputs ``u1, u2``.
+        input_states: the states where ``u1`` and ``u2`` enter (their process noise enters there too).
+        default_bounds: symmetric input bounds ``(b1, b2)``, :math:`|u_i| \\le b_i`, in the inputs' units.
+        static_names: per-agent static parameters (empty for most models).
+        learnable: False for the baselines, whose inputs are ignored (no network needed).
+        linear: True when :math:`f` is affine in the state, so its Jacobian is a constant (S, S) matrix
+            and so is :math:`F` (no per-sample Jacobian work).
+
+    Args:
+        bounds: input bounds ``(b1, b2)`` overriding ``default_bounds``; both must be >= 0.
+    """
+
+    name: ClassVar[str]
+    state_names: ClassVar[tuple[str, ...]]
+    input_names: ClassVar[tuple[str, str]]
+    input_states: ClassVar[tuple[str, str]]
+    default_bounds: ClassVar[tuple[float, float]]
+    static_names: ClassVar[tuple[str, ...]] = ()
+    learnable: ClassVar[bool] = True
+    linear: ClassVar[bool] = False
+
+    bounds: Tensor
+    noise_selector: Tensor
+
+    def __init__(self, bounds: tuple[float, float] | None = None) -> None:
+        super().__init__()
+        b = self.default_bounds if bounds is None else tuple(float(v) for v in bounds)
+        if len(b) != 2 or min(b) < 0:
+            raise ValueError(f"bounds must be two non-negative numbers (b1, b2), got {bounds!r}")
+        self.register_buffer("bounds", torch.tensor(b, dtype=torch.float32))
+        selector = torch.zeros(self.num_states, 2)
+        for col, state in enumerate(self.input_states):
+            selector[self.state_names.index(state), col] = 1.0
+        self.register_buffer("noise_selector", selector)
+
+    @property
+    def num_states(self) -> int:
+        """Number of states S."""
+        return len(self.state_names)
+
+    def extra_repr(self) -> str:
+        b1, b2 = self.bounds.tolist()
+        return f"name={self.name!r}, states={self.state_names}, bounds=({b1:g}, {b2:g})"
+
+    # --- inputs and parameters -------------------------------------------------------------------------
+    def clamp(self, u: Tensor) -> Tensor:
+        """HardTanh per input: :math:`u_i \\mapsto \\min(\\max(u_i, -b_i), b_i)`; u (..., 2) -> (..., 2)."""
+        bounds = self.bounds.to(u.dtype)
+        return torch.minimum(torch.maximum(u, -bounds), bounds)
+
+    def static_params(self, length: Tensor, width: Tensor) -> Tensor:
+        """Static parameters from the vehicle's size.
+
+        Args:
+            length: vehicle length [m], shape (...,).
+            width: vehicle width [m], shape (...,).
+
+        Returns:
+            (..., len(static_names)); empty last dimension for models without static parameters.
+        """
+        return length.new_zeros((*length.shape, len(self.static_names)))
+
+    def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
+        """State at prediction time from kinematics ``kin`` (..., 7) in ``mtpgo.scene.KINEMATICS`` order."""
+        raise NotImplementedError
+
+    def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
+        """``[x, y, vx, vy, ax, ay, psi]`` (..., 7) reconstructed from ``state`` (0 where undefined)."""
+        raise NotImplementedError
+
+    def positions(self, state: Tensor) -> Tensor:
+        """Planar positions ``(x, y)`` [m], (..., S) -> (..., 2)."""
+        return state[..., :2]
+
+    # --- dynamics --------------------------------------------------------------------------------------
+    def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
+        """The vector field :math:`f(x, u; s)`, shape (..., S)."""
+        raise NotImplementedError
+
+    def state_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
+        """Closed-form :math:`\\partial f / \\partial x`, shape (..., S, S) (``J[..., i, j] = df_i/dx_j``)."""
+        _, jac = self.derivative_and_jacobian(state, u, static)
+        shape = torch.broadcast_shapes(state.shape[:-1], u.shape[:-1], static.shape[:-1])
+        return jac.expand(*shape, self.num_states, self.num_states)
+
+    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
+        """:math:`f` and :math:`\\partial f/\\partial x` together, sharing work.
+
+        The Jacobian is only broadcastable to (..., S, S): linear models return their constant (S, S)
+        matrix. Subclasses override this (or :meth:`state_jacobian`, never both defaults).
+        """
+        return self.derivative(state, u, static), self.state_jacobian(state, u, static)
+
+    def noise_gain(self, dt: float) -> Tensor:
+        """Process-noise gain :math:`G = \\Delta t\\,E`, shape (S, 2).
+
+        ``E`` selects the states in :attr:`input_states`: column 0 (noise of ``u1``) is 1 at the state
+        ``u1`` drives, column 1 at the state ``u2`` drives.
+        """
+        return dt * self.noise_selector
+
+    def step(
+        self, state: Tensor, u: Tensor, static: Tensor, solver: Solver, dt: float
+    ) -> tuple[Tensor, Tensor]:
+        """One solver step with its state-transition matrix.
+
+        Args:
+            state: (..., S).
+            u: inputs (..., 2), already clamped; constant over the step.
+            static: (..., P), broadcastable.
+            solver: the integrator.
+            dt: step [s].
+
+        Returns:
+            next state (..., S) and :math:`F = \\partial x_{k+1} / \\partial x_k` (..., S, S).
+        """
+        x_next, jac = self._step(state, u, static, solver, dt)
+        return x_next, jac.expand(*x_next.shape, x_next.shape[-1])
+
+    def _step(
+        self, state: Tensor, u: Tensor, static: Tensor, solver: Solver, dt: float
+    ) -> tuple[Tensor, Tensor]:
+        return solver.step_fused(lambda s: self.derivative_and_jacobian(s, u, static), state, dt)
+
+    def propagate(
+        self,
+        state: Tensor,
+        cov: Tensor,
+        u: Tensor,
+        q: Tensor,
+        static: Tensor,
+        solver: Solver,
+        dt: float,
+        jacobian: str = "closed",
+    ) -> tuple[Tensor, Tensor]:
+        """EKF time update.
+
+        .. math::
+            x_{k+1} = \\Phi_h(x_k, u_k), \\qquad P_{k+1} = F P_k F^\\top + G Q_k G^\\top
+
+        with :math:`\\Phi_h` the solver's step, :math:`F` its state Jacobian and :math:`G` from
+        :meth:`noise_gain`.
+
+        Args:
+            state: (..., S).
+            cov: state covariance (..., S, S).
+            u: inputs (..., 2), already clamped.
+            q: process-noise covariance of the inputs (..., 2, 2).
+            static: (..., P), broadcastable.
+            solver: the integrator.
+            dt: step [s].
+            jacobian: ``"closed"`` (closed form through the solver stages, exportable) or ``"autodiff"``
+                (reference: ``torch.func`` jacobian of the one-step map, for tests and benchmarks).
+
+        Returns:
+            next state (..., S) and covariance (..., S, S), symmetric.
+        """
+        if jacobian == "closed":
+            x_next, jac = self._step(state, u, static, solver, dt)
+        elif jacobian == "autodiff":
+            x_next = solver.step(lambda s: self.derivative(s, u, static), state, dt)
+            jac = reference_jacobian(
+                lambda s, u_, p: solver.step(lambda x: self.derivative(x, u_, p), s, dt),
+                state,
+                u,
+                static,
+                batched=solver.exportable,
+            )
+        else:
+            raise ValueError(f"unknown jacobian {jacobian!r}; valid: {', '.join(JACOBIANS)}")
+        noise = process_noise_term(self.noise_gain(dt).to(q.dtype), q)
+        return x_next, time_update(cov, jac, noise)

@@ -1,0 +1,110 @@
+"""Pure-integrator motion models (paper section V-A): the inputs drive the highest derivative."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from mtpgo.models.motion._tensor import safe_atan2
+from mtpgo.models.motion.base import MotionModel
+from mtpgo.scene import KINEMATICS
+
+__all__ = ["DoubleIntegrator", "IntegratorModel", "SingleIntegrator", "TripleIntegrator"]
+
+
+class IntegratorModel(MotionModel):
+    """Chain of integrators per axis; the states are a prefix of ``mtpgo.scene.KINEMATICS``.
+
+    .. math::
+        \\dot x_i = x_{i+2} \\quad (i < S - 2), \\qquad
+        (\\dot x_{S-2}, \\dot x_{S-1}) = (u_1, u_2)
+
+    The state Jacobian is the constant nilpotent shift :math:`A` (``linear = True``), so :math:`F` is a
+    constant matrix (:math:`e^{hA}` for RK methods of order >= S/2 - 1) with no per-sample work.
+    """
+
+    linear = True
+    _shift: Tensor
+
+    def __init__(self, bounds: tuple[float, float] | None = None) -> None:
+        super().__init__(bounds)
+        if self.state_names != KINEMATICS[: self.num_states]:
+            raise TypeError(f"{type(self).__name__}: integrator states must be a prefix of {KINEMATICS}")
+        n = self.num_states
+        shift = torch.zeros(n, n)
+        shift[torch.arange(n - 2), torch.arange(2, n)] = 1.0
+        self.register_buffer("_shift", shift)
+
+    def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
+        """The inputs as they enter the highest derivatives (baselines override: zero)."""
+        return u
+
+    def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
+        u = self._inputs(state, u)
+        lead = torch.broadcast_shapes(state.shape[:-1], u.shape[:-1])
+        return torch.cat([state[..., 2:].expand(*lead, -1), u.expand(*lead, 2)], dim=-1)
+
+    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
+        return self.derivative(state, u, static), self._shift.to(state.dtype)
+
+    def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
+        return kin[..., : self.num_states]
+
+    def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
+        """States copied, missing ones 0; ``psi`` is the velocity direction where velocity is a state."""
+        n = self.num_states
+        zeros = state.new_zeros((*state.shape[:-1], 6 - n))
+        psi = safe_atan2(state[..., 3], state[..., 2]) if n >= 4 else state.new_zeros(state.shape[:-1])
+        return torch.cat([state, zeros, psi.unsqueeze(-1)], dim=-1)
+
+
+class SingleIntegrator(IntegratorModel):
+    """1XI: the network sets the velocity.
+
+    .. math::
+        \\dot x = u_1, \\qquad \\dot y = u_2
+
+    Inputs: ``u1 = vx``, ``u2 = vy`` [m/s]; default bounds 12 and 60 m/s (the original's; the lateral
+    bound is loose). States ``x, y`` [m].
+    """
+
+    name = "1xi"
+    state_names = ("x", "y")
+    input_names = ("vx", "vy")
+    input_states = ("x", "y")
+    default_bounds = (12.0, 60.0)
+
+
+class DoubleIntegrator(IntegratorModel):
+    """2XI: the network sets the acceleration.
+
+    .. math::
+        \\dot x = v_x, \\quad \\dot y = v_y, \\quad \\dot v_x = u_1, \\quad \\dot v_y = u_2
+
+    Inputs: ``u1 = ax``, ``u2 = ay`` [m/s^2]; default bounds 8 and 10. States ``x, y`` [m],
+    ``vx, vy`` [m/s].
+    """
+
+    name = "2xi"
+    state_names = ("x", "y", "vx", "vy")
+    input_names = ("ax", "ay")
+    input_states = ("vx", "vy")
+    default_bounds = (8.0, 10.0)
+
+
+class TripleIntegrator(IntegratorModel):
+    """3XI: the network sets the jerk.
+
+    .. math::
+        \\dot x = v_x, \\ \\dot y = v_y, \\ \\dot v_x = a_x, \\ \\dot v_y = a_y, \\
+        \\dot a_x = u_1, \\ \\dot a_y = u_2
+
+    Inputs: ``u1 = jx``, ``u2 = jy`` [m/s^3]; default bounds 18 and 22. States ``x, y`` [m],
+    ``vx, vy`` [m/s], ``ax, ay`` [m/s^2].
+    """
+
+    name = "3xi"
+    state_names = ("x", "y", "vx", "vy", "ax", "ay")
+    input_names = ("jx", "jy")
+    input_states = ("ax", "ay")
+    default_bounds = (18.0, 22.0)

@@ -1,0 +1,160 @@
+"""Neural-ODE motion models (paper section V-C): small MLP vector fields, one per input."""
+
+from __future__ import annotations
+
+import itertools
+from typing import ClassVar
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mtpgo.models.motion._tensor import safe_atan2
+from mtpgo.models.motion.base import MotionModel
+
+__all__ = ["FirstOrderNODE", "NeuralODEModel", "ScalarMLP", "SecondOrderNODE"]
+
+
+class ScalarMLP(nn.Module):
+    """Scalar field :math:`g: \\mathbb{R}^{d} \\to \\mathbb{R}`, ``layers`` hidden ELU layers.
+
+    .. math::
+        h_0 = z,\\quad h_l = \\mathrm{ELU}(W_l h_{l-1} + b_l),\\quad g(z) = w^\\top h_L + c
+
+    :meth:`value_and_grad` also returns :math:`\\partial g/\\partial z` in closed form (reverse chain
+    rule through the layers, with :math:`\\mathrm{ELU}'(a) = e^{\\min(a, 0)}`), as plain tensor
+    operations that export to ONNX.
+
+    Args:
+        in_features: input size d.
+        hidden: width of the hidden layers (default 16).
+        layers: number of hidden layers (default 2).
+    """
+
+    def __init__(self, in_features: int, hidden: int = 16, layers: int = 2) -> None:
+        super().__init__()
+        sizes = [in_features] + [hidden] * layers
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
+        self.out = nn.Linear(sizes[-1], 1)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """PyTorch's default Linear initialisation."""
+        for layer in [*self.hidden, self.out]:
+            layer.reset_parameters()
+
+    def forward(self, z: Tensor) -> Tensor:
+        """(..., d) -> (...,)."""
+        h = z
+        for layer in self.hidden:
+            h = F.elu(layer(h))
+        return self.out(h).squeeze(-1)
+
+    def value_and_grad(self, z: Tensor, wrt: int) -> tuple[Tensor, Tensor]:
+        """Value (...,) and gradient (..., wrt) with respect to the first ``wrt`` inputs of ``z`` (..., d)."""
+        h = z
+        pre: list[Tensor] = []
+        for layer in self.hidden:
+            a = layer(h)
+            pre.append(a)
+            h = F.elu(a)
+        value = self.out(h).squeeze(-1)
+        grad = self.out.weight[0]  # dg/dh_L, (H,)
+        for layer, a in zip(reversed(self.hidden), reversed(pre), strict=True):
+            assert isinstance(layer, nn.Linear)
+            grad = (grad * torch.exp(torch.clamp(a, max=0.0))) @ layer.weight  # ELU'(a) = exp(min(a, 0))
+        return value, grad[..., :wrt]
+
+
+class NeuralODEModel(MotionModel):
+    """Neural ODE whose learned fields :math:`f_1, f_2` read two states and one input each.
+
+    Subclasses set ``field_states``, the states the fields read, which are also the states they drive.
+
+    Args:
+        bounds: input bounds, default 10 and 10 (network units).
+        hidden: MLP width (default 16).
+        layers: hidden layers per MLP (default 2).
+    """
+
+    input_names = ("u1", "u2")
+    default_bounds = (10.0, 10.0)
+    field_states: ClassVar[tuple[int, int]]
+
+    def __init__(self, bounds: tuple[float, float] | None = None, hidden: int = 16, layers: int = 2) -> None:
+        super().__init__(bounds)
+        self.f1 = ScalarMLP(3, hidden, layers)
+        self.f2 = ScalarMLP(3, hidden, layers)
+
+    def fields(self, state: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """:math:`f_1, f_2` (...,) and their gradients (..., 2) with respect to the field states."""
+        i = self.field_states[0]
+        read = state[..., i : i + 2]
+        lead = torch.broadcast_shapes(read.shape[:-1], u.shape[:-1])
+        read = read.expand(*lead, 2)
+        u = u.expand(*lead, 2)
+        v1, g1 = self.f1.value_and_grad(torch.cat([read, u[..., 0:1]], dim=-1), 2)
+        v2, g2 = self.f2.value_and_grad(torch.cat([read, u[..., 1:2]], dim=-1), 2)
+        return v1, v2, g1, g2
+
+    def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
+        return self.derivative_and_jacobian(state, u, static)[0]
+
+
+class FirstOrderNODE(NeuralODEModel):
+    """NODE1: learned first-order dynamics of the position.
+
+    .. math::
+        \\dot x = f_1(x, y, u_1), \\qquad \\dot y = f_2(x, y, u_2)
+
+    States ``x, y`` [m]; :math:`f_1, f_2` are :class:`ScalarMLP` fields (16 hidden, ELU).
+    """
+
+    name = "node1"
+    state_names = ("x", "y")
+    input_states = ("x", "y")
+    field_states = (0, 1)
+
+    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
+        v1, v2, g1, g2 = self.fields(state, u)
+        return torch.stack([v1, v2], dim=-1), torch.stack([g1, g2], dim=-2)
+
+    def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
+        return kin[..., :2]
+
+    def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
+        """Positions; the rest 0 (velocity needs ``u``)."""
+        return torch.cat([state, state.new_zeros((*state.shape[:-1], 5))], dim=-1)
+
+
+class SecondOrderNODE(NeuralODEModel):
+    """NODE2: integrator positions, learned velocity dynamics.
+
+    .. math::
+        \\dot x = v_x, \\quad \\dot y = v_y, \\quad
+        \\dot v_x = f_1(v_x, v_y, u_1), \\quad \\dot v_y = f_2(v_x, v_y, u_2)
+
+    States ``x, y`` [m], ``vx, vy`` [m/s]; :math:`f_1, f_2` are :class:`ScalarMLP` fields.
+    """
+
+    name = "node2"
+    state_names = ("x", "y", "vx", "vy")
+    input_states = ("vx", "vy")
+    field_states = (2, 3)
+
+    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
+        v1, v2, g1, g2 = self.fields(state, u)
+        vel = state[..., 2:4].expand(*v1.shape, 2)
+        f = torch.cat([vel, torch.stack([v1, v2], dim=-1)], dim=-1)
+        top = torch.eye(4, dtype=state.dtype, device=state.device)[2:].expand(*v1.shape, 2, 4)  # dx=vx, dy=vy
+        bottom = torch.cat([g1.new_zeros((*v1.shape, 2, 2)), torch.stack([g1, g2], dim=-2)], dim=-1)
+        return f, torch.cat([top, bottom], dim=-2)
+
+    def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
+        return kin[..., :4]
+
+    def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
+        """Positions and velocities; ``ax = ay = 0`` (they need ``u``); ``psi`` the velocity direction."""
+        zeros = state.new_zeros((*state.shape[:-1], 2))
+        psi = safe_atan2(state[..., 3], state[..., 2]).unsqueeze(-1)
+        return torch.cat([state, zeros, psi], dim=-1)
