@@ -1,0 +1,302 @@
+"""Readers for highD and rounD recordings, into world-frame tracks (metres, y up).
+
+Conversions (see :mod:`mtpgo.data.formats` for the native layouts):
+
+- highD: centre = ``(x + width / 2, y + height / 2)`` in the image frame, then ``y -> -y`` for
+  positions, velocities, accelerations and lane markings; length = ``width``, width = ``height``
+  (tracksMeta); yaw = ``atan2(vy, vx)`` of the world velocity (highD has no heading), or the driving
+  direction's heading (0 or pi) below 0.5 m/s. ``drivingDirection`` 1 uses ``upperLaneMarkings``,
+  2 ``lowerLaneMarkings``. Classes ``Car``/``Truck`` become ``car``/``truck``.
+- rounD: positions, velocities and accelerations as they are (already y up); yaw = ``heading`` in
+  radians, wrapped to (-pi, pi]. Length and width from tracksMeta. The roundabout centre comes from,
+  in order: the ``centre`` argument, a ``locations.json`` next to the recordings mapping ``locationId``
+  to ``{"centre": [x, y]}``, or an estimate from the recording's own trajectories
+  (:func:`mtpgo.data.centre.estimate_centre`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from mtpgo.data.centre import estimate_centre
+from mtpgo.data.csvio import check_frames_in_order, parse_floats, read_table
+from mtpgo.data.errors import DataFormatError
+from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, wrap_angle
+from mtpgo.data.formats import BACKGROUND_SUFFIX, FILE_SUFFIX, REQUIRED
+from mtpgo.scene import AGENT_CLASSES, DATASETS
+
+__all__ = [
+    "LOCATIONS_FILE",
+    "Recording",
+    "RecordingFiles",
+    "Track",
+    "find_recordings",
+    "read_recording",
+    "read_recordings",
+]
+
+log = logging.getLogger(__name__)
+
+LOCATIONS_FILE = "locations.json"
+_CLASS_ALIASES = {"truck_bus": "truck"}  # inD-style spelling
+_MIN_HEADING_SPEED = 0.5  # m/s, below it highD yaw falls back to the driving direction
+
+
+@dataclass(frozen=True)
+class Track:
+    """One track at the recording's frame rate, in the world frame.
+
+    Attributes:
+        track_id: ``id`` (highD) or ``trackId`` (rounD).
+        frames: (F,) int64, strictly increasing (gaps allowed).
+        states: (F, 7) float64 ``[x, y, vx, vy, ax, ay, psi]`` of the box centre.
+        length: [m]. width: [m].
+        agent_class: a name of :data:`mtpgo.scene.AGENT_CLASSES`.
+        driving_direction: highD 1 or 2; 0 on roundabouts.
+    """
+
+    track_id: int
+    frames: NDArray[np.int64]
+    states: NDArray[np.float64]
+    length: float
+    width: float
+    agent_class: str
+    driving_direction: int
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One recording: its tracks and road context (``roads`` keyed by driving direction, 0 for rounD)."""
+
+    dataset: str
+    recording_id: int
+    location_id: int | None
+    frame_rate: float
+    tracks: tuple[Track, ...]
+    roads: dict[int, Road]
+    files: tuple[Path, ...]
+    background: Path | None
+
+    def road_for(self, track: Track) -> Road:
+        """The road context of ``track``'s driving direction."""
+        return self.roads[track.driving_direction]
+
+
+@dataclass(frozen=True)
+class RecordingFiles:
+    """The files of recording ``prefix`` (e.g. ``"01"``)."""
+
+    prefix: str
+    tracks: Path
+    tracks_meta: Path
+    recording_meta: Path
+    background: Path | None
+
+    @property
+    def csvs(self) -> tuple[Path, Path, Path]:
+        return self.tracks, self.tracks_meta, self.recording_meta
+
+
+def _check_dataset(dataset: str) -> None:
+    if dataset not in DATASETS:
+        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
+
+
+def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
+    """Recordings under ``raw`` (the provider's folder: files in ``raw`` or ``raw/data``), by number.
+
+    A recording is named by its ``NN_tracks.csv``; its meta files must exist (else
+    :class:`DataFormatError`), the background image is optional (a warning).
+    """
+    _check_dataset(dataset)
+    raw = Path(raw)
+    if not raw.is_dir():
+        raise DataFormatError(raw, "not a directory")
+    folders = [raw, raw / "data"] if (raw / "data").is_dir() else [raw]
+    suffix = FILE_SUFFIX["tracks"]
+    found: dict[str, RecordingFiles] = {}
+    for folder in folders:
+        for tracks in sorted(folder.glob(f"*{suffix}")):
+            prefix = tracks.name[: -len(suffix)]
+            if not re.fullmatch(r"\d+", prefix) or prefix in found:
+                continue
+            meta, rec = (folder / f"{prefix}{FILE_SUFFIX[k]}" for k in ("tracksMeta", "recordingMeta"))
+            for path in (meta, rec):
+                if not path.is_file():
+                    raise DataFormatError(path, f"file not found (needed by {tracks.name})")
+            images = [folder / f"{prefix}{s}" for s in BACKGROUND_SUFFIX[dataset]]
+            background = next((p for p in images if p.is_file()), None)
+            if background is None:
+                log.warning(
+                    "recording %s: no background image (%s)", prefix, ", ".join(p.name for p in images)
+                )
+            found[prefix] = RecordingFiles(prefix, tracks, meta, rec, background)
+    if not found:
+        raise DataFormatError(raw, f"no recordings (*{suffix}) in this folder or its data/ folder")
+    return sorted(found.values(), key=lambda f: int(f.prefix))
+
+
+def _class_name(path: Path, value: str, row: int) -> str:
+    name = _CLASS_ALIASES.get(value.strip().lower(), value.strip().lower())
+    if name not in AGENT_CLASSES:
+        raise DataFormatError(
+            path, f"unknown class {value!r}; valid: {', '.join(AGENT_CLASSES)}", column="class", line=row + 2
+        )
+    return name
+
+
+def _meta_index(
+    files: RecordingFiles, tracks_ids: NDArray[np.int64], meta_ids: NDArray[np.int64], col: str
+) -> NDArray[np.int64]:
+    """Row of tracksMeta for each tracks row; unknown ids are an error."""
+    lookup = pd.Index(meta_ids)
+    if not lookup.is_unique:
+        dup = int(np.argmax(lookup.duplicated()))
+        raise DataFormatError(
+            files.tracks_meta, f"duplicate {col} {int(meta_ids[dup])}", column=col, line=dup + 2
+        )
+    rows = lookup.get_indexer(pd.Index(tracks_ids))
+    if (rows < 0).any():
+        row = int(np.argmax(rows < 0))
+        raise DataFormatError(
+            files.tracks,
+            f"{col} {int(tracks_ids[row])} is not in {files.tracks_meta.name}",
+            column=col,
+            line=row + 2,
+        )
+    return rows.astype(np.int64)
+
+
+def _highway_states(df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
+    x = df["x"].to_numpy() + 0.5 * df["width"].to_numpy()
+    y = -(df["y"].to_numpy() + 0.5 * df["height"].to_numpy())
+    vx, vy = df["xVelocity"].to_numpy(), -df["yVelocity"].to_numpy()
+    ax, ay = df["xAcceleration"].to_numpy(), -df["yAcceleration"].to_numpy()
+    fallback = np.where(direction == 1, np.pi, 0.0)
+    psi = np.where(np.hypot(vx, vy) >= _MIN_HEADING_SPEED, np.arctan2(vy, vx), fallback)
+    return np.stack([x, y, vx, vy, ax, ay, wrap_angle(psi)], axis=1)
+
+
+def _roundabout_states(df: pd.DataFrame) -> NDArray[np.float64]:
+    cols = ["xCenter", "yCenter", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration"]
+    states = np.empty((len(df), 7))
+    states[:, :6] = df[cols].to_numpy(dtype=np.float64)
+    states[:, 6] = wrap_angle(np.deg2rad(df["heading"].to_numpy(dtype=np.float64)))
+    return states
+
+
+def _highway_roads(files: RecordingFiles, rec: pd.DataFrame) -> dict[int, Road]:
+    roads: dict[int, Road] = {}
+    for direction, column in ((1, "upperLaneMarkings"), (2, "lowerLaneMarkings")):
+        markings = parse_floats(files.recording_meta, column, str(rec[column].iloc[0]))
+        try:
+            roads[direction] = HighwayRoad([-m for m in markings], direction)
+        except ValueError as exc:
+            raise DataFormatError(files.recording_meta, str(exc), column=column, line=2) from None
+    return roads
+
+
+def _location_centre(files: RecordingFiles, location_id: int | None) -> tuple[float, float] | None:
+    path = files.tracks.parent / LOCATIONS_FILE
+    if location_id is None or not path.is_file():
+        return None
+    try:
+        entry = json.loads(path.read_text()).get(str(location_id))
+        if entry is None:
+            return None
+        cx, cy = (float(v) for v in entry["centre"])
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise DataFormatError(path, f'expected {{"<locationId>": {{"centre": [x, y]}}}}: {exc}') from None
+    return cx, cy
+
+
+def read_recording(
+    files: RecordingFiles, dataset: str, centre: tuple[float, float] | None = None
+) -> Recording:
+    """Read and check one recording (see the module docstring for the conversions).
+
+    Raises:
+        DataFormatError: any file, column, type or ordering problem, naming file, column and line.
+    """
+    _check_dataset(dataset)
+    req = REQUIRED[dataset]
+    id_col = "id" if dataset == "highd" else "trackId"
+    rec = read_table(files.recording_meta, req["recordingMeta"])
+    if len(rec) != 1:
+        raise DataFormatError(files.recording_meta, f"expected one data row, found {len(rec)}", line=3)
+    frame_rate = float(rec["frameRate"].iloc[0])
+    if not frame_rate > 0:
+        raise DataFormatError(
+            files.recording_meta, f"must be positive, got {frame_rate}", column="frameRate", line=2
+        )
+    rec_id = int(rec["id" if dataset == "highd" else "recordingId"].iloc[0])
+    location_id = int(rec["locationId"].iloc[0]) if "locationId" in rec.columns else None
+    meta = read_table(files.tracks_meta, req["tracksMeta"])
+    df = read_table(files.tracks, req["tracks"])
+    ids = df[id_col].to_numpy(dtype=np.int64)
+    frames = df["frame"].to_numpy(dtype=np.int64)
+    check_frames_in_order(files.tracks, ids, frames, id_col)
+    meta_rows = _meta_index(files, ids, meta[id_col].to_numpy(dtype=np.int64), id_col)
+    classes = [_class_name(files.tracks_meta, v, i) for i, v in enumerate(meta["class"])]
+    if dataset == "highd":
+        direction = meta["drivingDirection"].to_numpy(dtype=np.int64)
+        bad = ~np.isin(direction, (1, 2))
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise DataFormatError(
+                files.tracks_meta,
+                f"must be 1 or 2, got {direction[row]}",
+                column="drivingDirection",
+                line=row + 2,
+            )
+        states = _highway_states(df, direction[meta_rows])
+        lengths, widths = meta["width"].to_numpy(dtype=np.float64), meta["height"].to_numpy(dtype=np.float64)
+    else:
+        direction = np.zeros(len(meta), dtype=np.int64)
+        states = _roundabout_states(df)
+        lengths, widths = meta["length"].to_numpy(dtype=np.float64), meta["width"].to_numpy(dtype=np.float64)
+    order = np.lexsort((frames, ids))
+    starts = np.flatnonzero(np.r_[True, ids[order][1:] != ids[order][:-1]])
+    tracks = []
+    for part in np.split(order, starts[1:]):
+        m = int(meta_rows[part[0]])
+        tracks.append(
+            Track(
+                int(ids[part[0]]),
+                frames[part],
+                states[part],
+                float(lengths[m]),
+                float(widths[m]),
+                classes[m],
+                int(direction[m]),
+            )
+        )
+    if dataset == "highd":
+        roads = _highway_roads(files, rec)
+    else:
+        xy = (
+            centre
+            or _location_centre(files, location_id)
+            or estimate_centre(tracks, frame_rate, files.tracks)
+        )
+        roads = {0: RoundaboutRoad(xy)}
+    return Recording(
+        dataset, rec_id, location_id, frame_rate, tuple(tracks), roads, files.csvs, files.background
+    )
+
+
+def read_recordings(
+    raw: Path, dataset: str, centre: tuple[float, float] | None = None
+) -> Iterator[Recording]:
+    """Read every recording under ``raw`` in order of its number (lazily, one at a time)."""
+    for files in find_recordings(raw, dataset):
+        yield read_recording(files, dataset, centre)
