@@ -1,0 +1,359 @@
+"""Motion models: registry, equations, Jacobians (continuous and per solver step), clamping, gradients."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+import torch
+from torch import Tensor
+
+from mtpgo.models.ekf import reference_jacobian
+from mtpgo.models.motion import (
+    LEARNED_MOTION_MODELS,
+    MOTION_MODELS,
+    MotionModel,
+    NeuralODEModel,
+    build_motion_model,
+)
+from mtpgo.models.solvers import SOLVERS, TABLEAUS, get_solver
+from mtpgo.scene import DT, KINEMATICS
+
+torch.set_num_threads(1)
+DTYPE = torch.float64
+PAIRS = [(m, s) for m in MOTION_MODELS for s in SOLVERS]
+TIGHT = {"rtol": 1e-10, "atol": 1e-12}
+# sampling ranges per state name: positions [m], velocities [m/s], accelerations [m/s^2], yaw [rad], speed
+RANGES = {"x": (-20, 20), "y": (-20, 20), "vx": (5, 30), "vy": (-3, 3), "ax": (-2, 2), "ay": (-2, 2)}
+RANGES |= {"psi": (-math.pi, math.pi), "v": (2, 25)}
+
+
+def make(name: str) -> MotionModel:
+    torch.manual_seed(0)
+    return build_motion_model(name).to(DTYPE)
+
+
+def sample(model: MotionModel, lead: tuple[int, ...], seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
+    """Random state (*lead, S), bounded input (*lead, 2) and static (lead[0], 1, P)-style parameters."""
+    gen = torch.Generator().manual_seed(seed)
+    lo = torch.tensor([RANGES[n][0] for n in model.state_names], dtype=DTYPE)
+    hi = torch.tensor([RANGES[n][1] for n in model.state_names], dtype=DTYPE)
+    state = lo + (hi - lo) * torch.rand(*lead, model.num_states, generator=gen, dtype=DTYPE)
+    bounds = model.bounds.to(DTYPE)
+    u = (2 * torch.rand(*lead, 2, generator=gen, dtype=DTYPE) - 1) * bounds
+    length_shape = (*lead[:1], *([1] * (len(lead) - 1)))  # (N, 1, ...): one length per agent
+    length = 3 + 3 * torch.rand(length_shape, generator=gen, dtype=DTYPE)
+    return state, u, model.static_params(length, torch.full_like(length, 1.8))
+
+
+def solver_for(name: str):  # type: ignore[no-untyped-def]
+    return get_solver(name, **({} if name in TABLEAUS else TIGHT))
+
+
+def fd_jacobian(fn: Callable[[Tensor], Tensor], x: Tensor, eps: float = 1e-6) -> Tensor:
+    """Central differences of ``fn`` (..., S) -> (..., S); every perturbation evaluated in one batch."""
+    n = x.shape[-1]
+    e = eps * torch.eye(n, dtype=x.dtype)
+    plus, minus = fn(x.unsqueeze(-2) + e), fn(x.unsqueeze(-2) - e)  # (..., S_perturbed, S_out)
+    return ((plus - minus) / (2 * eps)).transpose(-1, -2)
+
+
+# --- registry -------------------------------------------------------------------------------------------
+def test_registry_table() -> None:
+    assert list(MOTION_MODELS) == ["1xi", "2xi", "3xi", "cl", "ct", "uc", "st", "node1", "node2", "cv", "ca"]
+    assert set(MOTION_MODELS) - set(LEARNED_MOTION_MODELS) == {"cv", "ca"}
+    for name, cls in MOTION_MODELS.items():
+        assert cls.name == name
+        assert LEARNED_MOTION_MODELS.get(name, cls) is cls
+
+
+def test_unknown_model_lists_valid_names() -> None:
+    with pytest.raises(ValueError, match="'bicycle'") as info:
+        build_motion_model("bicycle")
+    for name in MOTION_MODELS:
+        assert name in str(info.value)
+
+
+@pytest.mark.parametrize("bounds", [(1.0,), (-1.0, 2.0)])
+def test_invalid_bounds_raise(bounds: tuple[float, ...]) -> None:
+    with pytest.raises(ValueError, match="bounds"):
+        build_motion_model("2xi", bounds=bounds)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", MOTION_MODELS)
+def test_declared_facts(name: str) -> None:
+    model = make(name)
+    assert model.state_names[:2] == ("x", "y")
+    assert len(model.input_names) == 2 and set(model.input_states) <= set(model.state_names)
+    assert model.bounds.tolist() == pytest.approx(list(model.default_bounds))
+    state, u, static = sample(model, (3, 2))
+    assert static.shape == (3, 1, len(model.static_names))
+    assert model.positions(state).shape == (3, 2, 2)
+    assert name in repr(model)
+    if not model.learnable:
+        assert model.default_bounds == (0.0, 0.0)
+        torch.testing.assert_close(model.derivative(state, u, static), model.derivative(state, 0 * u, static))
+
+
+# --- equations ------------------------------------------------------------------------------------------
+def _np_mlp(mlp: torch.nn.Module, z: list[float]) -> float:
+    h = np.asarray(z)
+    for layer in mlp.hidden:  # type: ignore[union-attr]
+        a = layer.weight.detach().numpy() @ h + layer.bias.detach().numpy()
+        h = np.where(a > 0, a, np.expm1(a))
+    return float((mlp.out.weight.detach().numpy() @ h + mlp.out.bias.detach().numpy())[0])  # type: ignore[union-attr]
+
+
+def _beta(lf: float, lr: float, steer: float) -> float:
+    return math.atan(lr / (lf + lr) * math.tan(steer))
+
+
+# name -> (state, u, static, expected derivative as a function of the model: NODE weights are random)
+CASES: dict[str, tuple[list[float], list[float], list[float], Callable[[MotionModel], list[float]]]] = {
+    "1xi": ([1.0, 2.0], [3.0, -4.0], [], lambda m: [3.0, -4.0]),
+    "2xi": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 0.5, -0.7]),
+    "3xi": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 5.0, 6.0, 0.5, -0.7]),
+    "cl": (
+        [1.0, 2.0, 0.3, 10.0],
+        [2.0, -1.0],
+        [],
+        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 20 / 101, -1],
+    ),
+    "ct": (
+        [1.0, 2.0, 0.3, 10.0],
+        [0.05, -1.0],
+        [],
+        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.5, -1],
+    ),
+    "uc": (
+        [1.0, 2.0, -2.0, 4.0],
+        [0.4, 2.0],
+        [],
+        lambda m: [4 * math.cos(-2.0), 4 * math.sin(-2.0), 0.4, 2.0],
+    ),
+    "st": (
+        [1.0, 2.0, 0.3, 10.0],
+        [0.1, 1.0],
+        [1.2, 1.5],
+        lambda m: [
+            10 * math.cos(0.3 + _beta(1.2, 1.5, 0.1)),
+            10 * math.sin(0.3 + _beta(1.2, 1.5, 0.1)),
+            10 / 1.5 * math.sin(_beta(1.2, 1.5, 0.1)),
+            1.0,
+        ],
+    ),
+    "node1": (
+        [1.0, -2.0],
+        [0.3, -0.6],
+        [],
+        lambda m: [_np_mlp(m.f1, [1.0, -2.0, 0.3]), _np_mlp(m.f2, [1, -2, -0.6])],
+    ),
+    "node2": (
+        [1.0, 2.0, 3.0, -1.0],
+        [0.3, -0.6],
+        [],
+        lambda m: [3.0, -1.0, _np_mlp(m.f1, [3.0, -1.0, 0.3]), _np_mlp(m.f2, [3.0, -1.0, -0.6])],
+    ),
+    "cv": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 0.0, 0.0]),
+    "ca": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 5.0, 6.0, 0.0, 0.0]),
+}
+
+
+def test_every_model_has_a_hand_case() -> None:
+    assert set(CASES) == set(MOTION_MODELS)
+
+
+@pytest.mark.parametrize("name", MOTION_MODELS)
+def test_derivative_matches_equations(name: str) -> None:
+    model = make(name)
+    state, u, static, expected = CASES[name]
+    t = [torch.tensor(v, dtype=DTYPE) for v in (state, u, static)]
+    got = model.derivative(*t)
+    torch.testing.assert_close(got, torch.tensor(expected(model), dtype=DTYPE), rtol=1e-12, atol=1e-12)
+    # leading dims broadcast: (2, 3, S) states, (2, 3, 2) inputs, (2, 1, P) static
+    batched = model.derivative(t[0].expand(2, 3, -1), t[1].expand(2, 3, -1), t[2].expand(2, 1, -1))
+    torch.testing.assert_close(batched, got.expand(2, 3, -1))
+
+
+def test_curvilinear_turn_rate_approaches_u1_over_v() -> None:
+    model = make("cl")
+    for v in (5.0, 10.0, 30.0):
+        state = torch.tensor([0.0, 0.0, 0.0, v], dtype=DTYPE)
+        rate = model.derivative(state, torch.tensor([4.0, 0.0], dtype=DTYPE), torch.zeros(0, dtype=DTYPE))[2]
+        assert abs(rate.item() - 4.0 / v) <= 4.0 / v / v**2  # relative error <= eps^2 / v^2, eps = 1 m/s
+    stopped = torch.tensor([0.0, 0.0, 0.0, 0.0], dtype=DTYPE)
+    assert (
+        model.derivative(stopped, torch.tensor([10.0, 0.0], dtype=DTYPE), torch.zeros(0, dtype=DTYPE))[2] == 0
+    )
+
+
+def test_single_track_axle_distances_from_length() -> None:
+    model = make("st")
+    lengths = torch.tensor([4.5, 12.0, 0.0], dtype=DTYPE)
+    expected = torch.tensor([[1.35, 1.35], [3.6, 3.6], [0.3, 0.3]], dtype=DTYPE)
+    torch.testing.assert_close(model.static_params(lengths, torch.ones(3, dtype=DTYPE)), expected)
+
+
+# --- Jacobians ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", MOTION_MODELS)
+def test_state_jacobian_matches_finite_differences_and_autodiff(name: str) -> None:
+    model = make(name)
+    state, u, static = sample(model, (3, 2))
+    jac = model.state_jacobian(state, u, static)
+    assert jac.shape == (3, 2, model.num_states, model.num_states)
+    fd = fd_jacobian(lambda s: model.derivative(s, u.unsqueeze(-2), static.unsqueeze(-2)), state)
+    torch.testing.assert_close(jac, fd, rtol=1e-6, atol=1e-7)
+    auto = torch.func.vmap(torch.func.jacrev(model.derivative))(
+        state.flatten(0, 1), u.flatten(0, 1), static.expand(3, 2, -1).flatten(0, 1)
+    )
+    torch.testing.assert_close(jac.flatten(0, 1), auto, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(("name", "solver_name"), PAIRS)
+def test_step_jacobian_matches_finite_differences_and_autodiff(name: str, solver_name: str) -> None:
+    model, solver = make(name), solver_for(solver_name)
+    lead = (2, 2) if solver.exportable else (1, 2)
+    state, u, static = sample(model, lead, seed=1)
+    x_next, jac = model.step(state, u, static, solver, DT)
+    assert x_next.shape == state.shape and jac.shape == (*state.shape, model.num_states)
+    u_, p_ = u.unsqueeze(-2), static.unsqueeze(-2)  # broadcast over the perturbations
+    fd = fd_jacobian(lambda s: solver.step(lambda x: model.derivative(x, u_, p_), s, DT), state)
+    torch.testing.assert_close(jac, fd, rtol=1e-6, atol=1e-6)
+    auto = reference_jacobian(
+        lambda s, u_, p: solver.step(lambda x: model.derivative(x, u_, p), s, DT),
+        state,
+        u,
+        static,
+        solver.exportable,
+    )
+    tol = 1e-12 if solver.exportable else 1e-7
+    torch.testing.assert_close(jac, auto, rtol=tol, atol=tol)
+    torch.testing.assert_close(x_next, solver.step(lambda x: model.derivative(x, u, static), state, DT))
+
+
+def test_step_jacobian_is_not_the_euler_jacobian() -> None:
+    """The original took I + h J_f whatever the solver; for ST with RK4 that is far off the step's F."""
+    model = make("st")
+    state, u, static = sample(model, (4, 2), seed=2)
+    _, jac = model.step(state, u, static, get_solver("rk4"), DT)
+    euler = torch.eye(4, dtype=DTYPE) + DT * model.state_jacobian(state, u, static)
+    assert (jac - euler).abs().max() > 0.1
+
+
+# --- inputs, noise, state conversions --------------------------------------------------------------------
+@pytest.mark.parametrize("name", MOTION_MODELS)
+@pytest.mark.parametrize("bounds", [None, (1.5, 0.25)])
+def test_clamp_holds_at_the_bounds(name: str, bounds: tuple[float, float] | None) -> None:
+    model = build_motion_model(name, bounds=bounds).to(DTYPE)
+    b = model.bounds.clone()
+    assert b.tolist() == pytest.approx(list(model.default_bounds if bounds is None else bounds))
+    u = torch.stack([-3 * b - 1, -b, -0.5 * b, 0 * b, 0.5 * b, b, 3 * b + 1]).requires_grad_(True)  # (7, 2)
+    out = model.clamp(u)
+    expected = torch.stack([-b, -b, -0.5 * b, 0 * b, 0.5 * b, b, b])
+    torch.testing.assert_close(out, expected, rtol=0, atol=0)
+    out.sum().backward()
+    assert u.grad is not None
+    assert (u.grad[[0, 6]] == 0).all()  # saturated
+    inside = u.grad[[2, 4]][(b > 0).expand(2, 2)]
+    assert (inside == 1).all()
+
+
+@pytest.mark.parametrize("name", MOTION_MODELS)
+def test_noise_enters_where_each_input_enters(name: str) -> None:
+    model = make(name)
+    gain = model.noise_gain(DT)
+    assert gain.shape == (model.num_states, 2)
+    state, u, static = sample(model, (), seed=3)
+    du = torch.func.jacrev(model.derivative, argnums=1)(state, u, static)  # (S, 2)
+    for col, target in enumerate(model.input_states):
+        row = model.state_names.index(target)
+        expected = torch.zeros(model.num_states, dtype=DTYPE)
+        expected[row] = DT
+        torch.testing.assert_close(gain[:, col], expected)
+        if model.learnable:
+            assert du[row, col].abs() > 1e-6, f"{name}: u{col + 1} does not drive {target}"
+            assert du[row, 1 - col] == 0, f"{name}: u{2 - col} also drives {target}"
+
+
+@pytest.mark.parametrize("name", MOTION_MODELS)
+def test_initial_state_and_kinematics_round_trip(name: str) -> None:
+    model = make(name)
+    gen = torch.Generator().manual_seed(4)
+    kin = torch.randn(5, len(KINEMATICS), generator=gen, dtype=DTYPE) * 3
+    kin[:, 2] += 10  # moving along +x
+    kin[:, 6] = torch.atan2(kin[:, 3], kin[:, 2])  # heading = direction of travel
+    static = model.static_params(torch.full((5,), 4.5, dtype=DTYPE), torch.full((5,), 1.8, dtype=DTYPE))
+    state = model.initial_state(kin, static)
+    assert state.shape == (5, model.num_states)
+    back = model.kinematics(state, static)
+    assert back.shape == (5, len(KINEMATICS))
+    names = set(model.state_names)
+    kept = {"x", "y"} | ({"vx", "vy", "psi"} if names & {"vx", "v"} else set()) | (names & {"ax", "ay"})
+    for i, kname in enumerate(KINEMATICS):
+        if kname in kept:
+            torch.testing.assert_close(back[:, i], kin[:, i], msg=f"{name}: {kname}")
+        else:
+            assert (back[:, i] == 0).all(), f"{name}: {kname} has no state and should be 0"
+
+
+@pytest.mark.parametrize("name", MOTION_MODELS)
+def test_conversions_are_nan_free_at_standstill(name: str) -> None:
+    model = make(name)
+    kin = torch.zeros(2, len(KINEMATICS), dtype=DTYPE, requires_grad=True)
+    static = model.static_params(torch.zeros(2, dtype=DTYPE), torch.zeros(2, dtype=DTYPE))
+    state = model.initial_state(kin, static)
+    out = model.kinematics(state, static)
+    (out.sum() + model.derivative(state, torch.ones(2, 2, dtype=DTYPE), static).sum()).backward()
+    assert kin.grad is not None
+    assert torch.isfinite(out).all() and torch.isfinite(kin.grad).all()
+
+
+# --- gradients -----------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("name", "solver_name"), PAIRS)
+def test_gradients_flow_through_propagate(name: str, solver_name: str) -> None:
+    model, solver = make(name), get_solver(solver_name)
+    state, u, static = sample(model, (1, 2), seed=5)
+    u = u.clone().requires_grad_(True)
+    q = (0.1 * torch.eye(2, dtype=DTYPE)).expand(1, 2, 2, 2).clone().requires_grad_(True)
+    cov = 1e-5 * torch.eye(model.num_states, dtype=DTYPE).expand(1, 2, -1, -1)
+    x, p = state, cov
+    for _ in range(2):
+        x, p = model.propagate(x, p, u, q, static, solver, DT)
+    (x.sum() + p.diagonal(dim1=-2, dim2=-1).sum() + p.sum()).backward()
+    assert q.grad is not None and q.grad.abs().sum() > 0
+    if model.learnable:
+        assert u.grad is not None and torch.isfinite(u.grad).all() and u.grad.abs().sum() > 0
+    else:  # the baselines ignore their inputs
+        assert u.grad is None or (u.grad == 0).all()
+    if isinstance(model, NeuralODEModel):
+        for pname, param in model.named_parameters():
+            assert param.grad is not None and param.grad.abs().sum() > 0, pname
+
+
+@pytest.mark.parametrize("name", LEARNED_MOTION_MODELS)
+def test_leading_dims_are_free(name: str) -> None:
+    model, solver = make(name), get_solver("heun")
+    state, u, static = sample(model, (2, 3, 2), seed=6)
+    static = static.expand(2, 3, 1, -1)
+    cov = 1e-5 * torch.eye(model.num_states, dtype=DTYPE).expand(2, 3, 2, -1, -1)
+    q = 0.2 * torch.eye(2, dtype=DTYPE).expand(2, 3, 2, 2, 2)
+    x, p = model.propagate(state, cov, u, q, static, solver, DT)
+    assert x.shape == state.shape and p.shape == cov.shape
+    flat = model.propagate(
+        state.flatten(0, 1),
+        cov.flatten(0, 1),
+        u.flatten(0, 1),
+        q.flatten(0, 1),
+        static.flatten(0, 1),
+        solver,
+        DT,
+    )
+    torch.testing.assert_close(x.flatten(0, 1), flat[0])
+    torch.testing.assert_close(p.flatten(0, 1), flat[1])
+    single = model.propagate(
+        state[1, 2, 1], cov[1, 2, 1], u[1, 2, 1], q[1, 2, 1], static[1, 2, 0], solver, DT
+    )
+    torch.testing.assert_close(single[0], x[1, 2, 1])
+    torch.testing.assert_close(single[1], p[1, 2, 1])
