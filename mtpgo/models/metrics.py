@@ -32,8 +32,9 @@ from torch import Tensor
 from mtpgo.models.losses import mixture_nll
 
 if TYPE_CHECKING:
-    from mtpgo.models.predictor import Prediction
     from torch_geometric.data import Batch
+
+    from mtpgo.models.predictor import Prediction
 
 __all__ = ["METRICS", "MISS_THRESHOLD", "AgentMetrics", "MetricAccumulator", "agent_metrics"]
 

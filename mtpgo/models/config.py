@@ -1,0 +1,162 @@
+"""The model configuration: every choice that defines an MTP-GO model, JSON-serialisable.
+
+A :class:`ModelConfig` is the only input of :func:`mtpgo.models.build.build_model` and is stored in every
+checkpoint, so a model is rebuilt from its checkpoint alone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Final
+
+from mtpgo.models.motion import JACOBIANS, MOTION_MODELS
+from mtpgo.models.solvers import SOLVERS
+from mtpgo.scene import DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS
+
+__all__ = ["DEFAULT_FEATURE_SCALE", "ModelConfig"]
+
+# Fixed divisors applied to the node features before the network sees them, in FEATURES order
+# (x, y [m], vx, vy [m/s], ax, ay [m/s^2], psi [rad], then the two road features). They bring raw SI
+# features to order one so that the tanh/sigmoid gates of the graph-GRU do not saturate at init.
+DEFAULT_FEATURE_SCALE: Final[dict[str, tuple[float, ...]]] = {
+    "highd": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 1.0, 1.0),  # d_y, d_r already in [-1, 1]
+    "round": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 20.0, 1.0),  # r [m], theta [rad]
+}
+
+_SolverOption = float | int | str | bool
+
+
+def _check_choice(kind: str, value: str, valid: tuple[str, ...] | list[str]) -> None:
+    if value not in valid:
+        raise ValueError(f"unknown {kind} {value!r}; valid: {', '.join(valid)}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Hyper-parameters of one MTP-GO model (network, motion model, solver, EKF).
+
+    Args:
+        dataset: ``"highd"`` or ``"round"``; sets the feature layout and the default history length.
+        motion: motion-model name, a key of :data:`mtpgo.models.motion.MOTION_MODELS`.
+        solver: ODE solver name, one of :data:`mtpgo.models.solvers.SOLVERS`.
+        hidden: hidden size of the graph-GRU encoder and decoder (paper: 64).
+        gnn_layers: GAT+ layers in each of the two GNNs of a graph-GRU cell (paper: 1).
+        heads: attention heads of every GAT+ layer (averaged, paper: 1).
+        components: mixture components ``M`` (paper: 8). Forced to 1 for the baselines ``cv``/``ca``.
+        history_steps: encoder steps ``T``; ``None`` takes :data:`mtpgo.scene.HISTORY_STEPS`.
+        horizon: predicted steps ``H`` (25 = 5 s).
+        dt: sample period and explicit solver step [s].
+        input_bounds: symmetric bounds ``(u1_max, u2_max)`` of the motion-model inputs; ``None`` takes
+            the motion model's default.
+        jacobian: EKF Jacobian of the discrete step, ``"closed"`` (closed form through the solver's
+            stages) or ``"autodiff"`` (reference, by automatic differentiation).
+        bandwidth: initial edge-weight bandwidth [m] of every GAT+ layer, ``w = exp(-(d / bw)^2)``.
+        baseline_noise: process-noise standard deviations ``(sigma1, sigma2)`` of the constant ``Q``
+            used by the network-free baselines ``cv``/``ca`` (units of their noise inputs).
+        dropout: dropout probability inside the decoder (training only).
+        feature_scale: divisors of the ``FEATURE_DIM`` node features; ``None`` takes
+            :data:`DEFAULT_FEATURE_SCALE` of the dataset.
+        solver_options: keyword options of :func:`mtpgo.models.solvers.get_solver` (e.g. ``rtol``).
+    """
+
+    dataset: str = "round"
+    motion: str = "2xi"
+    solver: str = "rk4"
+    hidden: int = 64
+    gnn_layers: int = 1
+    heads: int = 1
+    components: int = 8
+    history_steps: int | None = None
+    horizon: int = HORIZON_STEPS
+    dt: float = DT
+    input_bounds: tuple[float, float] | None = None
+    jacobian: str = "closed"
+    bandwidth: float = 20.0
+    baseline_noise: tuple[float, float] = (1.0, 1.0)
+    dropout: float = 0.0
+    feature_scale: tuple[float, ...] | None = None
+    solver_options: Mapping[str, _SolverOption] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _check_choice("dataset", self.dataset, DATASETS)
+        _check_choice("motion model", self.motion, list(MOTION_MODELS))
+        _check_choice("solver", self.solver, SOLVERS)
+        _check_choice("jacobian", self.jacobian, JACOBIANS)
+        for name in ("hidden", "gnn_layers", "heads", "components", "horizon"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.history_steps is not None and self.history_steps < 1:
+            raise ValueError(f"history_steps must be positive or None, got {self.history_steps!r}")
+        for name in ("dt", "bandwidth"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout!r}")
+        if self.input_bounds is not None:
+            bounds = _pair("input_bounds", self.input_bounds, allow_zero=True)
+            object.__setattr__(self, "input_bounds", bounds)
+        object.__setattr__(
+            self, "baseline_noise", _pair("baseline_noise", self.baseline_noise, allow_zero=False)
+        )
+        if self.feature_scale is not None:
+            scale = tuple(float(v) for v in self.feature_scale)
+            if len(scale) != FEATURE_DIM or not all(v > 0 for v in scale):
+                raise ValueError(f"feature_scale must be {FEATURE_DIM} positive numbers, got {scale!r}")
+            object.__setattr__(self, "feature_scale", scale)
+        object.__setattr__(self, "solver_options", dict(self.solver_options))
+        if not self.learnable:
+            object.__setattr__(self, "components", 1)
+
+    @property
+    def learnable(self) -> bool:
+        """Whether the model has a network (False for the ``cv``/``ca`` baselines)."""
+        return bool(MOTION_MODELS[self.motion].learnable)
+
+    @property
+    def num_history(self) -> int:
+        """The encoder length ``T`` actually used."""
+        return self.history_steps if self.history_steps is not None else HISTORY_STEPS[self.dataset]
+
+    @property
+    def scale(self) -> tuple[float, ...]:
+        """The feature divisors actually used."""
+        return self.feature_scale if self.feature_scale is not None else DEFAULT_FEATURE_SCALE[self.dataset]
+
+    @property
+    def model_id(self) -> str:
+        """The stable model id ``<dataset>/<motion>-<solver>``."""
+        return f"{self.dataset}/{self.motion}-{self.solver}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict (tuples become lists)."""
+        out = asdict(self)
+        for key, value in out.items():
+            if isinstance(value, tuple):
+                out[key] = list(value)
+        out["solver_options"] = dict(self.solver_options)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` listing the valid ones."""
+        valid = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown ModelConfig keys {unknown}; valid: {', '.join(valid)}")
+        kwargs = dict(data)
+        for key in ("input_bounds", "baseline_noise", "feature_scale"):
+            if kwargs.get(key) is not None:
+                kwargs[key] = tuple(kwargs[key])
+        return cls(**kwargs)
+
+
+def _pair(name: str, value: tuple[float, float] | list[float], allow_zero: bool) -> tuple[float, float]:
+    pair = tuple(float(v) for v in value)
+    if len(pair) != 2 or not all(math.isfinite(v) and (v >= 0 if allow_zero else v > 0) for v in pair):
+        kind = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"{name} must be two {kind} numbers, got {value!r}")
+    return pair[0], pair[1]

@@ -1,0 +1,286 @@
+r"""The MTP-GO model: graph-GRU encoder, attentive graph-GRU decoder, motion-model rollout with EKF.
+
+For a batch of scenes with N agents in all, T history steps, horizon H and M mixture components:
+
+1. **Encoder.** A graph-GRU runs over the T history graphs (agents present at a step are fully
+   connected within their scene). An agent absent at a step keeps its hidden state. The mixture
+   weights :math:`\pi = \operatorname{softmax}(W_\pi \operatorname{ELU}(h_T))` are constant over the
+   horizon.
+2. **Decoder.** A second graph-GRU starts from :math:`h_T`. At step k its input is
+   :math:`f_k = \operatorname{LeakyReLU}(W_c [e_k \| c_k])`, with :math:`e_k` an embedding of the M
+   components' previous kinematics (:meth:`MotionModel.kinematics`, detached) and :math:`c_k` a
+   scaled dot-product attention over the encoder states of the steps at which the agent was observed.
+   Its graph holds the agents present at prediction time; the edge distances are those between the
+   agents' mixture-mean positions at the previous step. Per component it outputs the motion-model
+   input :math:`u` (clamped by HardTanh) and the process noise :math:`(\sigma_1, \sigma_2, \rho)`
+   (softplus, softplus, softsign; each from its own output unit).
+3. **Rollout.** Per component, :meth:`MotionModel.propagate` takes one solver step and the EKF time
+   update from :math:`x_0` (the t0 kinematics) and :math:`P_0 = 10^{-5} I`.
+
+The baselines ``cv``/``ca`` have no network: M = 1, :math:`\pi = 1`, zero input and a constant
+:math:`Q` (``ModelConfig.baseline_noise``), through the same rollout.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch_geometric.data import Batch
+
+from mtpgo.models.config import ModelConfig
+from mtpgo.models.ekf import process_noise
+from mtpgo.models.motion import build_motion_model
+from mtpgo.models.network import GraphGRUCell, edge_sq_dist, present_edges, scene_edges
+from mtpgo.models.solvers import get_solver
+from mtpgo.scene import FEATURE_DIM, KINEMATICS
+
+__all__ = ["INITIAL_COVARIANCE", "MTPGO", "Decoder", "Encoder", "Prediction"]
+
+INITIAL_COVARIANCE = 1e-5  # P_0 = 1e-5 I
+_NUM_KIN = len(KINEMATICS)
+
+
+class Prediction(NamedTuple):
+    """Model output for N agents, M components, H steps (a tuple of tensors, so it traces/exports).
+
+    Attributes:
+        pi: (N, M) mixture weights, rows sum to 1.
+        mean: (N, M, H, 2) predicted positions [m] in the scene frame.
+        cov: (N, M, H, 2, 2) position covariances [m^2], symmetric positive definite.
+        kin: (N, M, H, 7) predicted kinematics ``[x, y, vx, vy, ax, ay, psi]`` (0 where the motion model
+            does not define them), for extra supervision.
+    """
+
+    pi: Tensor
+    mean: Tensor
+    cov: Tensor
+    kin: Tensor
+
+
+class Encoder(nn.Module):
+    """Graph-GRU over the history; returns every hidden state and the mixture weights.
+
+    Shapes:
+        x (N, T, F) scaled features, hist_mask (N, T), pos (N, T, 2) positions [m], edge_index (2, E)
+        (all within-scene pairs) -> enc (N, T, hidden), pi (N, M).
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        hid = config.hidden
+        self.cell = GraphGRUCell(FEATURE_DIM, hid, config.gnn_layers, config.heads, config.bandwidth)
+        self.h0 = nn.Parameter(torch.empty(hid).uniform_(-1e-2, 1e-2))
+        self.mixture = nn.Linear(hid, config.components)
+
+    def forward(self, x: Tensor, hist_mask: Tensor, pos: Tensor, edge_index: Tensor) -> tuple[Tensor, Tensor]:
+        n, t = hist_mask.shape
+        live = present_edges(edge_index, hist_mask)  # (E, T)
+        sq = edge_sq_dist(edge_index, pos)  # (E, T)
+        # The input GNN does not depend on h: run it once on the T graphs stacked (node t * N + i).
+        offset = torch.arange(t, device=x.device) * n
+        stacked = torch.stack(
+            [(edge_index[0, :, None] + offset)[live], (edge_index[1, :, None] + offset)[live]]
+        )
+        gx = self.cell.input_gates(x.transpose(0, 1).reshape(t * n, -1), stacked, sq[live]).view(t, n, -1)
+        h = self.h0.expand(n, -1)
+        states = []
+        for i in range(t):
+            m = live[:, i]
+            h_new = self.cell.step(gx[i], h, edge_index[:, m], sq[m, i])
+            h = torch.where(hist_mask[:, i, None], h_new, h)  # absent agents keep their state
+            states.append(h)
+        pi = torch.softmax(self.mixture(F.elu(h)), dim=-1)
+        return torch.stack(states, dim=1), pi
+
+
+class Decoder(nn.Module):
+    """One decoder step: embedding + temporal attention -> graph-GRU -> inputs and process noise.
+
+    Shapes (:meth:`step`):
+        kin (N, M, 7) scaled previous kinematics, h (N, hidden), enc (N, T, hidden), keys (N, T, hidden)
+        (:meth:`keys`), hist_mask (N, T), edge_index (2, E), sq_dist (E,) -> h (N, hidden),
+        u (N, M, 2) unclamped, sigma (N, M, 2), rho (N, M).
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        hid, m = config.hidden, config.components
+        self.components = m
+        self.att_scale = 1.0 / math.sqrt(hid)
+        self.embed = nn.Linear(_NUM_KIN * m, hid)
+        self.query = nn.Linear(2 * hid, hid)
+        self.key = nn.Linear(hid, hid)
+        self.combine = nn.Linear(2 * hid, hid)
+        self.cell = GraphGRUCell(hid, hid, config.gnn_layers, config.heads, config.bandwidth)
+        self.trunk = nn.Linear(hid, hid)
+        self.head = nn.Linear(hid, 5 * m)  # u1, u2, sigma1, sigma2, rho per component: separate units
+        self.dropout = nn.Dropout(config.dropout)
+
+    def keys(self, enc: Tensor) -> Tensor:
+        """Attention keys of the encoder states, computed once per rollout: (N, T, hidden)."""
+        out: Tensor = self.key(enc)
+        return out
+
+    def step(
+        self,
+        kin: Tensor,
+        h: Tensor,
+        enc: Tensor,
+        keys: Tensor,
+        hist_mask: Tensor,
+        edge_index: Tensor,
+        sq_dist: Tensor,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        n = h.shape[0]
+        emb = self.dropout(F.elu(self.embed(kin.reshape(n, -1))))  # (N, hidden)
+        query = self.query(torch.cat([emb, h], dim=-1))  # (N, hidden)
+        score = (keys @ query[:, :, None]).squeeze(-1) * self.att_scale  # (N, T)
+        score = score.masked_fill(~hist_mask, torch.finfo(score.dtype).min)
+        context = (torch.softmax(score, dim=-1)[:, None, :] @ enc).squeeze(1)  # (N, hidden)
+        f = F.leaky_relu(self.combine(torch.cat([emb, context], dim=-1)), 0.2)
+        h = self.cell(f, h, edge_index, sq_dist)
+        out = self.head(self.dropout(F.elu(self.trunk(F.elu(h))))).view(n, 5, self.components)
+        u = out[:, 0:2].transpose(1, 2)  # (N, M, 2)
+        sigma = F.softplus(out[:, 2:4]).transpose(1, 2)  # (N, M, 2)
+        rho = F.softsign(out[:, 4])  # (N, M)
+        return h, u, sigma, rho
+
+
+class MTPGO(nn.Module):
+    """The MTP-GO predictor for one motion model and solver (build it with ``build_model``).
+
+    Args:
+        config: the model configuration.
+
+    Attributes:
+        config: the configuration it was built from.
+        motion: the :class:`~mtpgo.models.motion.MotionModel` (holds the input bounds, and the MLPs of
+            the neural ODEs).
+        solver: the :class:`~mtpgo.models.solvers.Solver`.
+        encoder, decoder: the networks (``None`` for the baselines ``cv``/``ca``).
+    """
+
+    feature_scale: Tensor
+    baseline_q: Tensor
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.motion = build_motion_model(config.motion, config.input_bounds)
+        self.solver = get_solver(config.solver, **config.solver_options)
+        self.register_buffer("feature_scale", torch.tensor(config.scale, dtype=torch.float32))
+        self.encoder: Encoder | None = Encoder(config) if config.learnable else None
+        self.decoder: Decoder | None = Decoder(config) if config.learnable else None
+        sigma = torch.tensor(config.baseline_noise, dtype=torch.float32)
+        self.register_buffer("baseline_q", process_noise(sigma, torch.zeros(())))
+
+    def extra_repr(self) -> str:
+        return f"model_id={self.config.model_id!r}, components={self.config.components}"
+
+    def forward(self, batch: Batch, teacher_forcing: float = 0.0) -> Prediction:
+        """Predict every agent of a PyG batch of scenes (:mod:`mtpgo.scene` layout).
+
+        Args:
+            batch: the scenes; ``y``/``fut_mask`` are read only for teacher forcing.
+            teacher_forcing: in training mode, the probability (per agent and step) of feeding the
+                ground-truth previous kinematics (where observed) to the decoder embedding.
+        """
+        tf = teacher_forcing if self.training else 0.0
+        return self.rollout(
+            batch.x,
+            batch.hist_mask,
+            batch.batch,
+            batch.length,
+            batch.width,
+            y=batch.y if tf > 0 else None,
+            fut_mask=batch.fut_mask if tf > 0 else None,
+            teacher_forcing=tf,
+        )
+
+    def rollout(
+        self,
+        x: Tensor,
+        hist_mask: Tensor,
+        batch: Tensor,
+        length: Tensor,
+        width: Tensor,
+        edge_index: Tensor | None = None,
+        y: Tensor | None = None,
+        fut_mask: Tensor | None = None,
+        teacher_forcing: float = 0.0,
+    ) -> Prediction:
+        """Tensor-only entry point (what ``forward`` calls and what exporters trace).
+
+        Args:
+            x: (N, T, 9) history features; ``x[:, -1, :7]`` is the t0 kinematics.
+            hist_mask: (N, T) bool; ``hist_mask[:, -1]`` all True.
+            batch: (N,) int64 scene index.
+            length, width: (N,) vehicle size [m].
+            edge_index: (2, E) all within-scene pairs (:func:`~mtpgo.models.network.scene_edges` of
+                ``batch``); computed here when ``None``.
+            y, fut_mask: (N, H, 7) / (N, H) ground truth, only for teacher forcing.
+            teacher_forcing: probability of feeding ``y`` to the decoder (``y`` required if > 0).
+
+        Returns:
+            :class:`Prediction`.
+
+        Raises:
+            ValueError: ``x`` has another history length than the config, or teacher forcing lacks
+                ``y``/``fut_mask``.
+        """
+        if x.shape[1] != self.config.num_history:
+            raise ValueError(
+                f"{self.config.model_id} expects {self.config.num_history} history steps, got x of shape "
+                f"{tuple(x.shape)}"
+            )
+        if teacher_forcing > 0 and (y is None or fut_mask is None):
+            raise ValueError(f"teacher_forcing={teacher_forcing} needs y and fut_mask")
+        cfg, motion = self.config, self.motion
+        n, m, s = x.shape[0], cfg.components, motion.num_states
+        kin0 = x[:, -1, :_NUM_KIN]  # (N, 7)
+        static = motion.static_params(length, width)[:, None, :]  # (N, 1, P)
+        state = motion.initial_state(kin0, static[:, 0])[:, None, :].expand(n, m, s)
+        cov = (INITIAL_COVARIANCE * torch.eye(s, dtype=x.dtype, device=x.device)).expand(n, m, s, s)
+        means, covs, kins = [], [], []
+
+        def advance(state: Tensor, cov: Tensor, u: Tensor, q: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+            state, cov = motion.propagate(state, cov, u, q, static, self.solver, cfg.dt, cfg.jacobian)
+            kin = motion.kinematics(state, static)
+            means.append(motion.positions(state))
+            covs.append(cov[..., :2, :2])
+            kins.append(kin)
+            return state, cov, kin
+
+        if self.encoder is None or self.decoder is None:  # baselines: fixed inputs and noise
+            pi = x.new_ones(n, 1)
+            u, q = x.new_zeros(n, 1, 2), self.baseline_q.expand(n, 1, 2, 2)
+            for _ in range(cfg.horizon):
+                state, cov, _ = advance(state, cov, u, q)
+        else:
+            if edge_index is None:
+                edge_index = scene_edges(batch)
+            scale = self.feature_scale.to(x.dtype)
+            enc, pi = self.encoder(x / scale, hist_mask, x[..., :2], edge_index)
+            keys = self.decoder.keys(enc)
+            dec_edges = edge_index[:, present_edges(edge_index, hist_mask[:, -1])]
+            h = enc[:, -1]
+            kin_in = kin0[:, None, :].expand(n, m, _NUM_KIN)
+            weights = pi.detach()[:, :, None]
+            for k in range(cfg.horizon):
+                pos = (weights * kin_in[..., :2]).sum(1)  # (N, 2) mixture-mean position
+                sq = edge_sq_dist(dec_edges, pos)
+                h, u, sigma, rho = self.decoder.step(
+                    kin_in / scale[:_NUM_KIN], h, enc, keys, hist_mask, dec_edges, sq
+                )
+                state, cov, kin = advance(state, cov, motion.clamp(u), process_noise(sigma, rho))
+                kin_in = kin.detach()
+                if y is not None and fut_mask is not None and teacher_forcing > 0:
+                    use = fut_mask[:, k] & (torch.rand(n, device=x.device) < teacher_forcing)
+                    kin_in = torch.where(use[:, None, None], y[:, None, k], kin_in)
+        return Prediction(
+            pi=pi, mean=torch.stack(means, dim=2), cov=torch.stack(covs, dim=2), kin=torch.stack(kins, dim=2)
+        )

@@ -1,0 +1,114 @@
+"""GAT+ layer, graph-GRU cell and scene graphs against hand-written references."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from mtpgo.models.network import GATPlus, GraphGRUCell, edge_sq_dist, present_edges, scene_edges
+
+torch.set_num_threads(1)
+
+
+def _pairs(edge_index: torch.Tensor) -> set[tuple[int, int]]:
+    return {(int(a), int(b)) for a, b in edge_index.t()}
+
+
+@pytest.mark.parametrize("batch", [[0, 0, 0, 1, 1, 2], [2, 0, 1, 0, 2, 2, 1, 0], [0], [0, 1, 2], []])
+def test_scene_edges_is_every_within_scene_pair(batch: list[int]) -> None:
+    b = torch.tensor(batch, dtype=torch.long)
+    ei = scene_edges(b)
+    expected = {(i, j) for i, j in itertools.permutations(range(len(batch)), 2) if batch[i] == batch[j]}
+    assert ei.shape == (2, len(expected))
+    assert _pairs(ei) == expected  # no self loops, no cross-scene edges, no duplicates
+
+
+def test_present_edges_and_distances() -> None:
+    ei = scene_edges(torch.tensor([0, 0, 0]))
+    present = torch.tensor([[True, True], [True, False], [False, True]])  # (N, T)
+    live = present_edges(ei, present)
+    for e, (i, j) in enumerate(ei.t().tolist()):
+        assert live[e].tolist() == [present[i, 0] & present[j, 0], present[i, 1] & present[j, 1]]
+    pos = torch.tensor([[0.0, 0.0], [3.0, 4.0], [1.0, 0.0]])
+    sq = edge_sq_dist(ei, pos)
+    for e, (i, j) in enumerate(ei.t().tolist()):
+        assert sq[e].item() == pytest.approx(float(((pos[i] - pos[j]) ** 2).sum()))
+
+
+def _gat_plus_reference(layer: GATPlus, x: torch.Tensor, ei: torch.Tensor, sq: torch.Tensor) -> torch.Tensor:
+    """GAT+ written out edge by edge from the layer's own parameters (heads averaged)."""
+    gat = layer.gat
+    heads, out = gat.heads, gat.out_channels
+    xl = gat.lin_l(x).view(-1, heads, out)
+    xr = gat.lin_r(x).view(-1, heads, out)
+    w = torch.exp(-sq / layer.bandwidth**2)
+    ew = gat.lin_edge(w[:, None]).view(-1, heads, out)
+    result = layer.lin(x).clone()
+    for i in range(x.shape[0]):
+        incoming = [e for e in range(ei.shape[1]) if ei[1, e] == i]
+        if not incoming:
+            continue
+        acc = torch.zeros(heads, out)
+        scores = torch.stack(
+            [(gat.att[0] * F.leaky_relu(xl[ei[0, e]] + xr[i] + ew[e], 0.2)).sum(-1) for e in incoming]
+        )  # (deg, heads)
+        alpha = torch.softmax(scores, dim=0)
+        for a, e in zip(alpha, incoming, strict=True):
+            acc = acc + a[:, None] * xl[ei[0, e]]
+        result[i] = result[i] + acc.mean(0)
+    return result
+
+
+@pytest.mark.parametrize("heads", [1, 2])
+def test_gat_plus_matches_reference(heads: int) -> None:
+    torch.manual_seed(0)
+    layer = GATPlus(5, 4, heads=heads, bandwidth=20.0)
+    x = torch.randn(6, 5)
+    ei = scene_edges(torch.tensor([0, 0, 0, 1, 1, 2]))  # node 5 is alone
+    sq = torch.rand(ei.shape[1]) * 900.0
+    out = layer(x, ei, sq)
+    torch.testing.assert_close(out, _gat_plus_reference(layer, x, ei, sq), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out[5], layer.lin(x[5]))  # no neighbours: centre map only
+
+
+def test_bandwidth_is_positive_learnable_and_initialised() -> None:
+    layer = GATPlus(3, 2, bandwidth=20.0)
+    assert layer.bandwidth.item() == pytest.approx(20.0)
+    with torch.no_grad():
+        layer.log_bandwidth.fill_(-50.0)
+    assert layer.bandwidth.item() > 0
+    layer.reset_parameters()
+    x = torch.randn(3, 3)
+    ei = scene_edges(torch.zeros(3, dtype=torch.long))
+    layer(x, ei, torch.tensor([10.0, 400.0, 10.0, 90.0, 400.0, 90.0])).sum().backward()
+    assert layer.log_bandwidth.grad is not None and layer.log_bandwidth.grad.abs() > 0
+
+
+def test_graph_gru_cell_follows_the_gru_equations() -> None:
+    torch.manual_seed(1)
+    cell = GraphGRUCell(3, 4)
+    with torch.no_grad():
+        cell.bias.uniform_(-0.5, 0.5)
+    x, h = torch.randn(5, 3), torch.randn(5, 4)
+    ei = scene_edges(torch.tensor([0, 0, 1, 1, 1]))
+    sq = torch.rand(ei.shape[1]) * 100.0
+    gx = cell.gnn_x(x, ei, sq)
+    gh = cell.gnn_h(h, ei, sq)
+    b = cell.bias
+    r = torch.sigmoid(gx[:, :4] + gh[:, :4] + b[:4])
+    z = torch.sigmoid(gx[:, 4:8] + gh[:, 4:8] + b[4:8])
+    cand = torch.tanh(gx[:, 8:] + r * gh[:, 8:] + b[8:])
+    torch.testing.assert_close(cell(x, h, ei, sq), (1 - z) * cand + z * h)
+
+
+def test_gnn_stack_depth() -> None:
+    cell = GraphGRUCell(3, 4, layers=3, heads=2)
+    assert len(cell.gnn_x.layers) == 3
+    assert [(g.in_channels, g.out_channels) for g in cell.gnn_x.layers] == [(3, 4), (4, 4), (4, 12)]
+    out = cell(
+        torch.randn(4, 3), torch.zeros(4, 4), scene_edges(torch.zeros(4, dtype=torch.long)), torch.ones(12)
+    )
+    assert out.shape == (4, 4) and torch.isfinite(out).all()
