@@ -18,7 +18,7 @@ from mtpgo.models.motion import (
     NeuralODEModel,
     build_motion_model,
 )
-from mtpgo.models.solvers import SOLVERS, TABLEAUS, get_solver
+from mtpgo.models.solvers import SOLVERS, TABLEAUS, Solver, get_solver
 from mtpgo.scene import DT, KINEMATICS
 
 torch.set_num_threads(1)
@@ -26,7 +26,14 @@ DTYPE = torch.float64
 PAIRS = [(m, s) for m in MOTION_MODELS for s in SOLVERS]
 TIGHT = {"rtol": 1e-10, "atol": 1e-12}
 # sampling ranges per state name: positions [m], velocities [m/s], accelerations [m/s^2], yaw [rad], speed
-RANGES = {"x": (-20, 20), "y": (-20, 20), "vx": (5, 30), "vy": (-3, 3), "ax": (-2, 2), "ay": (-2, 2)}
+RANGES: dict[str, tuple[float, float]] = {
+    "x": (-20, 20),
+    "y": (-20, 20),
+    "vx": (5, 30),
+    "vy": (-3, 3),
+    "ax": (-2, 2),
+    "ay": (-2, 2),
+}
 RANGES |= {"psi": (-math.pi, math.pi), "v": (2, 25)}
 
 
@@ -48,7 +55,7 @@ def sample(model: MotionModel, lead: tuple[int, ...], seed: int = 0) -> tuple[Te
     return state, u, model.static_params(length, torch.full_like(length, 1.8))
 
 
-def solver_for(name: str):  # type: ignore[no-untyped-def]
+def solver_for(name: str) -> Solver:
     return get_solver(name, **({} if name in TABLEAUS else TIGHT))
 
 
@@ -98,12 +105,14 @@ def test_declared_facts(name: str) -> None:
 
 
 # --- equations ------------------------------------------------------------------------------------------
-def _np_mlp(mlp: torch.nn.Module, z: list[float]) -> float:
+def _np_mlp(model: MotionModel, field: str, z: list[float]) -> float:
+    """The model's MLP ``field`` (f1 or f2) evaluated independently in numpy (ELU hidden layers)."""
+    mlp = getattr(model, field)
     h = np.asarray(z)
-    for layer in mlp.hidden:  # type: ignore[union-attr]
+    for layer in mlp.hidden:
         a = layer.weight.detach().numpy() @ h + layer.bias.detach().numpy()
         h = np.where(a > 0, a, np.expm1(a))
-    return float((mlp.out.weight.detach().numpy() @ h + mlp.out.bias.detach().numpy())[0])  # type: ignore[union-attr]
+    return float((mlp.out.weight.detach().numpy() @ h + mlp.out.bias.detach().numpy())[0])
 
 
 def _beta(lf: float, lr: float, steer: float) -> float:
@@ -148,13 +157,13 @@ CASES: dict[str, tuple[list[float], list[float], list[float], Callable[[MotionMo
         [1.0, -2.0],
         [0.3, -0.6],
         [],
-        lambda m: [_np_mlp(m.f1, [1.0, -2.0, 0.3]), _np_mlp(m.f2, [1, -2, -0.6])],
+        lambda m: [_np_mlp(m, "f1", [1.0, -2.0, 0.3]), _np_mlp(m, "f2", [1, -2, -0.6])],
     ),
     "node2": (
         [1.0, 2.0, 3.0, -1.0],
         [0.3, -0.6],
         [],
-        lambda m: [3.0, -1.0, _np_mlp(m.f1, [3.0, -1.0, 0.3]), _np_mlp(m.f2, [3.0, -1.0, -0.6])],
+        lambda m: [3.0, -1.0, _np_mlp(m, "f1", [3.0, -1.0, 0.3]), _np_mlp(m, "f2", [3.0, -1.0, -0.6])],
     ),
     "cv": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 0.0, 0.0]),
     "ca": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 5.0, 6.0, 0.0, 0.0]),
