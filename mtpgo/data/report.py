@@ -10,7 +10,8 @@ Definitions (all on the world-frame tracks of :mod:`mtpgo.data.readers`; "vehicl
   1 m/s at both ends (over 0.2 s rather than one frame so that the rounding of recorded headings does not
   dominate);
 - position jump: largest ``|p(f + 1) - p(f)|`` between consecutive frames of any track, and the 99th
-  percentile of ``|(p(f + 1) - p(f)) * frameRate - v(f)|`` (positions that disagree with velocities);
+  percentile of ``|(p(f + 1) - p(f - 1)) * frameRate / 2 - v(f)|`` (positions that disagree with
+  velocities);
 - gaps and overlaps: oriented boxes (length, width, yaw) of every pair of vehicles present in a frame,
   every ``frame_step`` frames; trailers are left out (they touch their tractor), as are vulnerable road
   users (pedestrians walk in groups). ``min_gap_m`` is the smallest box-to-box distance (0 when
@@ -167,7 +168,9 @@ def recording_stats(recording: Recording, frame_step: int = 1) -> RecordingStats
         s, f = t.states, t.frames
         step = np.diff(s[:, :2], axis=0)
         jumps.append(np.hypot(*step.T))
-        mismatch.append(np.hypot(*(step * rate / np.diff(f)[:, None] - s[:-1, 2:4]).T))
+        if len(f) > 2:  # central differences: O(dt^2) error on smooth motion
+            central = (s[2:, :2] - s[:-2, :2]) * rate / (f[2:] - f[:-2])[:, None]
+            mismatch.append(np.hypot(*(central - s[1:-1, 2:4]).T))
         if t.agent_class in VEHICLE_CLASSES and len(f) > lag:
             speed = np.hypot(s[:, 2], s[:, 3])
             moving = (speed[lag:] > _MOVING) & (speed[:-lag] > _MOVING)
