@@ -12,7 +12,7 @@ from pathlib import Path
 
 from mtpgo.scene import DATASETS
 
-__all__ = ["register"]
+__all__ = ["add_data_commands", "register"]
 
 log = logging.getLogger(__name__)
 
@@ -60,11 +60,8 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``mtpgo data`` with its subcommands to the top-level ``subparsers``."""
-    data = subparsers.add_parser("data", help="read, generate, check and preprocess recordings")
-    data_sub = data.add_subparsers(dest="data_command", required=True)
-
+def add_data_commands(data_sub: argparse._SubParsersAction) -> None:
+    """Add ``prepare`` and ``report`` to the ``mtpgo data`` sub-parsers."""
     prep = data_sub.add_parser("prepare", help="preprocess highD/rounD recordings into the scene cache")
     prep.add_argument("--dataset", required=True, choices=DATASETS)
     prep.add_argument("--raw", required=True, type=Path, help="folder of NN_tracks.csv ... (or its data/)")
@@ -85,6 +82,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rep.add_argument("--frame-step", type=int, default=1, help="check gaps/overlaps every K frames")
     rep.add_argument("--json", action="store_true", help="one JSON object per recording")
     rep.set_defaults(func=_report)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``mtpgo data`` with its subcommands to the top-level ``subparsers``."""
+    data = subparsers.add_parser("data", help="read, generate, check and preprocess recordings")
+    data_sub = data.add_subparsers(dest="data_command", required=True)
+    add_data_commands(data_sub)
 
     # --- `mtpgo data synth`: owned by the SUMO generator (mtpgo/data/synth/cli.py). ---
     from mtpgo.data.synth.cli import register_synth
