@@ -60,7 +60,14 @@ def time_update(cov: Tensor, transition: Tensor, noise: Tensor) -> Tensor:
     Returns:
         :math:`P'`, shape (..., S, S), exactly symmetric.
     """
-    out = transition @ cov @ transition.transpose(-1, -2) + noise
+    ft = transition.transpose(-1, -2)
+    if transition.dim() == 2:
+        # constant F (linear models): right-multiplications fold the batch into one matrix product,
+        # much faster than a batched product of tiny matrices; F P^T F^T symmetrises to F P F^T below
+        spread = (cov @ ft).transpose(-1, -2).contiguous() @ ft
+    else:
+        spread = transition @ cov @ ft
+    out = spread + noise
     return 0.5 * (out + out.transpose(-1, -2))
 
 
