@@ -152,6 +152,30 @@ def _check_dataset_road(dataset: str, road: Road) -> None:
         raise ValueError(f"dataset {dataset!r} needs a {expected.__name__}, got {type(road).__name__}")
 
 
+def _gather(
+    rows: Sequence[ArrayLike | None], masks: Sequence[ArrayLike | None], steps: int, what: str, keep_end: bool
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Stack every agent's rows (n, steps, 7) and masks (n, steps); ``None`` rows are all absent."""
+    exact = all(isinstance(r, np.ndarray) and r.shape == (steps, _K) for r in rows) and all(
+        m is None or (isinstance(m, np.ndarray) and m.shape == (steps,)) for m in masks
+    )
+    if exact:  # the preprocessing path: already aligned, check everything at once
+        a = np.stack(rows).astype(np.float64, copy=False)  # type: ignore[arg-type]
+        m = np.stack([np.ones(steps, bool) if k is None else np.asarray(k, dtype=bool) for k in masks])
+        bad = (m & ~np.isfinite(a).all(-1)).any(-1)
+        if bad.any():
+            raise ValueError(
+                f"agent {int(np.argmax(bad))} {what} has non-finite values at steps marked present"
+            )
+        return a, m
+    out = np.zeros((len(rows), steps, _K))
+    out_m = np.zeros((len(rows), steps), dtype=bool)
+    for i, (r, k) in enumerate(zip(rows, masks, strict=True)):
+        if r is not None:
+            out[i], out_m[i] = _align(r, k, steps, f"agent {i} {what}", keep_end=keep_end)
+    return out, out_m
+
+
 def _align(
     rows: ArrayLike, mask: ArrayLike | None, steps: int, name: str, *, keep_end: bool
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -221,18 +245,14 @@ def build_scene(
         raise ValueError(f"target index {target} out of range for {len(agents)} agents")
     steps, horizon, n = HISTORY_STEPS[dataset], HORIZON_STEPS, len(agents)
 
-    hist = np.zeros((n, steps, _K))
-    hist_mask = np.zeros((n, steps), dtype=bool)
-    fut = np.zeros((n, horizon, _K))
-    fut_mask = np.zeros((n, horizon), dtype=bool)
-    for i, agent in enumerate(agents):
-        hist[i], hist_mask[i] = _align(agent.states, agent.present, steps, f"agent {i} states", keep_end=True)
-        if not hist_mask[i, -1]:
-            raise ValueError(f"agent {i} (track {agent.track_id}) is not present at the prediction time")
-        if agent.future is not None:
-            fut[i], fut_mask[i] = _align(
-                agent.future, agent.future_present, horizon, f"agent {i} future", keep_end=False
-            )
+    hist, hist_mask = _gather([a.states for a in agents], [a.present for a in agents], steps, "states", True)
+    absent = np.flatnonzero(~hist_mask[:, -1])
+    if len(absent):
+        i = int(absent[0])
+        raise ValueError(f"agent {i} (track {agents[i].track_id}) is not present at the prediction time")
+    fut, fut_mask = _gather(
+        [a.future for a in agents], [a.future_present for a in agents], horizon, "future", False
+    )
 
     origin = (float(hist[target, -1, 0]), float(hist[target, -1, 1]))
     flip = isinstance(road, HighwayRoad) and road.driving_direction == 1

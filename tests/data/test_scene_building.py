@@ -164,6 +164,14 @@ def test_errors_name_the_problem() -> None:
         build_scene([good], LOWER, "highd", target=2)
     with pytest.raises(ValueError, match=r"shape \(T, 7\)"):
         build_scene([AgentHistory(np.zeros((10, 6)), np.ones(10, bool), 4.5, 1.8, 0, 1)], LOWER, "highd")
+    bad = good.states.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(ValueError, match="agent 1 states has non-finite values"):
+        build_scene([good, AgentHistory(bad, good.present, 4.5, 1.8, 0, 2)], LOWER, "highd")
+    masked = good.present.copy()
+    masked[3] = False  # a non-finite value at an absent step is ignored
+    data, _ = build_scene([good, AgentHistory(bad, masked, 4.5, 1.8, 0, 2)], LOWER, "highd")
+    assert torch.isfinite(data.x).all()
     with pytest.raises(ValueError, match="at least one agent"):
         build_scene([], LOWER, "highd")
 
