@@ -58,6 +58,12 @@ class MotionModel(nn.Module):
 
     def __init__(self, bounds: tuple[float, float] | None = None) -> None:
         super().__init__()
+        cls = type(self)
+        if (
+            cls.derivative_and_jacobian is MotionModel.derivative_and_jacobian
+            and cls.state_jacobian is MotionModel.state_jacobian
+        ):
+            raise TypeError(f"{cls.__name__} must implement state_jacobian or derivative_and_jacobian")
         b = self.default_bounds if bounds is None else tuple(float(v) for v in bounds)
         if len(b) != 2 or min(b) < 0:
             raise ValueError(f"bounds must be two non-negative numbers (b1, b2), got {bounds!r}")
