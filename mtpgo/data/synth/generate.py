@@ -1,0 +1,200 @@
+"""Generate synthetic highD/rounD recordings: seeds, parallel SUMO runs, files on disk.
+
+Layout of an output directory ``OUT`` (the same as an unzipped highD/rounD download)::
+
+    OUT/synth.json                 what was generated: scenario parameters, seeds, durations
+    OUT/data/NN_tracks.csv         one recording per NN, in the dataset's format
+    OUT/data/NN_tracksMeta.csv
+    OUT/data/NN_recordingMeta.csv
+    OUT/data/NN_highway.png        (highway) or NN_background.png (roundabout)
+    OUT/data/locations.json        (roundabout) {"<locationId>": {"centre": [x, y], ...}}: the centre in
+                                   the recordings' frame, read by :mod:`mtpgo.data.readers`
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mtpgo.data.readers import LOCATIONS_FILE
+from mtpgo.data.synth.highd_writer import highd_recording, highway_geometry, write_highd
+from mtpgo.data.synth.images import HIGHD_METERS_PER_PIXEL, highway_image, roundabout_image
+from mtpgo.data.synth.kinematics import to_trajectories
+from mtpgo.data.synth.round_writer import round_recording, write_round
+from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, Scenario
+from mtpgo.data.synth.simulate import FRAME_RATE, simulate
+
+__all__ = [
+    "FIRST_RECORDING_ID",
+    "RecordingJob",
+    "RecordingSummary",
+    "generate_recording",
+    "recording_seeds",
+    "site_info",
+    "synthesize",
+]
+
+logger = logging.getLogger(__name__)
+
+# the datasets' first recording id: highD counts from 1, rounD from 0
+FIRST_RECORDING_ID: dict[str, int] = {"highway": 1, "roundabout": 0}
+
+
+@dataclass(frozen=True)
+class RecordingJob:
+    """One recording to generate (picklable: it crosses process boundaries)."""
+
+    scenario: Scenario
+    recording_id: int
+    seed: int
+    num_frames: int
+    data_dir: Path
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What one generated recording holds."""
+
+    recording_id: int
+    seed: int
+    num_frames: int
+    num_tracks: int
+    files: tuple[str, ...]
+    seconds: float
+
+
+def recording_seeds(seed: int, count: int) -> list[int]:
+    """``count`` independent 31-bit seeds derived from ``seed`` (stable across runs and platforms)."""
+    states = np.random.SeedSequence(seed).spawn(count)
+    return [int(s.generate_state(1)[0] % 2**31) for s in states]
+
+
+def site_info(scn: Scenario) -> dict[str, Any]:
+    """Geometry of the recorded site in the recordings' own frame (written to ``synth.json``)."""
+    if isinstance(scn, HighwayScenario):
+        geo = highway_geometry(scn)
+        return {
+            "imageMetersPerPixel": HIGHD_METERS_PER_PIXEL,
+            "roadLength": geo.length,
+            "lanesPerDirection": scn.lanes,
+            "laneWidth": scn.lane_width,
+            "upperLaneMarkings": list(geo.upper_markings),
+            "lowerLaneMarkings": list(geo.lower_markings),
+        }
+    h = scn.half_extent
+    return {
+        # in the recordings' local frame (that of xCenter, yCenter): the image's upper-left corner is 0, 0
+        "centre": [h, -h],
+        "imageMetersPerPixel": scn.ortho_px_to_meter * scn.image_scale,
+        "ringRadius": scn.ring_radius,
+        "innerRadius": scn.diameter / 2.0 - scn.ring_lane_width,
+        "outerRadius": scn.diameter / 2.0,
+        "armAngles": sorted(a % 360.0 for a in scn.arm_angles),
+    }
+
+
+def generate_recording(job: RecordingJob) -> RecordingSummary:
+    """Simulate and write one recording; the same job always writes the same bytes."""
+    t0 = time.perf_counter()
+    scn = job.scenario
+    # rounD frames run 0..N (duration N / 25 s), highD frames 1..N: simulate N + 1 frames
+    sim = simulate(scn, job.num_frames + 1, job.seed)
+    traj = to_trajectories(sim.fcd, sim.types, 1.0 / FRAME_RATE)
+    labels = {d.sumo_id: d.cls.label for d in sim.types}
+    rng = np.random.default_rng(job.seed)
+    rid, out = job.recording_id, job.data_dir
+    if isinstance(scn, HighwayScenario):
+        hd = highd_recording(traj, labels, scn, rid, job.num_frames, rng)
+        paths = write_highd(hd, out, rid)
+        image, suffix, n_tracks = highway_image(highway_geometry(scn)), "highway", len(hd.tracks_meta)
+    else:
+        rd = round_recording(traj, labels, scn, rid, job.num_frames + 1, rng)
+        paths = write_round(rd, out, rid)
+        image, suffix, n_tracks = roundabout_image(sim.net_file, scn), "background", len(rd.tracks_meta)
+    paths.append(out / f"{rid:02d}_{suffix}.png")
+    image.save(paths[-1], format="PNG")
+    seconds = time.perf_counter() - t0
+    logger.info("recording %02d: %d tracks, %d frames, %.1f s", rid, n_tracks, job.num_frames, seconds)
+    return RecordingSummary(rid, job.seed, job.num_frames, n_tracks, tuple(p.name for p in paths), seconds)
+
+
+def synthesize(
+    scenario: Scenario,
+    minutes: float,
+    seed: int,
+    out: Path,
+    recordings: int = 4,
+    workers: int | None = None,
+    first_id: int | None = None,
+) -> list[RecordingSummary]:
+    """Generate ``recordings`` recordings that together last ``minutes`` minutes.
+
+    Args:
+        scenario: the scenario (a :class:`HighwayScenario` writes highD, a :class:`RoundaboutScenario` rounD).
+        minutes: total recorded time over all recordings [min]; each recording gets an equal share.
+        seed: master seed; recording ``k`` uses the ``k``-th of :func:`recording_seeds`.
+        out: output directory (see the module docstring for the layout).
+        recordings: number of recordings.
+        workers: parallel processes (default: one per recording, at most the number of CPUs).
+        first_id: id of the first recording (default: highD 1, rounD 0).
+
+    Raises:
+        ValueError: a non-positive ``minutes``, ``recordings`` or ``workers``, or recordings shorter
+            than two frames.
+    """
+    if minutes <= 0 or recordings < 1:
+        raise ValueError(
+            f"minutes must be > 0 and recordings >= 1, got minutes={minutes}, recordings={recordings}"
+        )
+    num_frames = round(minutes * 60.0 * FRAME_RATE / recordings)
+    if num_frames < 2:
+        raise ValueError(
+            f"{minutes} min over {recordings} recordings leaves {num_frames} frames each; need >= 2"
+        )
+    workers = min(recordings, os.cpu_count() or 1) if workers is None else workers
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    first = FIRST_RECORDING_ID[scenario.kind] if first_id is None else first_id
+    data_dir = Path(out) / "data"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    seeds = recording_seeds(seed, recordings)
+    jobs = [RecordingJob(scenario, first + k, seeds[k], num_frames, data_dir) for k in range(recordings)]
+    if workers == 1:
+        summaries = [generate_recording(j) for j in jobs]
+    else:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            summaries = list(pool.map(generate_recording, jobs))
+    site = site_info(scenario)
+    if isinstance(scenario, RoundaboutScenario):
+        # the roundabout centre where mtpgo.data.readers looks for it: {"<locationId>": {"centre": [x, y]}}
+        locations = {str(scenario.location_id): site}
+        (data_dir / LOCATIONS_FILE).write_text(json.dumps(locations, indent=2) + "\n")
+    manifest = {
+        "generator": "mtpgo data synth",
+        "scenario": scenario.kind,
+        "seed": seed,
+        "minutes": minutes,
+        "site": site,
+        "recordings": [
+            {
+                "recordingId": s.recording_id,
+                "seed": s.seed,
+                "numFrames": s.num_frames,
+                "numTracks": s.num_tracks,
+            }
+            for s in summaries
+        ],
+        "parameters": dataclasses.asdict(scenario),
+    }
+    (Path(out) / "synth.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return summaries
