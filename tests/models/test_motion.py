@@ -366,3 +366,25 @@ def test_leading_dims_are_free(name: str) -> None:
     )
     torch.testing.assert_close(single[0], x[1, 2, 1])
     torch.testing.assert_close(single[1], p[1, 2, 1])
+
+
+def test_a_model_without_a_jacobian_is_refused() -> None:
+    class NoJacobian(MotionModel):
+        name = "nojac"
+        state_names = ("x", "y")
+        input_names = ("u1", "u2")
+        input_states = ("x", "y")
+        default_bounds = (1.0, 1.0)
+
+    with pytest.raises(TypeError, match="state_jacobian"):
+        NoJacobian()
+
+
+@pytest.mark.parametrize("name", [n for n, cls in MOTION_MODELS.items() if cls.linear])
+def test_linear_models_have_a_constant_transition(name: str) -> None:
+    model, solver = make(name), get_solver("rk4")
+    s1, u1, p1 = sample(model, (2, 3), seed=7)
+    s2, u2, p2 = sample(model, (2, 3), seed=8)
+    f1, f2 = model.step(s1, u1, p1, solver, DT)[1], model.step(s2, u2, p2, solver, DT)[1]
+    torch.testing.assert_close(f1, f2, rtol=0, atol=0)
+    torch.testing.assert_close(f1[0, 0], torch.linalg.matrix_exp(DT * model.state_jacobian(s1, u1, p1)[0, 0]))
