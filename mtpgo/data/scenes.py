@@ -205,7 +205,7 @@ def _to_scene_kinematics(states: NDArray[np.float64], frame: SceneFrame) -> NDAr
     out[..., 0:2] = frame.to_scene(states[..., 0:2])
     out[..., 2:6] = states[..., 2:6] * frame.sign
     out[..., 6] = wrap_angle(states[..., 6] + (np.pi if frame.flip else 0.0))
-    return out
+    return out + 0.0  # no negative zeros
 
 
 def build_scene(
@@ -260,7 +260,7 @@ def build_scene(
 
     x = np.zeros((n, steps, FEATURE_DIM))
     x[..., :_K] = _to_scene_kinematics(hist, scene_frame)
-    x[..., _K:] = road_features(hist[..., 0:2], road)
+    x[..., _K:] = road_features(hist[..., 0:2], road) + 0.0
     x[~hist_mask] = 0.0
     y = _to_scene_kinematics(fut, scene_frame)
     y[~fut_mask] = 0.0
