@@ -13,7 +13,9 @@ import sys
 from collections.abc import Sequence
 
 # subcommand name -> module with `register(subparsers: argparse._SubParsersAction) -> None`
-SUBCOMMANDS: dict[str, str] = {}
+SUBCOMMANDS: dict[str, str] = {
+    "data": "mtpgo.data.cli",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
