@@ -194,7 +194,7 @@ def _onnx_roundtrip(name: str, solver_name: str) -> None:
     got = session.run(None, {i.name: feeds[i.name] for i in session.get_inputs()})
     expected = wrapper(*test)
     for g, e in zip(got, expected, strict=True):
-        scale = float(e.abs().max())
+        scale = float(e.detach().abs().max())
         np.testing.assert_allclose(g, e.detach().numpy(), rtol=1e-5, atol=1e-6 * max(scale, 1.0))
 
 
