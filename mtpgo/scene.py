@@ -76,7 +76,9 @@ ROAD_FEATURES: Final[dict[str, tuple[str, str]]] = {
     "highd": ("d_y", "d_r"),  # lateral deviation from lane centre / road centre, in [-1, 1]
     "round": ("r", "theta"),  # distance [m] and angle [rad] about the roundabout centre
 }
-FEATURES: Final[dict[str, tuple[str, ...]]] = {name: KINEMATICS + extra for name, extra in ROAD_FEATURES.items()}
+FEATURES: Final[dict[str, tuple[str, ...]]] = {
+    name: KINEMATICS + extra for name, extra in ROAD_FEATURES.items()
+}
 FEATURE_DIM: Final[int] = len(KINEMATICS) + 2  # 9
 
 AGENT_CLASSES: Final[tuple[str, ...]] = (
