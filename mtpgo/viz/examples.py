@@ -1,0 +1,315 @@
+"""Extract one scene of a recording as a viewer example: a ``/predict`` body plus its ground truth.
+
+The scene is chosen among those the project's preprocessing builds
+(:func:`mtpgo.data.preprocess.recording_scenes`: same targets, neighbours and windows as training), and
+written in the client's view of it: world-frame states (metres, y up) at 0.2 s, the recording's time
+base (``frame / frameRate``), the road context, and a ``viewer`` key with the observed 5 s future of
+every agent, the recording's background image (cropped and down-scaled next to the JSON) and, for
+synthetic roundabouts, the island and ring radii. Run it as::
+
+    python -m mtpgo.viz.examples --raw RAW --dataset round --out mtpgo/service/examples/roundabout.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+from PIL import Image
+
+from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad
+from mtpgo.data.preprocess import GridTrack, PreprocessConfig, downsample, recording_scenes
+from mtpgo.data.readers import Recording, find_recordings, read_recording
+from mtpgo.scene import DATASETS, HISTORY_STEPS, HORIZON_STEPS
+
+__all__ = ["background_extent", "example_from_recording", "main", "road_json", "write_example"]
+
+log = logging.getLogger(__name__)
+
+DATASET_ROAD: Final[dict[str, str]] = {"highd": "highway", "round": "roundabout"}
+IMAGE_MARGIN: Final[float] = 30.0  # [m] of background kept around the scene
+IMAGE_METERS_PER_PIXEL: Final[float] = 0.25  # at least this coarse after down-scaling
+MAX_AGENTS: Final[int] = 6  # the default pick keeps files small: a few KB
+MAX_EXTENT: Final[dict[str, float]] = {"highd": 150.0, "round": 80.0}  # [m] from the target
+_ROUND = 2  # decimals of positions [m] and times [s] (times are multiples of 0.04 s)
+_ROUND_DERIV = 2  # decimals of velocities, accelerations, headings
+
+
+def _location(tracks_csv: Path) -> dict[str, Any]:
+    """The synthetic generator's ``NN_location.json`` sidecar next to ``NN_tracks.csv`` (else empty)."""
+    path = tracks_csv.with_name(tracks_csv.name.split("_")[0] + "_location.json")
+    return dict(json.loads(path.read_text())) if path.is_file() else {}
+
+
+def _synth_run(tracks_csv: Path) -> dict[str, Any]:
+    """Scenario, master seed and minutes from the generator's ``synth.json`` (``OUT/`` above ``OUT/data``)."""
+    for folder in (tracks_csv.parent, tracks_csv.parent.parent):
+        if (folder / "synth.json").is_file():
+            run = json.loads((folder / "synth.json").read_text())
+            return {k: run.get(k) for k in ("scenario", "seed", "minutes")}
+    return {}
+
+
+def road_json(road: Road) -> dict[str, Any]:
+    """The wire form (``SceneInput.road``) of a road context of the data pipeline."""
+    if isinstance(road, HighwayRoad):
+        return {
+            "type": "highway",
+            "lane_markings": [round(m, _ROUND) for m in road.lane_markings],
+            "driving_direction": road.driving_direction,
+        }
+    if isinstance(road, RoundaboutRoad):
+        return {"type": "roundabout", "centre": [round(c, _ROUND) for c in road.centre]}
+    raise ValueError(f"unknown road context {type(road).__name__}; valid: HighwayRoad, RoundaboutRoad")
+
+
+def background_extent(width_px: int, height_px: int, meters_per_pixel: float) -> tuple[float, ...]:
+    """World extent ``(xmin, xmax, ymin, ymax)`` of a highD/rounD background image.
+
+    Both datasets put pixel ``(u, v)`` at image-frame position ``(u, v) * meters_per_pixel``; the readers'
+    world frame is that with ``y -> -y``, so the image spans ``[0, W m] x [-H m, 0]``.
+    """
+    return 0.0, width_px * meters_per_pixel, -height_px * meters_per_pixel, 0.0
+
+
+def _state(row: np.ndarray, t: float) -> dict[str, float]:
+    x, y, vx, vy, ax, ay, psi = (float(v) for v in row)
+    keys = ("vx", "vy", "ax", "ay", "heading")
+    out = {"t": round(t, _ROUND), "x": round(x, _ROUND), "y": round(y, _ROUND)}
+    return out | {k: round(v, _ROUND_DERIV) for k, v in zip(keys, (vx, vy, ax, ay, psi), strict=True)}
+
+
+def _agent_json(gt: GridTrack, g: int, steps: int, time_of: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The agent's wire form (contiguous observed history ending at ``g``) and its ground truth."""
+    hist, present = gt.window(g - steps + 1, steps)
+    first = steps - 1
+    while first > 0 and present[first - 1]:
+        first -= 1
+    history = [_state(hist[k], time_of(g - steps + 1 + k)) for k in range(first, steps)]
+    fut, fut_present = gt.window(g + 1, HORIZON_STEPS)
+    future = [
+        [round(time_of(g + 1 + k), _ROUND), round(float(fut[k, 0]), _ROUND), round(float(fut[k, 1]), _ROUND)]
+        for k in range(HORIZON_STEPS)
+        if fut_present[k]
+    ]
+    t = gt.track
+    agent = {
+        "id": t.track_id,
+        "class": t.agent_class,
+        "length": round(t.length, 2),
+        "width": round(t.width, 2),
+        "history": history,
+    }
+    return agent, {"id": t.track_id, "future": future}
+
+
+def _manoeuvres(gt: GridTrack, g: int) -> bool:
+    """Whether a target manoeuvres over its future: turns by 0.5 rad or moves 1.5 m sideways in y."""
+    fut, present = gt.window(g, HORIZON_STEPS + 1)
+    if present.sum() < 2:
+        return False
+    psi = np.unwrap(fut[present, 6])
+    y = fut[present, 1]
+    return bool(abs(psi[-1] - psi[0]) > 0.5 or abs(y[-1] - y[0]) > 1.5)
+
+
+def example_from_recording(
+    recording: Recording,
+    *,
+    frame: int | None = None,
+    track: int | None = None,
+    stride: int = 5,
+    max_agents: int = MAX_AGENTS,
+    max_extent: float | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """One scene of ``recording`` as a viewer example.
+
+    Args:
+        recording: a recording read by :func:`mtpgo.data.readers.read_recording`.
+        frame: raw frame of the prediction time; with ``track``, selects the scene exactly.
+        track: track id of the target.
+        stride: prediction every ``stride`` grid steps (as in preprocessing).
+        max_agents: without ``frame``/``track``, pick among scenes of at most this many agents...
+        max_extent: ... all within this distance [m] of the target at t0 (so that the scene reads well),
+            every agent observed over the whole history window (default: :data:`MAX_EXTENT`).
+
+    Returns:
+        ``(doc, location)``: the scene file (``{"scenes": [scene]}``, the scene with its ``viewer`` key)
+        and the recording's generator sidecar (image scale, ring radii; empty for real recordings).
+
+    Raises:
+        ValueError: no scene matches (the message lists how many there are).
+    """
+    dataset = recording.dataset
+    max_extent = MAX_EXTENT[dataset] if max_extent is None else max_extent
+    scenes = recording_scenes(recording, PreprocessConfig(dataset=dataset, stride=stride))
+    f0, factor, grid = downsample(recording)
+    by_id = {gt.track.track_id: gt for gt in grid}
+    if frame is not None or track is not None:
+        chosen = [
+            s
+            for s in scenes
+            if (frame is None or int(s.frame) == frame)
+            and (track is None or int(s.track_id[s.is_target][0]) == track)
+        ]
+        if not chosen:
+            raise ValueError(f"no scene with frame={frame} track={track} among the {len(scenes)} scenes")
+    else:  # the busiest compact scene with full histories, with a manoeuvring target, the earliest
+        extent = lambda s: float(s.x[:, -1, :2].abs().max())  # noqa: E731 (scene frame: target at 0)
+        chosen = [
+            s
+            for s in scenes
+            if int(s.num_nodes) <= max_agents and extent(s) <= max_extent and bool(s.hist_mask.all())
+        ]
+
+    def score(s: Any) -> tuple[int, bool, int]:
+        g = (int(s.frame) - f0) // factor
+        target = int(s.track_id[s.is_target][0])
+        return (int(s.num_nodes), _manoeuvres(by_id[target], g), -int(s.frame))
+
+    if not chosen:
+        raise ValueError(
+            f"recording {recording.recording_id} has no scene of at most {max_agents} agents within "
+            f"{max_extent} m of the target ({len(scenes)} scenes)"
+        )
+    best = max(chosen, key=score)
+    g = (int(best.frame) - f0) // factor
+    steps = HISTORY_STEPS[dataset]
+    time_of = lambda step: (f0 + step * factor) / recording.frame_rate  # noqa: E731
+    target_first = best.is_target.long().argsort(descending=True, stable=True)  # the target, then the rest
+    ids = [int(best.track_id[i]) for i in target_first]
+    pairs = [_agent_json(by_id[i], g, steps, time_of) for i in ids]
+    target = by_id[ids[0]].track
+    location = _location(recording.files[0])
+    kind = "synthetic " if location else ""
+    scene_id = f"{dataset}-{recording.recording_id:02d}-f{int(best.frame)}-t{ids[0]}"
+    viewer: dict[str, Any] = {
+        "source": {
+            "title": f"{kind}{DATASET_ROAD[dataset]}, recording {recording.recording_id:02d}, "
+            f"frame {int(best.frame)}, {len(ids)} agents",
+            "dataset": dataset,
+            "recording": recording.recording_id,
+            "frame": int(best.frame),
+            "target_track": ids[0],
+            "generator": location.get("generator"),
+            "recording_seed": location.get("seed"),
+            "synth": _synth_run(recording.files[0]),
+        },
+        "ground_truth": [truth for _, truth in pairs],
+    }
+    if "innerRadius" in location and "outerRadius" in location:
+        viewer["ring"] = [float(location["innerRadius"]), float(location["outerRadius"])]
+    scene = {
+        "id": scene_id,
+        "road": road_json(recording.road_for(target)),
+        "y_axis": "up",
+        "target": ids[0],
+        "agents": [agent for agent, _ in pairs],
+        "viewer": viewer,
+    }
+    return {"scenes": [scene], "options": {"covariances": True}}, location
+
+
+def _crop_background(
+    recording: Recording, scene: dict[str, Any], location: dict[str, Any], out: Path
+) -> dict[str, Any] | None:
+    """Crop and down-scale the recording's background around the scene; write it to ``out``."""
+    if recording.background is None:
+        return None
+    mpp = location.get("imageMetersPerPixel")
+    if mpp is None:
+        log.warning("no image scale known for %s (no location sidecar); drawing the road instead", recording)
+        return None
+    with Image.open(recording.background) as source:
+        image = source.convert("RGB")
+    x0, x1, y0, y1 = background_extent(image.width, image.height, float(mpp))
+    pts = [(s["x"], s["y"]) for a in scene["agents"] for s in a["history"]]
+    pts += [(r[1], r[2]) for g in scene["viewer"]["ground_truth"] for r in g["future"]]
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    lo_x, hi_x = max(x0, min(xs) - IMAGE_MARGIN), min(x1, max(xs) + IMAGE_MARGIN)
+    lo_y, hi_y = max(y0, min(ys) - IMAGE_MARGIN), min(y1, max(ys) + IMAGE_MARGIN)
+    # pixel box: u = x / mpp, v = -y / mpp (see background_extent)
+    box = (
+        math.floor(lo_x / mpp),
+        math.floor(-hi_y / mpp),
+        math.ceil(hi_x / mpp),
+        math.ceil(-lo_y / mpp),
+    )
+    crop = image.crop(box)
+    scale = max(1.0, IMAGE_METERS_PER_PIXEL / float(mpp))
+    size = (max(1, round(crop.width / scale)), max(1, round(crop.height / scale)))
+    crop.resize(size, Image.Resampling.LANCZOS).quantize(colors=32).save(out, optimize=True)
+    extent = [box[0] * mpp, box[2] * mpp, -box[3] * mpp, -box[1] * mpp]
+    return {"image": out.name, "extent": [round(v, _ROUND) for v in extent]}
+
+
+def write_example(
+    raw: Path, dataset: str, out: Path, *, recording: int | None = None, **pick: Any
+) -> dict[str, Any]:
+    """Read a recording under ``raw``, extract one scene, write ``out`` (JSON) and its background PNG.
+
+    Args:
+        raw: folder of the recordings (``NN_tracks.csv`` ..., or its ``data/``).
+        dataset: ``highd`` or ``round``.
+        out: the JSON file to write; the image goes next to it as ``<stem>.png``.
+        recording: recording number (default: the first).
+        **pick: ``frame``, ``track``, ``stride`` of :func:`example_from_recording`.
+
+    Returns:
+        The written document.
+    """
+    if dataset not in DATASETS:
+        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
+    files = find_recordings(raw, dataset)
+    if recording is not None:
+        files = [f for f in files if int(f.prefix) == recording]
+    if not files:
+        raise ValueError(f"no {dataset} recording {recording if recording is not None else ''} under {raw}")
+    c = _location(files[0].tracks).get("centre") if dataset == "round" else None
+    rec = read_recording(files[0], dataset, centre=(float(c["x"]), float(c["y"])) if c else None)
+    doc, location = example_from_recording(rec, **pick)
+    scene = doc["scenes"][0]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    background = _crop_background(rec, scene, location, out.with_suffix(".png"))
+    if background is not None:
+        scene["viewer"]["background"] = background
+    out.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
+    return doc
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m mtpgo.viz.examples``: write one example scene file."""
+    parser = argparse.ArgumentParser(prog="python -m mtpgo.viz.examples", description=__doc__.splitlines()[0])
+    parser.add_argument("--raw", required=True, type=Path, help="folder of the recordings (or its data/)")
+    parser.add_argument("--dataset", required=True, choices=DATASETS)
+    parser.add_argument("--out", required=True, type=Path, help="scene file to write (.json)")
+    parser.add_argument("--recording", type=int, help="recording number (default: the first)")
+    parser.add_argument("--frame", type=int, help="raw frame of the prediction time")
+    parser.add_argument("--track", type=int, help="track id of the target")
+    parser.add_argument("--max-agents", type=int, default=MAX_AGENTS, help="agents at most (default pick)")
+    parser.add_argument("--max-extent", type=float, help="[m] from the target at most (default by dataset)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    doc = write_example(
+        args.raw,
+        args.dataset,
+        args.out,
+        recording=args.recording,
+        frame=args.frame,
+        track=args.track,
+        max_agents=args.max_agents,
+        max_extent=args.max_extent,
+    )
+    scene = doc["scenes"][0]
+    print(f"wrote {args.out} ({args.out.stat().st_size} bytes): {scene['viewer']['source']['title']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
