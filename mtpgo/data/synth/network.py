@@ -65,10 +65,11 @@ def highway_plain_xml(scn: HighwayScenario) -> tuple[str, str]:
     ``y = -+median / 2``.
     """
     m = _HIGHWAY_EDGE_MARGIN
-    xs = (-scn.lead_in, -m, scn.length + m, scn.length + scn.lead_out)
+    lower_xs = (-scn.lead_in, -m, scn.length + m, scn.length + scn.lead_out)  # moving +x
+    upper_xs = (scn.length + scn.lead_in, scn.length + m, -m, -scn.lead_out)  # moving -x
     y_low, y_up = -scn.median / 2.0, scn.median / 2.0
-    nodes = [(f"l{i}", x, y_low) for i, x in enumerate(xs)]
-    nodes += [(f"u{i}", x, y_up) for i, x in enumerate(reversed(xs))]
+    nodes = [(f"l{i}", x, y_low) for i, x in enumerate(lower_xs)]
+    nodes += [(f"u{i}", x, y_up) for i, x in enumerate(upper_xs)]
     attrs = (
         f'numLanes="{scn.lanes}" speed="{scn.road_speed:.4f}" width="{scn.lane_width:.4f}" spreadType="right"'
     )

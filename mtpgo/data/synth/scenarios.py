@@ -290,7 +290,7 @@ class RoundaboutScenario:
     splitter_island: float = 2.0
     flare: float = 14.0
     arm_spread: float = 22.0
-    entry_angle: float = 45.0
+    entry_angle: float = 75.0
     curve_lat_accel: float = 1.5
     arm_speed: float = 50.0 / 3.6
     ring_speed: float = 20.0 / 3.6
