@@ -1,0 +1,242 @@
+"""Load benchmark of the prediction service on loopback: ``python -m bench.service``.
+
+Starts real ``mtpgo serve`` processes, one at a time, on free 127.0.0.1 ports over a store of
+randomly initialised paper-sized models (timing does not depend on training), and drives them with the
+SDK's ``AsyncClient`` from this process:
+
+1. Load: throughput and client-side p50/p99 latency of 9-agent roundabout scenes at concurrency 1, 16
+   and 64, with batching on (the defaults: up to 512 agents, 4 ms delay) and off (one graph per request:
+   ``MTPGO_MAX_BATCH_AGENTS=1``, no delay), on the ONNX and the torch backend.
+2. Single scene: one 9-agent scene at a time on the ONNX backend vs the same model on eager torch with
+   autodiff EKF Jacobians (``jacobian="autodiff"``).
+
+Every cell is bounded in count and time (``--requests``, ``--seconds``); targets are printed as ratios
+against the baseline measured in the same run. The client and the server share the machine's cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from mtpgo_client import AsyncClient, Client, RoundaboutRoad, SceneInput, scene_from_arrays
+
+from mtpgo.models.build import build_model, save_checkpoint
+from mtpgo.models.config import ModelConfig
+
+MODEL = ModelConfig(dataset="round", motion="2xi", solver="rk4")
+CONCURRENCY = (1, 16, 64)
+AGENTS = 9
+CENTRE = (81.0, -47.0)
+
+
+def scene(agents: int = AGENTS, seed: int = 0) -> SceneInput:
+    """A roundabout scene: ``agents`` vehicles on the ring and its approaches, 3 s at 0.2 s."""
+    rng = np.random.default_rng(seed)
+    t = 500.0 + 0.2 * np.arange(16)
+    radius = rng.uniform(15.0, 35.0, agents)
+    angle0 = np.linspace(0.0, 2 * math.pi, agents, endpoint=False) + rng.uniform(-0.2, 0.2, agents)
+    omega = rng.uniform(5.0, 10.0, agents) / radius
+    angle = angle0[:, None] + omega[:, None] * (t - t[0])[None]
+    pos = np.stack(
+        [CENTRE[0] + radius[:, None] * np.cos(angle), CENTRE[1] + radius[:, None] * np.sin(angle)], -1
+    )
+    road = RoundaboutRoad(type="roundabout", centre=CENTRE)
+    return scene_from_arrays(t, pos, road=road, lengths=4.5, widths=1.8, scene_id=f"bench-{seed}")
+
+
+def write_store(root: Path, jacobian: str) -> Path:
+    """A store holding MODEL (seeded weights) with the given EKF Jacobian; the same weights every call."""
+    torch.manual_seed(0)
+    config = ModelConfig(**{**MODEL.to_dict(), "jacobian": jacobian})
+    store = root / f"store-{jacobian}"
+    save_checkpoint(
+        store / f"{MODEL.dataset}-{MODEL.motion}-{MODEL.solver}.pt", build_model(config), {"bench": True}
+    )
+    return store
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+    return port
+
+
+@contextmanager
+def server(store: Path, cache: Path, backend: str, batching: bool, log: Path) -> Iterator[str]:
+    """A running ``mtpgo serve`` on loopback; yields its URL once ready."""
+    port = free_port()
+    env = {
+        **os.environ,
+        "MTPGO_BACKEND": backend,
+        "MTPGO_CACHE_DIR": str(cache),
+        "MTPGO_THREADS": "1",
+        "MTPGO_QUEUE_SIZE": "1024",
+        "OMP_WAIT_POLICY": "PASSIVE",
+        "OMP_NUM_THREADS": "1",
+    }
+    if not batching:
+        env |= {"MTPGO_MAX_BATCH_AGENTS": "1", "MTPGO_MAX_BATCH_DELAY_MS": "0"}
+    argv = [sys.executable, "-m", "mtpgo.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
+    with log.open("ab") as out:
+        proc = subprocess.Popen([*argv, "--model-store", str(store)], env=env, stdout=out, stderr=out)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        with Client(url, max_retries=0) as client:
+            client.wait_until_ready(timeout=900)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@dataclass
+class Cell:
+    """What one load cell measured."""
+
+    done: int
+    errors: int
+    seconds: float
+    latencies_ms: list[float]
+    batch_scenes: list[int]
+    inference_ms: list[float]
+
+    def row(self) -> tuple[float, float, float, float, float]:
+        lat = np.asarray(self.latencies_ms)
+        return (
+            self.done / self.seconds,
+            float(np.percentile(lat, 50)),
+            float(np.percentile(lat, 99)),
+            float(np.mean(self.batch_scenes)),
+            float(np.median(self.inference_ms)),
+        )
+
+
+async def load(url: str, body: SceneInput, concurrency: int, requests: int, seconds: float) -> Cell:
+    """``concurrency`` workers send ``body`` back to back until ``requests`` are sent or time is up."""
+    cell = Cell(0, 0, 0.0, [], [], [])
+    async with AsyncClient(url, max_retries=0, timeout=60.0) as client:
+        for _ in range(3):  # warm the connection and the model
+            await client.predict(body)
+        sent = 0
+        deadline = time.perf_counter() + seconds
+
+        async def worker() -> None:
+            nonlocal sent
+            while sent < requests and time.perf_counter() < deadline:
+                sent += 1
+                start = time.perf_counter()
+                try:
+                    response = await client.predict(body, covariances=True)
+                except Exception:  # counted, not raised: a benchmark reports its failures
+                    cell.errors += 1
+                    continue
+                cell.latencies_ms.append(1e3 * (time.perf_counter() - start))
+                cell.batch_scenes.append(response.timing.batch_scenes)
+                cell.inference_ms.append(response.timing.inference_ms)
+                cell.done += 1
+
+        start = time.perf_counter()
+        await asyncio.gather(*(worker() for _ in range(concurrency)))
+        cell.seconds = time.perf_counter() - start
+    return cell
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--requests", type=int, default=320, help="requests per load cell at most")
+    parser.add_argument("--seconds", type=float, default=20.0, help="seconds per load cell at most")
+    parser.add_argument("--single", type=int, default=30, help="sequential requests of the single-scene test")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    body = scene()
+    rows: list[tuple[str, str, int, Cell]] = []
+    single: dict[str, Cell] = {}
+    with tempfile.TemporaryDirectory(prefix="mtpgo-bench-") as tmp:
+        root = Path(tmp)
+        closed, autodiff, cache, log = (
+            write_store(root, "closed"),
+            write_store(root, "autodiff"),
+            root / "onnx",
+            root / "log",
+        )
+        print(f"model {MODEL.model_id}: 9-agent roundabout scenes; server logs in {log} (kept until exit)")
+        for backend in ("onnx", "torch"):
+            for batching in (True, False):
+                with server(closed, cache, backend, batching, log) as url:
+                    for c in CONCURRENCY:
+                        requests = args.requests if c > 1 else max(args.requests // 8, 20)
+                        cell = asyncio.run(load(url, body, c, requests, args.seconds))
+                        rows.append((backend, "on" if batching else "off", c, cell))
+                        print(
+                            f"  {backend:5s} batching {rows[-1][1]:3s} c={c:2d}: {cell.row()[0]:7.1f} req/s",
+                            flush=True,
+                        )
+                    if batching and backend == "onnx":
+                        single["onnx"] = asyncio.run(load(url, body, 1, args.single, args.seconds))
+        with server(autodiff, cache, "torch", True, log) as url:
+            single["torch-autodiff"] = asyncio.run(load(url, body, 1, args.single, args.seconds))
+    report(rows, single)
+
+
+HEADER = (
+    "backend",
+    "batching",
+    "concurrency",
+    "requests",
+    "errors",
+    "req/s",
+    "p50 ms",
+    "p99 ms",
+    "scenes/batch",
+    "infer ms",
+)
+
+
+def report(rows: list[tuple[str, str, int, Cell]], single: dict[str, Cell]) -> None:
+    """Print the load table (markdown) and the targets as ratios against this run's baselines."""
+    print("\n| " + " | ".join(HEADER) + " |\n|" + "---|" * len(HEADER))
+    table: dict[tuple[str, str, int], tuple[float, ...]] = {}
+    for backend, batching, c, cell in rows:
+        r = table[(backend, batching, c)] = cell.row()
+        cells = [backend, batching, str(c), str(cell.done), str(cell.errors), *(f"{v:.1f}" for v in r)]
+        print("| " + " | ".join(cells) + " |")
+    print()
+    top = max(CONCURRENCY)
+    for backend in ("onnx", "torch"):
+        on, off = table[(backend, "on", top)], table[(backend, "off", top)]
+        ratio = on[0] / off[0]
+        verdict = "met" if ratio >= 3.0 and on[2] < off[2] else "MISSED"
+        print(
+            f"{backend}, concurrency {top}: batching gives {ratio:.1f}x the throughput of no batching "
+            f"(target >= 3x), p99 {on[2]:.0f} ms vs {off[2]:.0f} ms (target: lower) -> {verdict}"
+        )
+    onnx, eager = single["onnx"].row(), single["torch-autodiff"].row()
+    ratio = eager[1] / onnx[1]
+    print(
+        f"single {AGENTS}-agent scene, p50 end to end: onnx {onnx[1]:.1f} ms, eager torch + autodiff "
+        f"{eager[1]:.1f} ms -> {ratio:.1f}x (target >= 5x) -> {'met' if ratio >= 5.0 else 'MISSED'}; "
+        f"server inference {onnx[4]:.1f} vs {eager[4]:.1f} ms ({eager[4] / onnx[4]:.1f}x)"
+    )
+
+
+if __name__ == "__main__":
+    main()
