@@ -11,7 +11,7 @@ from typing import Any, Final
 
 from mtpgo.scene import DT, HORIZON_STEPS
 
-__all__ = ["EXAMPLE_REQUEST", "EXAMPLE_RESPONSE"]
+__all__ = ["EXAMPLE_HIGHWAY_SCENE", "EXAMPLE_REQUEST", "EXAMPLE_RESPONSE"]
 
 
 def _example_history(x0: float, y0: float, vx: float, vy: float, n: int) -> list[dict[str, float]]:
@@ -115,3 +115,26 @@ EXAMPLE_RESPONSE: Final[dict[str, Any]] = {
     ],
     "timing": _EXAMPLE_TIMING,
 }
+
+EXAMPLE_HIGHWAY_SCENE: Final[dict[str, Any]] = {
+    "id": "highway-1",
+    "road": {"type": "highway", "lane_markings": [21.0, 24.8, 28.6], "driving_direction": 2},
+    "y_axis": "down",
+    "agents": [
+        {
+            "id": 1,
+            "class": "car",
+            "length": 4.8,
+            "width": 1.9,
+            "history": _example_history(120.0, 22.9, 31.0, 0.0, 11),
+        },
+        {
+            "id": 2,
+            "class": "truck",
+            "length": 16.0,
+            "width": 2.5,
+            "history": _example_history(95.0, 26.7, 24.0, -0.3, 11),
+        },
+    ],
+}
+"""A highway scene in highD's image frame (y down): a car passing a truck on the lower carriageway."""

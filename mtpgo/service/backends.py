@@ -1,0 +1,91 @@
+"""Execution backends: a runner maps a list of prepared scenes to one :class:`SceneOutput` each.
+
+Both runners feed the model's tensor-only rollout (:meth:`mtpgo.models.predictor.MTPGO.rollout`) with
+the same collated graph batch (:func:`collate`): the torch runner calls it directly, the ONNX runner
+(:mod:`mtpgo.service.onnx_backend`) runs its exported graph. :func:`split` cuts the batch outputs back
+into scenes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import ClassVar, Literal
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch_geometric.data import Batch
+
+from mtpgo.models.network import scene_edges
+from mtpgo.models.predictor import MTPGO
+from mtpgo.service.prepare import PreparedScene, SceneOutput
+
+__all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "TorchRunner", "collate", "split"]
+
+ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width", "edge_index")
+ROLLOUT_OUTPUTS: tuple[str, ...] = ("pi", "mean", "cov")
+
+
+def collate(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
+    """One PyG batch of ``scenes`` as the rollout's named inputs (:data:`ROLLOUT_INPUTS`).
+
+    Returns:
+        ``x`` (N, T, 9) float32, ``hist_mask`` (N, T) bool, ``batch`` (N,) int64, ``length``/``width``
+        (N,) float32 and ``edge_index`` (2, E) int64 (every within-scene pair).
+    """
+    batch = Batch.from_data_list([s.data for s in scenes])
+    return {
+        "x": batch.x,
+        "hist_mask": batch.hist_mask,
+        "batch": batch.batch,
+        "length": batch.length,
+        "width": batch.width,
+        "edge_index": scene_edges(batch.batch),
+    }
+
+
+def split(
+    scenes: Sequence[PreparedScene],
+    pi: NDArray[np.floating],
+    mean: NDArray[np.floating],
+    cov: NDArray[np.floating],
+) -> list[SceneOutput]:
+    """Cut (N, ...) batch outputs into one :class:`SceneOutput` per scene (nodes in scene order)."""
+    out, start = [], 0
+    for scene in scenes:
+        stop = start + scene.agents
+        out.append(SceneOutput(pi[start:stop], mean[start:stop], cov[start:stop]))
+        start = stop
+    if start != len(pi):
+        raise RuntimeError(f"batch outputs cover {len(pi)} agents, the scenes {start}")
+    return out
+
+
+class TorchRunner:
+    """Eager torch execution of a model (any solver, including the adaptive ones).
+
+    Args:
+        model: the model, in eval mode.
+    """
+
+    backend: ClassVar[Literal["torch"]] = "torch"
+
+    def __init__(self, model: MTPGO) -> None:
+        self.model = model.eval()
+
+    def __repr__(self) -> str:
+        return f"TorchRunner({self.model.config.model_id!r})"
+
+    def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
+        """Run one graph batch."""
+        inputs = collate(scenes)
+        with torch.no_grad():  # not inference_mode: torch.func Jacobians (jacobian="autodiff") need autograd
+            pred = self.model.rollout(
+                inputs["x"],
+                inputs["hist_mask"],
+                inputs["batch"],
+                inputs["length"],
+                inputs["width"],
+                edge_index=inputs["edge_index"],
+            )
+        return split(scenes, pred.pi.numpy(), pred.mean.numpy(), pred.cov.numpy())

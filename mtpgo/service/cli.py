@@ -1,0 +1,54 @@
+"""``mtpgo serve``: run the prediction service with uvicorn.
+
+The environment must be set before torch loads: ``OMP_WAIT_POLICY=PASSIVE`` (spinning OpenMP workers
+made one scene up to 200x slower on a busy 2-core machine) and one intra-op thread per runner. The
+``mtpgo`` command imports every subcommand (and so torch) before it runs one, so when these variables are
+unset, ``serve`` sets them and re-executes itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["register", "serve"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``serve`` subcommand."""
+    parser = subparsers.add_parser(
+        "serve",
+        help="run the prediction service",
+        description="Serve every checkpoint of the model store over HTTP (settings: MTPGO_* variables).",
+    )
+    parser.add_argument("--host", default=os.environ.get("MTPGO_HOST", "127.0.0.1"), help="bind address")
+    parser.add_argument(
+        "--port", type=int, default=int(os.environ.get("MTPGO_PORT", "8000")), help="TCP port"
+    )
+    parser.add_argument(
+        "--model-store", type=Path, default=None, help="checkpoint directory (MTPGO_MODEL_STORE)"
+    )
+    parser.add_argument(
+        "--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"]
+    )
+    parser.set_defaults(func=serve)
+
+
+def serve(args: argparse.Namespace) -> int:
+    """Run uvicorn on :func:`mtpgo.service.create_app` until interrupted."""
+    if "OMP_WAIT_POLICY" not in os.environ:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        if "torch" in sys.modules and "serve" in sys.argv[1:]:  # OpenMP read its settings already
+            os.execv(sys.executable, [sys.executable, "-m", "mtpgo.cli", *sys.argv[1:]])
+    import uvicorn
+
+    from mtpgo.service import Settings, create_app
+
+    overrides = {} if args.model_store is None else {"model_store": args.model_store}
+    settings = Settings(**overrides)
+    app = create_app(settings)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=False)
+    return 0

@@ -1,0 +1,185 @@
+r"""Client histories -> world-frame kinematics on the model's 0.2 s grid.
+
+A client sends each agent's states at 0.2 s or at a finer uniform rate (25 Hz, 10 Hz, ...), optionally
+without velocities, accelerations or heading. :func:`resample_history` checks the time stamps, fills in
+what is missing, mirrors an image-like (y down) frame into the right-handed world frame of
+:mod:`mtpgo.data.features`, and samples the result at the grid of the prediction time :math:`t_0`:
+
+.. math::
+    \tau_k = t_0 - (T - 1 - k)\,\Delta t, \qquad k = 0, \dots, T - 1, \quad \Delta t = 0.2\ \mathrm{s}
+
+by linear interpolation between the client's samples (exact where the client's rate divides 0.2 s, as
+25 Hz does). Grid points before the first sample are marked absent.
+
+Estimates (used only where the client omitted the quantity, in every state of that agent):
+
+- velocity: :func:`numpy.gradient` of the positions over the client's time stamps (second-order central
+  differences inside, one-sided at the ends);
+- acceleration: the same gradient of the velocities;
+- heading: :math:`\operatorname{atan2}(v_y, v_x)` where the speed is at least
+  :data:`MIN_HEADING_SPEED`, held from the nearest moving sample over standstill, and the road's travel
+  direction (highway) or 0 (roundabout) for an agent that never moves.
+
+Headings are unwrapped before interpolation and wrapped to (-pi, pi] after it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mtpgo.data.features import wrap_angle
+from mtpgo.scene import DT, KINEMATICS
+from mtpgo.service.errors import InvalidInput, Loc, detail
+from mtpgo.service.schemas import State
+
+__all__ = ["MIN_HEADING_SPEED", "RATE_TOLERANCE", "T0_TOLERANCE", "resample_history"]
+
+MIN_HEADING_SPEED: Final[float] = 0.5  # m/s below which the velocity direction is not trusted as heading
+RATE_TOLERANCE: Final[float] = 0.05  # relative jitter of a uniform sampling interval still accepted
+T0_TOLERANCE: Final[float] = 1e-3  # s: last time stamp of every agent must be this close to t0
+_K = len(KINEMATICS)
+
+
+def _fail(loc: Loc, message: str, kind: str) -> InvalidInput:
+    return InvalidInput(message, [detail(loc, message, kind)])
+
+
+def _check_times(t: NDArray[np.float64], t0: float, loc: Loc) -> None:
+    """Strictly increasing, uniform at 0.2 s or finer, ending at ``t0``."""
+    last = len(t) - 1
+    if abs(t[last] - t0) > T0_TOLERANCE:
+        raise _fail(
+            (*loc, last, "t"),
+            f"last state is at t={t[last]:g} s but the scene's prediction time is t0={t0:g} s "
+            "(every agent must be observed at t0)",
+            "not_at_prediction_time",
+        )
+    if last == 0:
+        return
+    d = np.diff(t)
+    bad = np.flatnonzero(d <= 0.0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise _fail(
+            (*loc, i, "t"), f"time stamps must increase: t={t[i]:g} after t={t[i - 1]:g}", "time_order"
+        )
+    step = float(np.median(d))
+    if step > DT * (1.0 + RATE_TOLERANCE):
+        raise _fail(
+            (*loc, 1, "t"),
+            f"sampling interval {step:g} s is coarser than the model's {DT:g} s",
+            "sampling_rate",
+        )
+    off = np.flatnonzero(np.abs(d - step) > RATE_TOLERANCE * step)
+    if off.size:
+        i = int(off[0]) + 1
+        raise _fail(
+            (*loc, i, "t"),
+            f"time stamps are not uniform: step {d[i - 1]:g} s between t={t[i - 1]:g} and t={t[i]:g}, "
+            f"the history's interval is {step:g} s (gaps must not be skipped)",
+            "time_gap",
+        )
+
+
+def _column(states: Sequence[State], names: tuple[str, ...], loc: Loc) -> NDArray[np.float64] | None:
+    """(n, len(names)) values if every state gives every name, ``None`` if none does; else an error."""
+    given = np.array([[getattr(s, name) is not None for name in names] for s in states])
+    if not given.any():
+        return None
+    if not given.all():
+        i, j = (int(v) for v in np.argwhere(~given)[0])
+        raise _fail(
+            (*loc, i, names[j]),
+            f"{'/'.join(names)} must be given in every state of a history or in none",
+            "partial_field",
+        )
+    return np.array([[float(getattr(s, name)) for name in names] for s in states])
+
+
+def _gradient(values: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.asarray(np.gradient(values, t, axis=0, edge_order=2 if len(t) >= 3 else 1))
+
+
+def _heading_from_velocity(v: NDArray[np.float64], fallback: float) -> NDArray[np.float64]:
+    speed = np.hypot(v[:, 0], v[:, 1])
+    moving = np.flatnonzero(speed >= MIN_HEADING_SPEED)
+    if not moving.size:
+        return np.full(len(v), fallback)
+    psi = np.arctan2(v[:, 1], v[:, 0])
+    nearest = moving[np.abs(np.arange(len(v))[:, None] - moving[None, :]).argmin(axis=1)]
+    return np.asarray(psi[nearest])
+
+
+def resample_history(
+    states: Sequence[State],
+    t0: float,
+    steps: int,
+    *,
+    y_sign: float = 1.0,
+    fallback_heading: float = 0.0,
+    loc: Loc = ("history",),
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Validate one agent's history and sample it at the model's grid.
+
+    Args:
+        states: the client's states, oldest first.
+        t0: prediction time [s] of the scene, client's time base.
+        steps: history length ``T`` of the model (grid points, the last at ``t0``).
+        y_sign: -1 to mirror a y-down client frame into the world frame (y, vy, ay, heading negated).
+        fallback_heading: world heading [rad] for an agent that never moves and sends no heading.
+        loc: JSON location of ``states`` in the request, for error paths.
+
+    Returns:
+        ``(kinematics, present)``: (T, 7) world-frame ``[x, y, vx, vy, ax, ay, psi]`` and (T,) bool.
+
+    Raises:
+        InvalidInput: bad time stamps, partially given fields, or too few states to estimate what is
+            missing; the detail's path points at the offending state.
+    """
+    n = len(states)
+    t = np.array([s.t for s in states], dtype=np.float64)
+    _check_times(t, t0, loc)
+    mirror = np.array([1.0, y_sign])
+    pos = np.array([[s.x, s.y] for s in states], dtype=np.float64) * mirror
+
+    vel = _column(states, ("vx", "vy"), loc)
+    if vel is None:
+        if n < 2:
+            raise _fail(
+                loc, "estimating velocities needs at least 2 states (or send vx, vy)", "too_few_states"
+            )
+        vel = _gradient(pos, t)
+        estimated_vel = True
+    else:
+        vel = vel * mirror
+        estimated_vel = False
+    acc = _column(states, ("ax", "ay"), loc)
+    if acc is None:
+        need = 3 if estimated_vel else 2
+        if n < need:
+            raise _fail(
+                loc,
+                f"estimating accelerations needs at least {need} states here (or send ax, ay)",
+                "too_few_states",
+            )
+        acc = _gradient(vel, t)
+    else:
+        acc = acc * mirror
+    head = _column(states, ("heading",), loc)
+    psi = _heading_from_velocity(vel, fallback_heading) if head is None else head[:, 0] * y_sign
+    psi = np.unwrap(psi)
+
+    grid = t0 - DT * np.arange(steps - 1, -1, -1, dtype=np.float64)  # (T,), last = t0
+    present = grid >= t[0] - T0_TOLERANCE
+    present[-1] = True
+    raw = np.concatenate([pos, vel, acc, psi[:, None]], axis=1)  # (n, 7)
+    out = np.zeros((steps, _K))
+    tg = np.clip(grid[present], t[0], t[-1])
+    for j in range(_K):
+        out[present, j] = np.interp(tg, t, raw[:, j])
+    out[present, 6] = wrap_angle(out[present, 6])
+    return out, present

@@ -1,0 +1,151 @@
+"""``POST /predict`` behind the route: limits, model resolution, preparation, batching, answer.
+
+Scenes of one request are grouped by model; each group is one work item of that model's batcher, and
+the groups run concurrently. Request timing takes the maximum queue and inference time over its groups.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import defaultdict
+
+from mtpgo.service.batcher import BatchResult
+from mtpgo.service.errors import InvalidInput, PayloadTooLarge, detail
+from mtpgo.service.prepare import PreparedScene, SceneOutput, agent_predictions, future_times, prepare_scene
+from mtpgo.service.registry import LoadedModel, ModelRegistry
+from mtpgo.service.schemas import (
+    AgentId,
+    ErrorDetail,
+    HighwayRoad,
+    PredictRequest,
+    PredictResponse,
+    ScenePrediction,
+    Timing,
+)
+from mtpgo.service.settings import Settings
+
+__all__ = ["check_limits", "run_predict"]
+
+
+def check_limits(request: PredictRequest, settings: Settings) -> None:
+    """:class:`PayloadTooLarge` (413) for too many scenes, agents per scene or states per history."""
+    problems: list[ErrorDetail] = []
+    if len(request.scenes) > settings.max_scenes:
+        message = f"{len(request.scenes)} scenes, at most {settings.max_scenes} per request"
+        problems.append(detail(("scenes",), message, "too_many_scenes"))
+    for i, scene in enumerate(request.scenes):
+        if len(scene.agents) > settings.max_agents:
+            message = f"{len(scene.agents)} agents, at most {settings.max_agents} per scene"
+            problems.append(detail(("scenes", i, "agents"), message, "too_many_agents"))
+        for j, agent in enumerate(scene.agents):
+            if len(agent.history) > settings.max_history:
+                message = f"{len(agent.history)} states, at most {settings.max_history} per history"
+                problems.append(detail(("scenes", i, "agents", j, "history"), message, "history_too_long"))
+    if problems:
+        raise PayloadTooLarge(problems[0].message, problems)
+
+
+def _wanted(request: PredictRequest) -> set[AgentId] | None:
+    ids = request.options.agents
+    if ids is None:
+        return None
+    known = {a.id for scene in request.scenes for a in scene.agents}
+    unknown = [
+        detail(("options", "agents", k), f"agent {agent_id!r} is in no scene", "unknown_agent")
+        for k, agent_id in enumerate(ids)
+        if agent_id not in known
+    ]
+    if unknown:
+        raise InvalidInput(unknown[0].message, unknown)
+    return set(ids)
+
+
+def _prepare(
+    request: PredictRequest, registry: ModelRegistry
+) -> tuple[list[tuple[LoadedModel, PreparedScene]], dict[str, list[int]]]:
+    """Resolve each scene's model and build its tensors; every scene problem in one 422."""
+    problems: list[ErrorDetail] = []
+    prepared: list[tuple[LoadedModel, PreparedScene]] = []
+    groups: dict[str, list[int]] = defaultdict(list)
+    for i, scene in enumerate(request.scenes):
+        road = "highway" if isinstance(scene.road, HighwayRoad) else "roundabout"
+        loc = ("scenes", i)
+        try:
+            model = registry.resolve(scene.model or request.model, road, loc)
+            ready = prepare_scene(scene, i, model.info.dataset, model.steps)
+        except InvalidInput as exc:
+            problems.extend(exc.errors)
+            continue
+        groups[model.id].append(len(prepared))
+        prepared.append((model, ready))
+    if problems:
+        raise InvalidInput(problems[0].message, problems)
+    return prepared, groups
+
+
+async def run_predict(
+    request: PredictRequest, registry: ModelRegistry, settings: Settings, arrived: float
+) -> PredictResponse:
+    """Answer one predict request (``arrived``: ``time.perf_counter()`` at arrival).
+
+    Raises:
+        ServiceError: the first error of any stage (400-level input problems before anything is
+            queued; 503/504/500 from the batchers).
+    """
+    check_limits(request, settings)
+    wanted = _wanted(request)
+    prepared, groups = _prepare(request, registry)
+    deadline = arrived + settings.request_timeout_s
+    models = {m.id: m for m, _ in prepared}
+    tasks = {
+        model_id: asyncio.ensure_future(
+            models[model_id].batcher.submit(
+                [prepared[k][1] for k in idx], sum(prepared[k][1].agents for k in idx), deadline
+            )
+        )
+        for model_id, idx in groups.items()
+    }
+    try:
+        results: dict[str, BatchResult[SceneOutput]] = {}
+        for model_id, task in tasks.items():
+            results[model_id] = await task
+    except BaseException:  # an error, or the client left: nothing of this request is worth computing
+        for task in tasks.values():
+            task.cancel()
+        raise
+    outputs: dict[int, tuple[SceneOutput, BatchResult[SceneOutput]]] = {}
+    for model_id, idx in groups.items():
+        for k, out in zip(idx, results[model_id].outputs, strict=True):
+            outputs[k] = (out, results[model_id])
+    total_ms = (time.perf_counter() - arrived) * 1e3
+    options = request.options
+    scenes = []
+    for k, (model, scene) in enumerate(prepared):
+        out, batch = outputs[k]
+        scenes.append(
+            ScenePrediction(
+                id=scene.scene_id,
+                model=model.id,
+                backend=model.info.backend,
+                t0=scene.t0,
+                timestamps=future_times(scene.t0, options.decimals),
+                agents=agent_predictions(scene, out, options, wanted),
+                timing=_timing(batch, total_ms),
+            )
+        )
+    longest = max(results.values(), key=lambda r: r.queue_s + r.inference_s)
+    timing = _timing(longest, (time.perf_counter() - arrived) * 1e3)
+    timing.queue_ms = round(max(r.queue_s for r in results.values()) * 1e3, 3)
+    timing.inference_ms = round(max(r.inference_s for r in results.values()) * 1e3, 3)
+    return PredictResponse(scenes=scenes, timing=timing)
+
+
+def _timing(batch: BatchResult[SceneOutput], total_ms: float) -> Timing:
+    return Timing(
+        queue_ms=round(batch.queue_s * 1e3, 3),
+        inference_ms=round(batch.inference_s * 1e3, 3),
+        total_ms=round(total_ms, 3),
+        batch_size=batch.batch_agents,
+        batch_scenes=batch.batch_scenes,
+    )

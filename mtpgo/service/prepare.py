@@ -1,0 +1,189 @@
+r"""Wire scenes -> model scenes, and model outputs -> wire predictions.
+
+The only place where request schemas become tensors: :func:`prepare_scene` validates one
+:class:`~mtpgo.service.schemas.SceneInput`, resamples its histories (:mod:`mtpgo.service.history`),
+mirrors a y-down client frame into the world frame and calls :func:`mtpgo.data.build_scene`, the same
+path that preprocesses training data. :func:`agent_predictions` maps a model's scene-frame mixture back:
+
+.. math::
+    \mu_{client} = M (s\,\mu_{scene} + o), \qquad \Sigma_{client} = M \Sigma_{world} M^T,
+    \qquad M = \mathrm{diag}(1, \pm 1)
+
+with the scene frame's sign ``s`` and origin ``o`` (:class:`mtpgo.data.SceneFrame`) and ``M`` the y
+mirror of a y-down client frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from torch_geometric.data import Data
+
+from mtpgo.data import AgentHistory, HighwayRoad, Road, RoundaboutRoad, SceneFrame, build_scene
+from mtpgo.scene import DT, HORIZON_STEPS
+from mtpgo.service.errors import InvalidInput, detail
+from mtpgo.service.history import resample_history
+from mtpgo.service.schemas import (
+    AgentId,
+    AgentPrediction,
+    Component,
+    ErrorDetail,
+    PredictOptions,
+    SceneInput,
+)
+from mtpgo.service.schemas import HighwayRoad as WireHighway
+
+__all__ = [
+    "DATASET_ROAD",
+    "PreparedScene",
+    "SceneOutput",
+    "agent_predictions",
+    "future_times",
+    "prepare_scene",
+]
+
+DATASET_ROAD: dict[str, str] = {"highd": "highway", "round": "roundabout"}
+FloatArray = NDArray[np.floating]
+
+
+@dataclass(frozen=True)
+class SceneOutput:
+    """A model's mixture for the ``n`` agents of one scene, in the scene frame.
+
+    Args:
+        pi: (n, M) mixture weights (sum to 1 over M).
+        mean: (n, M, H, 2) mean positions [m].
+        cov: (n, M, H, 2, 2) position covariances [m^2].
+    """
+
+    pi: FloatArray
+    mean: FloatArray
+    cov: FloatArray
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """One scene ready for a model, with what is needed to map its prediction back to the client."""
+
+    data: Data
+    frame: SceneFrame
+    y_sign: float
+    t0: float
+    agent_ids: list[AgentId]
+    scene_id: str | None
+
+    @property
+    def agents(self) -> int:
+        """Number of agents (graph nodes)."""
+        return len(self.agent_ids)
+
+
+def _road(scene: SceneInput, y_sign: float) -> Road:
+    road = scene.road
+    if isinstance(road, WireHighway):
+        return HighwayRoad([y_sign * m for m in road.lane_markings], road.driving_direction)
+    return RoundaboutRoad((road.centre[0], y_sign * road.centre[1]))
+
+
+def prepare_scene(scene: SceneInput, index: int, dataset: str, steps: int) -> PreparedScene:
+    """Validate and convert scene ``index`` of a request for a model of ``dataset`` reading ``steps``.
+
+    Raises:
+        InvalidInput: every problem found in the scene, each with its JSON path.
+    """
+    loc = ("scenes", index)
+    problems: list[ErrorDetail] = []
+    ids = [a.id for a in scene.agents]
+    seen: set[tuple[str, AgentId]] = set()
+    for j, agent_id in enumerate(ids):
+        key = (type(agent_id).__name__, agent_id)
+        if key in seen:
+            problems.append(
+                detail((*loc, "agents", j, "id"), f"duplicate agent id {agent_id!r}", "duplicate_id")
+            )
+        seen.add(key)
+    target = 0
+    if scene.target is not None:
+        if scene.target not in ids:
+            problems.append(
+                detail((*loc, "target"), f"target {scene.target!r} is not an agent", "unknown_agent")
+            )
+        else:
+            target = ids.index(scene.target)
+    if problems:
+        raise InvalidInput(problems[0].message, problems)
+
+    y_sign = -1.0 if scene.y_axis == "down" else 1.0
+    road = _road(scene, y_sign)
+    fallback = 0.0
+    if isinstance(road, HighwayRoad) and road.driving_direction == 1:
+        fallback = math.pi
+    t0 = max(a.history[-1].t for a in scene.agents)
+    histories: list[AgentHistory] = []
+    for j, agent in enumerate(scene.agents):
+        try:
+            states, present = resample_history(
+                agent.history,
+                t0,
+                steps,
+                y_sign=y_sign,
+                fallback_heading=fallback,
+                loc=(*loc, "agents", j, "history"),
+            )
+        except InvalidInput as exc:
+            problems.extend(exc.errors)
+            continue
+        histories.append(AgentHistory(states, present, agent.length, agent.width, agent.agent_class, j))
+    if problems:
+        raise InvalidInput(problems[0].message, problems)
+    data, frame = build_scene(histories, road, dataset, target)
+    if data.x.shape[1] != steps:  # a model reading fewer steps than the data layout: keep the last ones
+        data.x, data.hist_mask = data.x[:, -steps:], data.hist_mask[:, -steps:]
+    return PreparedScene(data, frame, y_sign, t0, ids, scene.id)
+
+
+def future_times(t0: float, decimals: int) -> list[float]:
+    """Client time stamps of the 25 future steps."""
+    return [round(t0 + DT * (k + 1), decimals) for k in range(HORIZON_STEPS)]
+
+
+def _to_list(a: NDArray[np.floating], decimals: int) -> list[Any]:
+    """float64 first, then round: float32 values would print as 30.000999450683594."""
+    out: list[Any] = np.round(np.asarray(a, dtype=np.float64), decimals).tolist()
+    return out
+
+
+def agent_predictions(
+    prepared: PreparedScene, output: SceneOutput, options: PredictOptions, wanted: set[AgentId] | None
+) -> list[AgentPrediction]:
+    """The wire predictions of one scene's agents (``wanted`` ids only, if given), in request order."""
+    frame = prepared.frame
+    mirror = np.array([1.0, prepared.y_sign])
+    mean = frame.to_world(np.asarray(output.mean, dtype=np.float64)) * mirror  # (n, M, H, 2)
+    cov = frame.cov_to_world(np.asarray(output.cov, dtype=np.float64)) * np.outer(mirror, mirror)
+    pi = np.asarray(output.pi, dtype=np.float64)
+    components = pi.shape[1] if options.components is None else min(options.components, pi.shape[1])
+    result = []
+    for i, agent_id in enumerate(prepared.agent_ids):
+        if wanted is not None and agent_id not in wanted:
+            continue
+        order = np.argsort(-pi[i], kind="stable")[:components]
+        weights = pi[i, order] / pi[i, order].sum()
+        means = _to_list(mean[i, order], options.decimals)
+        covs = _to_list(cov[i, order], options.decimals) if options.covariances else [None] * components
+        result.append(
+            AgentPrediction.model_construct(
+                id=agent_id,
+                components=[
+                    Component.model_construct(
+                        weight=round(float(w), options.decimals), means=m, covariances=c
+                    )
+                    for w, m, c in zip(weights, means, covs, strict=True)
+                ],
+            )
+        )
+    return result

@@ -1,0 +1,70 @@
+"""Service settings, read from ``MTPGO_*`` environment variables (one :class:`Settings` object)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["DEFAULT_MODEL_STORE", "Settings"]
+
+DEFAULT_MODEL_STORE = Path(__file__).resolve().parents[2] / "models" / "store"
+
+
+class Settings(BaseSettings):
+    """Everything the service can be tuned by; each field is also the env var ``MTPGO_<NAME>``.
+
+    Example: ``MTPGO_MODEL_STORE=/srv/models MTPGO_MAX_BATCH_DELAY_MS=2 mtpgo serve``.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="MTPGO_", extra="ignore", protected_namespaces=())
+
+    model_store: Path = Field(
+        default=DEFAULT_MODEL_STORE,
+        description="Directory of checkpoints (`*.pt` with a sidecar `*.json`), searched recursively.",
+    )
+    cache_dir: Path | None = Field(
+        default=None,
+        description="Where exported ONNX graphs are cached, keyed by checkpoint hash "
+        "(default: `<model_store>/.onnx-cache`, or a temporary directory when the store is read-only).",
+    )
+    default_highway_model: str | None = Field(
+        default=None,
+        description="Model id used for highway scenes without one (default: the best loaded highD model).",
+    )
+    default_roundabout_model: str | None = Field(
+        default=None,
+        description="Model id used for roundabout scenes without one (default: the best loaded rounD model).",
+    )
+    backend: Literal["onnx", "torch"] = Field(
+        default="onnx",
+        description="Preferred runtime: `onnx` serves every exportable model with ONNX Runtime (the others "
+        "with torch); `torch` serves all of them with torch.",
+    )
+    max_batch_agents: int = Field(default=512, ge=1, description="Agents per graph batch at most.")
+    max_batch_delay_ms: float = Field(
+        default=4.0, ge=0.0, description="How long a batch waits for more requests after its first one."
+    )
+    queue_size: int = Field(
+        default=256, ge=1, description="Pending work items per model before new ones get 503."
+    )
+    max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024, description="Largest request body.")
+    max_scenes: int = Field(default=64, ge=1, description="Scenes per request at most.")
+    max_agents: int = Field(default=64, ge=1, description="Agents per scene at most.")
+    max_history: int = Field(default=400, ge=1, description="States per agent history at most.")
+    threads: int = Field(default=1, ge=1, description="Intra-op threads of each runner (torch and ORT).")
+    request_timeout_s: float = Field(
+        default=10.0, gt=0.0, description="Deadline of a request; later answers are 504."
+    )
+    warmup: bool = Field(default=True, description="Run each model once before reporting ready.")
+    retry_after_s: int = Field(default=1, ge=0, description="`Retry-After` of 503 answers [s].")
+
+    def default_model(self, road: str) -> str | None:
+        """The configured default model id for a road type (``highway`` or ``roundabout``)."""
+        if road == "highway":
+            return self.default_highway_model
+        if road == "roundabout":
+            return self.default_roundabout_model
+        raise ValueError(f"unknown road type {road!r}; valid: highway, roundabout")
