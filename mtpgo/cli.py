@@ -15,6 +15,7 @@ from collections.abc import Sequence
 # subcommand name -> module with `register(subparsers: argparse._SubParsersAction) -> None`
 SUBCOMMANDS: dict[str, str] = {
     "data": "mtpgo.data.cli",
+    "serve": "mtpgo.service.cli",
 }
 
 
