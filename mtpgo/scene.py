@@ -32,9 +32,11 @@ Conventions:
   t0 + (k + 1) * DT, ``H = HORIZON_STEPS`` = 25 (5 s).
 - Every agent of a scene is present at t0 (``hist_mask[:, -1]`` is all True); earlier steps may be
   absent (masked, features zero there).
-- Positions are relative to the target's position at t0. On highways the frame is mirrored
-  (y -> -y, and x -> -x for driving direction 1) so that the target travels along +x with y up
-  (left of travel is +y); on roundabouts the frame is only translated (y up, x east).
+- Positions are relative to the target's position at t0, in a y-up frame. The highD reader first
+  turns the image frame (y down) into a y-up world frame (y -> -y); on highways the scene frame is
+  then rotated by 180 degrees for driving direction 1 (``flip`` True: x -> -x and y -> -y in the
+  y-up world frame), so that the target travels along +x with the left of travel at +y. On
+  roundabouts the frame is only translated (y up, x east).
 - ``psi`` is the yaw angle in radians, counter-clockwise from +x of the scene frame, wrapped to
   (-pi, pi]. ``theta`` likewise, about the roundabout centre.
 - Batching many scenes is plain PyG: ``torch_geometric.loader.DataLoader`` / ``Batch.from_data_list``
