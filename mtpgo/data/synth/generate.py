@@ -172,7 +172,10 @@ def synthesize(
     if workers == 1:
         summaries = [generate_recording(j) for j in jobs]
     else:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        # fork where the platform has it: a spawned worker re-imports mtpgo.data (torch, PyG), which costs
+        # more than a short recording; the workers run only numpy/pandas/SUMO, never torch
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method)) as pool:
             summaries = list(pool.map(generate_recording, jobs))
     site = site_info(scenario)
     if isinstance(scenario, RoundaboutScenario):

@@ -195,6 +195,7 @@ def build_network(scn: Scenario, workdir: Path) -> Path:
         "--edge-files", str(workdir / "net.edg.xml"),
         "--output-file", str(net),
         "--offset.disable-normalization", "true",
+        "--precision", "4",
         "--no-turnarounds", "true",
         "--junctions.corner-detail", "8",
         "--junctions.internal-link-detail", "20",
