@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+import pandas as pd
 from PIL import Image
 
 from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad
@@ -28,11 +29,21 @@ from mtpgo.data.preprocess import GridTrack, PreprocessConfig, downsample, recor
 from mtpgo.data.readers import Recording, find_recordings, read_recording
 from mtpgo.scene import DATASETS, HISTORY_STEPS, HORIZON_STEPS
 
-__all__ = ["background_extent", "example_from_recording", "main", "road_json", "write_example"]
+__all__ = [
+    "background_extent",
+    "example_from_recording",
+    "main",
+    "meters_per_pixel",
+    "road_json",
+    "synth_manifest",
+    "write_example",
+]
 
 log = logging.getLogger(__name__)
 
 DATASET_ROAD: Final[dict[str, str]] = {"highd": "highway", "round": "roundabout"}
+HIGHD_METERS_PER_PIXEL: Final[float] = 0.4
+ROUND_IMAGE_SCALE: Final[int] = 10
 IMAGE_MARGIN: Final[float] = 30.0  # [m] of background kept around the scene
 IMAGE_METERS_PER_PIXEL: Final[float] = 0.25  # at least this coarse after down-scaling
 MAX_AGENTS: Final[int] = 6  # the default pick keeps files small: a few KB
@@ -41,19 +52,27 @@ _ROUND = 2  # decimals of positions [m] and times [s] (times are multiples of 0.
 _ROUND_DERIV = 2  # decimals of velocities, accelerations, headings
 
 
-def _location(tracks_csv: Path) -> dict[str, Any]:
-    """The synthetic generator's ``NN_location.json`` sidecar next to ``NN_tracks.csv`` (else empty)."""
-    path = tracks_csv.with_name(tracks_csv.name.split("_")[0] + "_location.json")
-    return dict(json.loads(path.read_text())) if path.is_file() else {}
-
-
-def _synth_run(tracks_csv: Path) -> dict[str, Any]:
-    """Scenario, master seed and minutes from the generator's ``synth.json`` (``OUT/`` above ``OUT/data``)."""
+def synth_manifest(tracks_csv: Path) -> dict[str, Any]:
+    """The SUMO generator's ``synth.json`` (in ``OUT/`` above ``OUT/data``), or ``{}`` for real data."""
     for folder in (tracks_csv.parent, tracks_csv.parent.parent):
         if (folder / "synth.json").is_file():
-            run = json.loads((folder / "synth.json").read_text())
-            return {k: run.get(k) for k in ("scenario", "seed", "minutes")}
+            return dict(json.loads((folder / "synth.json").read_text()))
     return {}
+
+
+def meters_per_pixel(recording: Recording, manifest: dict[str, Any]) -> float:
+    """Scale of the recording's background image: the generator's, else the dataset's convention.
+
+    highD images are 0.1 m per pixel down-scaled by 4; rounD images ``orthoPxToMeter`` down-scaled by 10
+    (the conventions lxd-io applies).
+    """
+    site = manifest.get("site", {})
+    if "imageMetersPerPixel" in site:
+        return float(site["imageMetersPerPixel"])
+    if recording.dataset == "highd":
+        return HIGHD_METERS_PER_PIXEL
+    meta = pd.read_csv(recording.files[2])
+    return float(meta["orthoPxToMeter"].iloc[0]) * ROUND_IMAGE_SCALE
 
 
 def road_json(road: Road) -> dict[str, Any]:
@@ -140,8 +159,8 @@ def example_from_recording(
             every agent observed over the whole history window (default: :data:`MAX_EXTENT`).
 
     Returns:
-        ``(doc, location)``: the scene file (``{"scenes": [scene]}``, the scene with its ``viewer`` key)
-        and the recording's generator sidecar (image scale, ring radii; empty for real recordings).
+        ``(doc, manifest)``: the scene file (``{"scenes": [scene]}``, the scene with its ``viewer`` key)
+        and the generator's ``synth.json`` (empty for real recordings).
 
     Raises:
         ValueError: no scene matches (the message lists how many there are).
@@ -186,8 +205,9 @@ def example_from_recording(
     ids = [int(best.track_id[i]) for i in target_first]
     pairs = [_agent_json(by_id[i], g, steps, time_of) for i in ids]
     target = by_id[ids[0]].track
-    location = _location(recording.files[0])
-    kind = "synthetic " if location else ""
+    manifest = synth_manifest(recording.files[0])
+    site = manifest.get("site", {})
+    kind = "synthetic " if manifest else ""
     scene_id = f"{dataset}-{recording.recording_id:02d}-f{int(best.frame)}-t{ids[0]}"
     viewer: dict[str, Any] = {
         "source": {
@@ -197,14 +217,13 @@ def example_from_recording(
             "recording": recording.recording_id,
             "frame": int(best.frame),
             "target_track": ids[0],
-            "generator": location.get("generator"),
-            "recording_seed": location.get("seed"),
-            "synth": _synth_run(recording.files[0]),
+            "generator": manifest.get("generator"),
+            "synth": {k: manifest[k] for k in ("scenario", "seed", "minutes") if k in manifest},
         },
         "ground_truth": [truth for _, truth in pairs],
     }
-    if "innerRadius" in location and "outerRadius" in location:
-        viewer["ring"] = [float(location["innerRadius"]), float(location["outerRadius"])]
+    if "innerRadius" in site and "outerRadius" in site:
+        viewer["ring"] = [float(site["innerRadius"]), float(site["outerRadius"])]
     scene = {
         "id": scene_id,
         "road": road_json(recording.road_for(target)),
@@ -213,18 +232,14 @@ def example_from_recording(
         "agents": [agent for agent, _ in pairs],
         "viewer": viewer,
     }
-    return {"scenes": [scene], "options": {"covariances": True}}, location
+    return {"scenes": [scene], "options": {"covariances": True}}, manifest
 
 
 def _crop_background(
-    recording: Recording, scene: dict[str, Any], location: dict[str, Any], out: Path
+    recording: Recording, scene: dict[str, Any], mpp: float, out: Path
 ) -> dict[str, Any] | None:
     """Crop and down-scale the recording's background around the scene; write it to ``out``."""
     if recording.background is None:
-        return None
-    mpp = location.get("imageMetersPerPixel")
-    if mpp is None:
-        log.warning("no image scale known for %s (no location sidecar); drawing the road instead", recording)
         return None
     with Image.open(recording.background) as source:
         image = source.convert("RGB")
@@ -271,12 +286,11 @@ def write_example(
         files = [f for f in files if int(f.prefix) == recording]
     if not files:
         raise ValueError(f"no {dataset} recording {recording if recording is not None else ''} under {raw}")
-    c = _location(files[0].tracks).get("centre") if dataset == "round" else None
-    rec = read_recording(files[0], dataset, centre=(float(c["x"]), float(c["y"])) if c else None)
-    doc, location = example_from_recording(rec, **pick)
+    rec = read_recording(files[0], dataset)
+    doc, manifest = example_from_recording(rec, **pick)
     scene = doc["scenes"][0]
     out.parent.mkdir(parents=True, exist_ok=True)
-    background = _crop_background(rec, scene, location, out.with_suffix(".png"))
+    background = _crop_background(rec, scene, meters_per_pixel(rec, manifest), out.with_suffix(".png"))
     if background is not None:
         scene["viewer"]["background"] = background
     out.write_text(json.dumps(doc, separators=(",", ":")) + "\n")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import io
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -32,6 +33,8 @@ from mtpgo.scene import DT, HORIZON_STEPS
 from mtpgo.viz.scenefile import AgentTrack, Background, SceneView, agent_key, scene_metrics, scene_view
 
 __all__ = ["DEFAULT_ELLIPSE_STEPS", "plot_scene", "save_figure", "scene_predictions"]
+
+log = logging.getLogger(__name__)
 
 DEFAULT_ELLIPSE_STEPS: Final[tuple[int, ...]] = (4, 9, 14, 19, 24)  # 1 s ... 5 s (0-based steps)
 MIN_ALPHA: Final[float] = 0.15
@@ -78,17 +81,22 @@ def _load_image(spec: Background, base_dir: Path | None) -> NDArray[Any]:
 
 def _draw_road(ax: Axes, view: SceneView, base_dir: Path | None, xlim: tuple[float, float]) -> None:
     if view.background is not None:
-        x0, x1, y0, y1 = view.background.extent
-        top, bottom = (y1, y0) if view.y_axis == "up" else (y0, y1)  # the image's first row is at the top
-        ax.imshow(
-            _load_image(view.background, base_dir),
-            extent=(x0, x1, bottom, top),
-            origin="upper",
-            zorder=0,
-            gid="road:background",
-            interpolation="bilinear",
-        )
-        return  # the image shows the road; drawn geometry would hide it
+        try:
+            image = _load_image(view.background, base_dir)
+        except (OSError, ValueError) as exc:  # missing or unreadable: draw the road instead
+            log.warning("background image %s not drawn (%s); drawing the road", view.background.image, exc)
+        else:
+            x0, x1, y0, y1 = view.background.extent
+            top, bottom = (y1, y0) if view.y_axis == "up" else (y0, y1)  # the image's first row is at the top
+            ax.imshow(
+                image,
+                extent=(x0, x1, bottom, top),
+                origin="upper",
+                zorder=0,
+                gid="road:background",
+                interpolation="bilinear",
+            )
+            return  # the image shows the road; drawn geometry would hide it
     if view.road_type == "highway":
         marks = sorted(float(v) for v in view.road["lane_markings"])
         for i, y in enumerate(marks):
@@ -231,7 +239,8 @@ def plot_scene(
         predictions: ``None`` (scene only), a ``/predict`` response or scene entry, or a sequence of
             them (one per model, drawn side by side).
         scene_index: which scene of a multi-scene file (and of each response).
-        base_dir: folder that relative background image names are resolved against.
+        base_dir: folder that relative background image names are resolved against (an image that
+            cannot be read is logged and the road is drawn instead).
         horizon: draw predictions up to this many seconds after t0 (0 < horizon <= 5).
         ellipse_steps: 0-based future steps with covariance ellipses (step k is t0 + (k + 1) 0.2 s).
         n_std: ellipse size in standard deviations.

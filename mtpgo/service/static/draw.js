@@ -55,16 +55,10 @@ export function toWorld(viewport, yAxis, sx, sy) {
   return [viewport.cx + (sx - WIDTH / 2) / viewport.scale, viewport.cy + (sy - HEIGHT / 2) / (sign * viewport.scale)];
 }
 
+// The drawn road (lane markings, or ring and island), with the background image on top when there is
+// one: the image hides the drawing where it loads and the drawing remains where it does not.
 function drawRoad(g, view, imageUrl, box) {
   const road = el("g", { class: "road" }, g);
-  const bg = view.background;
-  if (bg && imageUrl) {
-    const [x0, x1, y0, y1] = bg.extent;
-    const attrs = { class: "background", href: imageUrl, x: x0, width: x1 - x0, height: y1 - y0, preserveAspectRatio: "none" };
-    if (view.yAxis === "up") Object.assign(attrs, { y: -y1, transform: "scale(1,-1)" }); // first row at the top
-    else attrs.y = y0;
-    el("image", attrs, road);
-  }
   if (view.roadType === "highway") {
     const marks = [...view.road.lane_markings].sort((a, b) => a - b);
     const [x0, x1] = [box[0] - 1000, box[1] + 1000];
@@ -80,6 +74,14 @@ function drawRoad(g, view, imageUrl, box) {
     }
     const s = 1.5;
     el("path", { class: "centre", d: `M${cx - s},${cy}L${cx + s},${cy}M${cx},${cy - s}L${cx},${cy + s}` }, road);
+  }
+  const bg = view.background;
+  if (bg && imageUrl) {
+    const [x0, x1, y0, y1] = bg.extent;
+    const attrs = { class: "background", href: imageUrl, x: x0, width: x1 - x0, height: y1 - y0, preserveAspectRatio: "none" };
+    if (view.yAxis === "up") Object.assign(attrs, { y: -y1, transform: "scale(1,-1)" }); // first row at the top
+    else attrs.y = y0;
+    el("image", attrs, road);
   }
 }
 
