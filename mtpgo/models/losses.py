@@ -26,6 +26,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from mtpgo.models.motion._tensor import wrap_angle
+
 __all__ = [
     "LossSchedule",
     "LossWeights",
@@ -41,11 +43,6 @@ __all__ = [
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
-
-
-def wrap_angle(angle: Tensor) -> Tensor:
-    """Wrap angles [rad] to (-pi, pi] (via atan2, smooth everywhere except the cut)."""
-    return torch.atan2(torch.sin(angle), torch.cos(angle))
 
 
 def gaussian_log_prob(mean: Tensor, cov: Tensor, value: Tensor) -> Tensor:

@@ -14,6 +14,7 @@ from mtpgo.models.build import build_model
 from mtpgo.models.examples import random_batch
 from mtpgo.models.losses import kinematics_loss, nll_loss
 from mtpgo.models.motion import MOTION_MODELS
+from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO, Prediction
 from mtpgo.models.solvers import SOLVERS, TABLEAUS
 from mtpgo.scene import DT, HISTORY_STEPS, HORIZON_STEPS
@@ -177,8 +178,6 @@ def test_closed_form_and_autodiff_jacobians_give_the_same_prediction(motion: str
 
 
 def test_explicit_edge_index_matches_forward() -> None:
-    from mtpgo.models.network import scene_edges
-
     model = _tiny("node2").eval()
     batch = random_batch(9)
     with torch.no_grad():
