@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -52,12 +53,20 @@ def apply_overrides(scn: Scenario, assignments: Sequence[str]) -> Scenario:
 
 
 def run_synth(args: argparse.Namespace) -> int:
-    """Run ``mtpgo data synth`` with parsed ``args``; print one line per recording."""
-    scn = apply_overrides(get_scenario(args.scenario), args.set or [])
+    """Run ``mtpgo data synth`` with parsed ``args``; print one line per recording.
+
+    Returns:
+        0, or 2 after printing the message of a bad parameter (``ValueError``) to stderr.
+    """
     t0 = time.perf_counter()
-    summaries = synthesize(
-        scn, args.minutes, args.seed, Path(args.out), args.recordings, args.workers, args.first_id
-    )
+    try:
+        scn = apply_overrides(get_scenario(args.scenario), args.set or [])
+        summaries = synthesize(
+            scn, args.minutes, args.seed, Path(args.out), args.recordings, args.workers, args.first_id
+        )
+    except ValueError as exc:
+        print(f"mtpgo data synth: error: {exc}", file=sys.stderr)
+        return 2
     for s in summaries:
         print(f"recording {s.recording_id:02d}: seed {s.seed}, {s.num_tracks} tracks, {s.num_frames} frames")
     elapsed = time.perf_counter() - t0
