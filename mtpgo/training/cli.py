@@ -1,0 +1,205 @@
+"""``mtpgo train``, ``mtpgo evaluate`` and ``mtpgo reproduce``.
+
+One module registers the three subcommands; :func:`register` is idempotent because the top-level
+``SUBCOMMANDS`` table lists this module once per subcommand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from mtpgo.models.solvers import SOLVERS
+from mtpgo.scene import DATASETS
+
+__all__ = ["register"]
+
+log = logging.getLogger(__name__)
+
+_LEARNED = ("1xi", "2xi", "3xi", "cl", "ct", "uc", "st", "node1", "node2")
+_BASELINES = ("cv", "ca")
+
+
+def _train(args: argparse.Namespace) -> int:
+    from mtpgo.training.config import TrainConfig
+    from mtpgo.training.trainer import train
+
+    cfg = TrainConfig(
+        dataset=args.dataset,
+        motion=args.motion,
+        solver=args.solver,
+        data=str(args.data),
+        out=str(args.out or Path("runs") / args.dataset / f"{args.motion}-{args.solver}"),
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        max_minutes=args.max_minutes,
+        max_steps=args.max_steps,
+        workers=args.workers,
+        threads=args.threads,
+        val_scenes=args.val_scenes or None,
+        epoch_scenes=args.epoch_scenes,
+        teacher_forcing=args.teacher_forcing,
+        hidden=args.hidden,
+        components=args.components,
+        tensorboard=args.tensorboard,
+    )
+    result = train(cfg, resume=args.resume)
+    if int(__import__("os").environ.get("RANK", "0")) == 0:
+        last = result.history[-1] if result.history else {}
+        print(
+            json.dumps(
+                {
+                    "best": str(result.best) if result.best else None,
+                    "finished": result.finished,
+                    "epochs": result.summary["epochs"],
+                    "steps": result.summary["steps"],
+                    "seconds": result.seconds,
+                    "val_ade": last.get("val_ade"),
+                }
+            )
+        )
+    return 0 if result.finished or result.summary["stopped"] in ("budget", "max_steps") else 130
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import torch
+
+    from mtpgo.data.cache import load_split
+    from mtpgo.models.build import load_checkpoint
+    from mtpgo.models.config import ModelConfig
+    from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, format_metrics, full_evaluation
+
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    if (args.checkpoint is None) == (args.baseline is None):
+        print("mtpgo evaluate: give a CHECKPOINT or --baseline cv|ca (with --dataset)", file=sys.stderr)
+        return 2
+    fitted = None
+    if args.checkpoint is not None:
+        model, _ = load_checkpoint(args.checkpoint)
+    else:
+        if args.dataset is None:
+            print("mtpgo evaluate --baseline needs --dataset highd|round", file=sys.stderr)
+            return 2
+        config = ModelConfig(dataset=args.dataset, motion=args.baseline, solver=args.solver)
+        sigma, fitted = fit_baseline_noise(config, load_split(Path(args.data), args.dataset, "train"))
+        model = baseline_model(config, sigma)
+    result = full_evaluation(model, Path(args.data), args.split, args.batch_size, args.timing_scenes)
+    if fitted is not None:
+        result["baseline_noise"] = {"sigma": list(model.config.baseline_noise), **fitted}
+    rows = {f"{result['id']} (all)": result["metrics"], f"{result['id']} (targets)": result["metrics_target"]}
+    print(format_metrics(rows))
+    timing = result["inference"]
+    if timing is not None:
+        lo, hi = timing["ci95_ms"]
+        print(
+            f"inference per forecast objective (batch 1, 1 thread, {timing['scenes']} scenes): "
+            f"{timing['mean_ms']:.2f} ms (95% CI {lo:.2f}-{hi:.2f}), {timing['per_agent_ms']:.3f} ms/agent"
+        )
+    if args.json is not None:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from mtpgo.training.reproduce import ReproduceOptions, reproduce
+
+    options = ReproduceOptions(
+        budget_minutes=args.budget,
+        only=args.only,
+        resume=args.resume,
+        store=Path(args.store),
+        data_root=Path(args.data_root),
+        runs=Path(args.runs),
+        jobs=args.jobs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        report_only=args.report_only,
+        entries=tuple(args.entry or ()),
+        docs=Path(args.docs),
+    )
+    return reproduce(options)
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from mtpgo.training.standard import cache_dir
+
+    p = sub.add_parser("train", help="train one model (the paper's procedure; resumable; torchrun-ready)")
+    p.add_argument("--dataset", required=True, choices=DATASETS)
+    p.add_argument("--motion", required=True, choices=_LEARNED)
+    p.add_argument("--solver", default="rk4", choices=SOLVERS)
+    p.add_argument(
+        "--data", type=Path, default=cache_dir(), help="scene-cache root (mtpgo data prepare --out)"
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="run folder (default runs/<dataset>/<motion>-<solver>)"
+    )
+    p.add_argument("--epochs", type=int, default=100)
+    p.add_argument("--batch-size", type=int, default=128, help="scenes per step (per process)")
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--max-minutes", type=float, default=None, help="wall-clock budget (plan fitted to it)")
+    p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after N steps")
+    p.add_argument("--workers", type=int, default=0, help="data-loader processes")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--val-scenes", type=int, default=1024, help="validation scenes used (0: all)")
+    p.add_argument("--epoch-scenes", type=int, default=None, help="scenes per epoch (default: all)")
+    p.add_argument("--teacher-forcing", type=float, default=0.5, help="initial teacher-forcing probability")
+    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--components", type=int, default=8)
+    p.add_argument("--tensorboard", action="store_true", help="also log to OUT/tb")
+    p.set_defaults(func=_train)
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    from mtpgo.training.standard import cache_dir
+
+    p = sub.add_parser("evaluate", help="test metrics and inference time of a checkpoint or a baseline")
+    p.add_argument("checkpoint", nargs="?", type=Path, default=None, help="checkpoint file (.pt)")
+    p.add_argument("--baseline", choices=_BASELINES, default=None, help="evaluate CV or CA instead")
+    p.add_argument("--dataset", choices=DATASETS, default=None, help="data set of --baseline")
+    p.add_argument("--solver", choices=SOLVERS, default="rk4", help="solver of --baseline")
+    p.add_argument("--split", choices=("train", "val", "test"), default="test")
+    p.add_argument("--data", type=Path, default=cache_dir(), help="scene-cache root")
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--timing-scenes", type=int, default=100, help="scenes timed at batch 1 (0: skip)")
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--json", type=Path, default=None, help="also write the result as JSON here")
+    p.set_defaults(func=_evaluate)
+
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    from mtpgo.training.standard import DEFAULT_ROOT
+    from mtpgo.training.store import DEFAULT_STORE
+
+    p = sub.add_parser(
+        "reproduce", help="train/evaluate the paper's grid into the store; write docs/results.md"
+    )
+    p.add_argument("--budget", type=float, default=10.0, help="training minutes per model")
+    p.add_argument("--only", choices=("table2", "table3"), default=None)
+    p.add_argument("--resume", action="store_true", help="resume partial runs in --runs")
+    p.add_argument("--store", default=str(DEFAULT_STORE))
+    p.add_argument("--data-root", default=str(DEFAULT_ROOT), help="standard data sets folder")
+    p.add_argument("--runs", default="runs/reproduce", help="run folders (git-ignored)")
+    p.add_argument("--jobs", type=int, default=1, help="trainings in parallel (one thread each)")
+    p.add_argument("--batch-size", type=int, default=32, help="scenes per step under the budget")
+    p.add_argument("--lr", type=float, default=1e-3, help="learning rate under the budget")
+    p.add_argument("--report-only", action="store_true", help="only rewrite docs/results.md and plots")
+    p.add_argument("--entry", action="append", help="only this model id (repeatable)")
+    p.add_argument("--docs", default=str(Path(__file__).resolve().parents[2] / "docs"), help="report folder")
+    p.set_defaults(func=_reproduce)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``train``, ``evaluate`` and ``reproduce`` (once, however often it is called)."""
+    if "train" in subparsers.choices:
+        return
+    _add_train(subparsers)
+    _add_evaluate(subparsers)
+    _add_reproduce(subparsers)

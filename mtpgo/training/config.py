@@ -1,0 +1,141 @@
+"""The training configuration (everything ``mtpgo train`` takes), JSON-serialisable."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from mtpgo.models.losses import LossSchedule
+from mtpgo.models.motion import MOTION_MODELS
+from mtpgo.models.solvers import SOLVERS
+from mtpgo.scene import DATASETS
+from mtpgo.training.bounds import DEFAULT_PERCENTILE
+
+__all__ = ["TrainConfig"]
+
+
+def _check(kind: str, value: str, valid: tuple[str, ...] | list[str]) -> None:
+    if value not in valid:
+        raise ValueError(f"unknown {kind} {value!r}; valid: {', '.join(valid)}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run (defaults: the paper's procedure, see ``docs`` and the README).
+
+    Args:
+        dataset: ``highd`` or ``round``.
+        motion: a learned motion model (``1xi 2xi 3xi cl ct uc st node1 node2``).
+        solver: ODE solver name.
+        data: scene-cache root written by ``mtpgo data prepare`` (holds ``<dataset>/train.pt`` ...).
+        out: run folder: ``best.pt``, ``last.pt``, ``metrics.csv``, ``train.json``.
+        epochs: epochs at most (the loss schedule is laid out over the planned epochs).
+        batch_size: scenes per optimizer step (paper: 128; per process under ``torchrun``).
+        lr: Adam learning rate (paper: 1e-4).
+        lr_final: learning-rate factor reached at the last planned epoch (cosine annealing).
+        grad_clip: gradient-norm clip.
+        seed: seeds the initial weights, the shuffling and the teacher-forcing draws.
+        max_minutes: wall-clock budget; after the first epoch the planned epochs are cut to fit it, and
+            training stops (resumably) when it is spent.
+        max_steps: stop (resumably) after this many optimizer steps in all (for tests and interruption).
+        workers: data-loader worker processes.
+        teacher_forcing: initial teacher-forcing probability (decays linearly to 0 over the first
+            quarter of the planned epochs).
+        kinematics_weight: weight of the speed/yaw supervision (models whose state has a velocity).
+        bound_percentile: percentile of the implied inputs that sets the input bounds.
+        val_scenes: validate on the first ``val_scenes`` validation scenes (``None``: all).
+        epoch_scenes: scenes per epoch (a fresh seeded random subset each epoch; ``None``: the whole
+            training split). Short budgets use it to validate, log and anneal more often.
+        checkpoint_minutes: also write ``last.pt`` inside an epoch this often.
+        threads: torch intra-op threads (``None``: leave torch's default).
+        hidden: network hidden size (paper: 64).
+        components: mixture components (paper: 8).
+        tensorboard: also log to TensorBoard under ``out/tb`` (needs the ``tensorboard`` package).
+    """
+
+    dataset: str
+    motion: str
+    solver: str = "rk4"
+    data: str = "data_cache/standard/cache"
+    out: str = "runs/train"
+    epochs: int = 100
+    batch_size: int = 128
+    lr: float = 1e-4
+    lr_final: float = 0.1
+    grad_clip: float = 5.0
+    seed: int = 0
+    max_minutes: float | None = None
+    max_steps: int | None = None
+    workers: int = 0
+    teacher_forcing: float = 0.5
+    kinematics_weight: float = 0.5
+    bound_percentile: float = DEFAULT_PERCENTILE
+    val_scenes: int | None = 1024
+    epoch_scenes: int | None = None
+    checkpoint_minutes: float = 5.0
+    threads: int | None = None
+    hidden: int = 64
+    components: int = 8
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        _check("dataset", self.dataset, DATASETS)
+        learned = [m for m, cls in MOTION_MODELS.items() if cls.learnable]
+        _check("learned motion model", self.motion, learned)
+        _check("solver", self.solver, SOLVERS)
+        for name in ("epochs", "batch_size", "hidden", "components"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("lr", "grad_clip", "checkpoint_minutes"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if self.max_minutes is not None and not (math.isfinite(self.max_minutes) and self.max_minutes > 0):
+            raise ValueError(f"max_minutes must be positive, got {self.max_minutes!r}")
+        if not 0.0 < self.lr_final <= 1.0:
+            raise ValueError(f"lr_final must lie in (0, 1], got {self.lr_final!r}")
+
+    @property
+    def out_dir(self) -> Path:
+        """The run folder."""
+        return Path(self.out)
+
+    def schedule(self, epochs: int) -> LossSchedule:
+        """The loss schedule over ``epochs`` planned epochs.
+
+        EWTA for the first eighth (at least one epoch when there are three or more), EWTA blended into
+        the NLL until a quarter, NLL (+ speed/yaw) afterwards; teacher forcing decays over the first
+        quarter.
+        """
+        ewta = max(1, epochs // 8) if epochs >= 3 else 0
+        blend = max(ewta + 1, epochs // 4) if epochs >= 3 else 0
+        return LossSchedule(
+            epochs=epochs,
+            components=self.components,
+            ewta_epochs=ewta,
+            blend_epochs=blend,
+            teacher_forcing=self.teacher_forcing,
+            teacher_forcing_epochs=max(1, epochs // 4),
+            kinematics_weight=self.kinematics_weight,
+        )
+
+    def lr_at(self, epoch: int, epochs: int) -> float:
+        """Cosine annealing from ``lr`` (epoch 0) to ``lr * lr_final`` (last planned epoch)."""
+        frac = epoch / (epochs - 1) if epochs > 1 else 1.0
+        return self.lr * (
+            self.lr_final + (1.0 - self.lr_final) * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` listing the valid ones."""
+        valid = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown TrainConfig keys {unknown}; valid: {', '.join(valid)}")
+        return cls(**data)

@@ -1,0 +1,164 @@
+r"""Test-set evaluation and the process noise of the network-free baselines.
+
+:func:`evaluate_model` streams the paper's metrics (:mod:`mtpgo.models.metrics`) over a split, for all
+agents of all scenes (the paper's definition; an agent that appears in several scenes counts once per
+scene) and for the scenes' target vehicles only.
+
+The baselines CV and CA need a process-noise covariance :math:`Q = \mathrm{diag}(\sigma_1^2,
+\sigma_2^2)` for their NLL: it enters the velocity (CV, white-noise acceleration [m/s^2]) or the
+acceleration (CA, white-noise jerk [m/s^3]) through the EKF. :func:`fit_baseline_noise` fits it on the
+training split by minimising the ANLL of the first ``scenes`` training scenes over a log-spaced grid of
+:math:`(\sigma_1, \sigma_2)` (13 x 13 points over 1e-2 .. 1e2), refined once on a 9 x 9 grid spanning
+one grid cell either side of the best point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Subset
+from torch_geometric.data import Batch, Data
+
+from mtpgo.data.dataset import make_loader
+from mtpgo.models.build import build_model
+from mtpgo.models.config import ModelConfig
+from mtpgo.models.ekf import process_noise
+from mtpgo.models.metrics import METRICS, MetricAccumulator
+from mtpgo.models.predictor import MTPGO
+
+__all__ = [
+    "EVAL_BATCH_SIZE",
+    "baseline_model",
+    "evaluate_model",
+    "fit_baseline_noise",
+    "format_metrics",
+    "full_evaluation",
+]
+
+log = logging.getLogger(__name__)
+
+EVAL_BATCH_SIZE = 128
+
+
+@torch.no_grad()
+def evaluate_model(
+    model: MTPGO, dataset: Dataset[Data], batch_size: int = EVAL_BATCH_SIZE
+) -> dict[str, dict[str, float]]:
+    """The metrics of ``model`` on every scene of ``dataset``.
+
+    Args:
+        model: any MTP-GO model (learned or baseline); put in eval mode.
+        dataset: scenes (e.g. :func:`mtpgo.data.cache.load_split` of ``"test"``).
+        batch_size: scenes per forward pass (results agree across batch sizes to float rounding).
+
+    Returns:
+        ``{"all": {...}, "target": {...}}``, each :meth:`MetricAccumulator.compute` (``ade fde mr apde
+        anll fnll agents final_agents``).
+    """
+    model.eval()
+    every, target = MetricAccumulator(), MetricAccumulator()
+    for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):
+        pred = model(batch)
+        every.update_prediction(pred, batch)
+        target.update_prediction(pred, batch, batch.is_target)
+    return {"all": every.compute(), "target": target.compute()}
+
+
+def baseline_model(config: ModelConfig, sigma: tuple[float, float]) -> MTPGO:
+    """A CV/CA model with process-noise standard deviations ``sigma``."""
+    return build_model(dataclasses.replace(config, baseline_noise=(float(sigma[0]), float(sigma[1]))))
+
+
+@torch.no_grad()
+def _anll(model: MTPGO, batch: Batch, sigma: tuple[float, float]) -> float:
+    q = process_noise(torch.tensor(sigma, dtype=torch.float32), torch.zeros(()))
+    model.baseline_q.copy_(q)
+    acc = MetricAccumulator()
+    acc.update_prediction(model(batch), batch)
+    value = acc.compute()["anll"]
+    return value if math.isfinite(value) else math.inf
+
+
+def fit_baseline_noise(
+    config: ModelConfig, train: Dataset[Data], scenes: int = 512
+) -> tuple[tuple[float, float], dict[str, Any]]:
+    """Fit the baseline's :math:`(\\sigma_1, \\sigma_2)` on training scenes (see the module docstring).
+
+    Args:
+        config: a ``cv`` or ``ca`` config.
+        train: the training split.
+        scenes: how many of its first scenes to use.
+
+    Returns:
+        The fitted sigmas and a record ``{"method", "scenes", "anll"}`` for the metadata.
+
+    Raises:
+        ValueError: ``config`` is a learned model.
+    """
+    if config.learnable:
+        raise ValueError(f"fit_baseline_noise is for the baselines cv, ca; got {config.motion!r}")
+    n = min(scenes, len(train))  # type: ignore[arg-type]
+    batch = Batch.from_data_list([Subset(train, range(n))[i] for i in range(n)])
+    model = build_model(config).eval()
+    best, best_val = (1.0, 1.0), math.inf
+    grid = np.logspace(-2, 2, 13)
+    step = float(np.log10(grid[1] / grid[0]))
+    for s1 in grid:
+        for s2 in grid:
+            val = _anll(model, batch, (float(s1), float(s2)))
+            if val < best_val:
+                best, best_val = (float(s1), float(s2)), val
+    centre = np.log10(best)
+    for s1 in np.logspace(centre[0] - step, centre[0] + step, 9):
+        for s2 in np.logspace(centre[1] - step, centre[1] + step, 9):
+            val = _anll(model, batch, (float(s1), float(s2)))
+            if val < best_val:
+                best, best_val = (float(s1), float(s2)), val
+    log.info("%s: fitted process noise sigma = (%.4g, %.4g), train ANLL %.3f", config.motion, *best, best_val)
+    record = {"method": "grid search of the training ANLL (13x13 log grid 1e-2..1e2, refined 9x9)"}
+    return best, record | {"scenes": n, "anll": best_val}
+
+
+def full_evaluation(
+    model: MTPGO,
+    cache: Path,
+    split: str = "test",
+    batch_size: int = EVAL_BATCH_SIZE,
+    timing_scenes: int = 100,
+) -> dict[str, Any]:
+    """Metrics (all agents and targets) and inference timing of ``model`` on a cached split.
+
+    Returns:
+        ``{"id", "split", "metrics", "metrics_target", "evaluation", "inference"}`` (``inference`` is
+        ``None`` when ``timing_scenes`` is 0), the layout of the store's metadata.
+    """
+    from mtpgo.data.cache import load_split  # the data package is only needed here
+    from mtpgo.training.timing import inference_times
+
+    data = load_split(cache, model.config.dataset, split)
+    metrics = evaluate_model(model, data, batch_size)
+    timing = inference_times(model, data, timing_scenes) if timing_scenes > 0 else None
+    return {
+        "id": model.config.model_id,
+        "split": split,
+        "metrics": metrics["all"],
+        "metrics_target": metrics["target"],
+        "evaluation": {"split": split, "batch_size": batch_size, "scenes": len(data), "cache": str(cache)},
+        "inference": timing,
+    }
+
+
+def format_metrics(rows: dict[str, dict[str, float]]) -> str:
+    """A plain-text table: one row per name, columns ADE FDE MR APDE ANLL FNLL and the agent count."""
+    head = f"{'':<22}" + "".join(f"{m.upper():>9}" for m in METRICS) + f"{'agents':>9}"
+    lines = [head]
+    for name, m in rows.items():
+        cells = "".join(f"{m.get(k, float('nan')):>9.3f}" for k in METRICS)
+        lines.append(f"{name:<22}{cells}{int(m.get('agents', 0)):>9d}")
+    return "\n".join(lines)

@@ -1,0 +1,118 @@
+"""The shipped model store: one directory the service reads.
+
+Layout (``models/store/`` in the repository)::
+
+    models/store/<dataset>/<motion>-<solver>.pt     checkpoint (mtpgo.models.build.save_checkpoint)
+    models/store/<dataset>/<motion>-<solver>.json   metadata sidecar
+
+The checkpoint's ``meta`` and the sidecar hold the same metadata (:func:`write_entry`)::
+
+    {
+      "id": "round/2xi-rk4", "dataset": "round", "motion": "2xi", "solver": "rk4",
+      "checkpoint": "round/2xi-rk4.pt", "parameters": 149364,
+      "input_bounds": {"ax": 4.1, "ay": 3.9},
+      "training": {data: generator, seeds, minutes, samples; epochs, steps, seconds, budget, lr, ...},
+      "metrics": {"ade": ..., "fde": ..., "mr": ..., "apde": ..., "anll": ..., "fnll": ..., "agents": ...},
+      "metrics_target": {... the same over target vehicles only ...},
+      "evaluation": {"split": "test", "batch_size": 128, "scenes": ...},
+      "inference": {"mean_ms": ..., "ci95_ms": [lo, hi], ...},
+      "history": [{epoch, wall_s, val_ade, val_anll, ...}, ...]
+    }
+
+``metrics`` are the test metrics over all agents (the paper's averaging); ``mtpgo evaluate`` on the
+checkpoint recomputes them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Final
+
+from mtpgo.models.build import save_checkpoint
+from mtpgo.models.predictor import MTPGO
+
+__all__ = ["DEFAULT_STORE", "entry_paths", "read_entries", "read_entry", "store_size", "write_entry"]
+
+DEFAULT_STORE: Final[Path] = Path(__file__).resolve().parents[2] / "models" / "store"
+
+
+def entry_paths(store: Path, model_id: str) -> tuple[Path, Path]:
+    """Checkpoint and sidecar paths of ``<dataset>/<motion>-<solver>`` inside ``store``.
+
+    Raises:
+        ValueError: the id is not of that form.
+    """
+    dataset, sep, name = model_id.partition("/")
+    if not sep or "/" in name or "-" not in name or not dataset or ".." in model_id:
+        raise ValueError(f"model id must be <dataset>/<motion>-<solver>, got {model_id!r}")
+    base = Path(store) / dataset / name
+    return base.with_suffix(".pt"), base.with_suffix(".json")
+
+
+def _plain(value: Any) -> Any:
+    """JSON-safe copy: non-finite floats become ``None``."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def write_entry(store: Path, model: MTPGO, meta: Mapping[str, Any]) -> tuple[Path, Path]:
+    """Write ``model`` and its metadata into the store (checkpoint first, then the sidecar).
+
+    The id, dataset, motion, solver, checkpoint path, parameter count and input bounds are filled in
+    from the model; ``meta`` supplies the rest (training, metrics, inference, history).
+
+    Returns:
+        The checkpoint and sidecar paths.
+    """
+    cfg = model.config
+    pt, side = entry_paths(store, cfg.model_id)
+    bounds = [float(v) for v in model.motion.bounds.tolist()]
+    full = {
+        "id": cfg.model_id,
+        "dataset": cfg.dataset,
+        "motion": cfg.motion,
+        "solver": cfg.solver,
+        "checkpoint": pt.relative_to(store).as_posix(),
+        "parameters": sum(p.numel() for p in model.parameters() if p.requires_grad),
+        "input_bounds": dict(zip(model.motion.input_names, bounds, strict=True)),
+        **_plain(dict(meta)),
+    }
+    save_checkpoint(pt, model, full)
+    full["sha256"] = hashlib.sha256(pt.read_bytes()).hexdigest()
+    tmp = side.with_name(side.name + ".tmp")
+    tmp.write_text(json.dumps(full, indent=1, sort_keys=False) + "\n")
+    tmp.replace(side)
+    return pt, side
+
+
+def read_entry(store: Path, model_id: str) -> dict[str, Any] | None:
+    """The sidecar of ``model_id``, or ``None`` when the entry (checkpoint or sidecar) is missing."""
+    pt, side = entry_paths(store, model_id)
+    if not (pt.is_file() and side.is_file()):
+        return None
+    data: dict[str, Any] = json.loads(side.read_text())
+    return data
+
+
+def read_entries(store: Path) -> dict[str, dict[str, Any]]:
+    """Every complete entry of the store, by model id."""
+    out: dict[str, dict[str, Any]] = {}
+    for side in sorted(Path(store).glob("*/*.json")):
+        if side.with_suffix(".pt").is_file():
+            data = json.loads(side.read_text())
+            out[str(data.get("id", f"{side.parent.name}/{side.stem}"))] = data
+    return out
+
+
+def store_size(store: Path) -> int:
+    """Total bytes of the store's files."""
+    return sum(p.stat().st_size for p in Path(store).rglob("*") if p.is_file())
