@@ -16,6 +16,9 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, str] = {
     "data": "mtpgo.data.cli",
     "serve": "mtpgo.service.cli",
+    "train": "mtpgo.training.cli",
+    "evaluate": "mtpgo.training.cli",
+    "reproduce": "mtpgo.training.cli",
 }
 
 
