@@ -90,8 +90,9 @@ def _column(states: Sequence[State], names: tuple[str, ...], loc: Loc) -> NDArra
     given = np.array([[getattr(s, name) is not None for name in names] for s in states])
     if not given.any():
         return None
-    if not given.all():
-        i, j = (int(v) for v in np.argwhere(~given)[0])
+    if not given.all():  # point at the odd one out: a state giving it, or one lacking it
+        odd = given if given.sum() < given.size / 2 else ~given
+        i, j = (int(v) for v in np.argwhere(odd)[0])
         raise _fail(
             (*loc, i, names[j]),
             f"{'/'.join(names)} must be given in every state of a history or in none",

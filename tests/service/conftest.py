@@ -1,0 +1,85 @@
+"""Fixtures of the service tests: apps on fake models (in process) and a real-checkpoint store."""
+
+from __future__ import annotations
+
+import asyncio
+import copy
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import torch
+from _service_fakes import FakeRunner, fake_registry
+from fastapi import FastAPI
+
+from mtpgo.service.app import create_app
+from mtpgo.service.deps import get_registry
+from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
+from mtpgo.service.registry import ModelRegistry
+from mtpgo.service.settings import Settings
+
+torch.set_num_threads(1)
+
+
+@dataclass
+class FakeService:
+    """An app whose registry holds fake models (started), with helpers to call it in process."""
+
+    app: FastAPI
+    registry: ModelRegistry
+    runners: dict[str, FakeRunner]
+    settings: Settings
+
+    async def arequest(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        transport = httpx.ASGITransport(app=self.app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://service") as client:
+            return await client.request(method, path, **kwargs)
+
+    def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        return asyncio.run(self.arequest(method, path, **kwargs))
+
+    def post(self, path: str, body: Any) -> httpx.Response:
+        return self.request("POST", path, json=body)
+
+    def get(self, path: str) -> httpx.Response:
+        return self.request("GET", path)
+
+
+@pytest.fixture
+def make_service(tmp_path: Path) -> Iterator[Callable[..., FakeService]]:
+    """Factory: ``make_service(**settings)`` -> a :class:`FakeService` (stopped at teardown)."""
+    made: list[FakeService] = []
+
+    def make(**overrides: Any) -> FakeService:
+        settings = Settings(model_store=tmp_path / "no-store", **overrides)
+        app = create_app(settings)
+        registry, runners = fake_registry(settings, app.state.metrics)
+        app.dependency_overrides[get_registry] = lambda: registry
+        registry.start()
+        made.append(FakeService(app, registry, runners, settings))
+        return made[-1]
+
+    yield make
+    for service in made:
+        service.registry.stop()
+
+
+@pytest.fixture
+def service(make_service: Callable[..., FakeService]) -> FakeService:
+    """A fake service with default settings."""
+    return make_service()
+
+
+@pytest.fixture
+def roundabout_body() -> dict[str, Any]:
+    """The worked example request (one roundabout scene), a fresh copy."""
+    return copy.deepcopy(EXAMPLE_REQUEST)
+
+
+@pytest.fixture
+def highway_body() -> dict[str, Any]:
+    """One highway scene in highD's y-down frame, a fresh copy."""
+    return {"scenes": [copy.deepcopy(EXAMPLE_HIGHWAY_SCENE)]}
