@@ -7,6 +7,7 @@ model), so a plot made here shows exactly what the service answers.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Mapping, Sequence
 from contextlib import AbstractContextManager
 from pathlib import Path
@@ -53,6 +54,15 @@ def _post_all(
     return out
 
 
+def _wait_ready(client: Any, timeout: float) -> None:
+    """Poll ``/health/ready`` until the models are loaded (the lifespan loads them in the background)."""
+    deadline = time.monotonic() + timeout
+    while (r := client.get("/health/ready")).status_code != 200:
+        if time.monotonic() > deadline:
+            raise PredictionError(f"the in-process service is not ready after {timeout} s: {r.text}")
+        time.sleep(0.05)
+
+
 def _in_process(store: Path, backend: str) -> AbstractContextManager[Any]:
     from fastapi.testclient import TestClient
 
@@ -83,7 +93,7 @@ def predict_with_models(
         backend: runtime preference of the in-process service (``torch`` starts fastest; ``onnx``
             exports each model's graph first).
         options: extra ``/predict`` options (``components``, ``agents``, ...).
-        timeout: seconds per request to a server.
+        timeout: seconds per request to a server, or for the in-process service to load its models.
 
     Raises:
         ValueError: both or neither of ``server`` and ``store`` given.
@@ -96,4 +106,5 @@ def predict_with_models(
             return _post_all(client, doc, models, options)
     log.info("serving the model store %s in-process (backend %s)", store, backend)
     with _in_process(Path(str(store)), backend) as client:
+        _wait_ready(client, timeout)
         return _post_all(client, doc, models, options)

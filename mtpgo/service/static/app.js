@@ -143,11 +143,13 @@ async function predict() {
     setStatus(failed.map((r) => `${r.model}: ${r.error}`).join("\n"), failed.length > 0);
     refit();
     render();
-    document.body.dataset.predicted = String(state.results.length - failed.length);
+    document.body.dataset.predicted = String(state.results.length - failed.length); // panels that succeeded
   } catch (err) {
     setStatus(`prediction failed: ${err.message}`, true);
   } finally {
     updatePredictButton();
+    // for scripted use (tests): how many prediction rounds have completed
+    document.body.dataset.predictions = String(Number(document.body.dataset.predictions || 0) + 1);
   }
 }
 
@@ -168,6 +170,7 @@ function stats(dl, result) {
   if (result.prediction) {
     if (state.view.hasGroundTruth) {
       const m = sceneMetrics(state.view, result.prediction);
+      Object.assign(dl.dataset, { ade: String(m.ade ?? ""), fde: String(m.fde ?? "") }); // full precision
       rows.push(["ADE / FDE", `${metres(m.ade)} / ${metres(m.fde)} (mean over ${m.agents} / ${m.finalAgents} agents)`]);
       rows.push(["target", `${metres(m.targetAde)} / ${metres(m.targetFde)}`]);
     }
@@ -269,8 +272,15 @@ function play() {
   }, 1000 * DT);
 }
 
+// An event handler that reports its error (synchronous or not) in the status line.
 function guard(fn) {
-  return (...args) => Promise.resolve(fn(...args)).catch((err) => setStatus(err.message, true));
+  return async (...args) => {
+    try {
+      await fn(...args);
+    } catch (err) {
+      setStatus(err.message, true);
+    }
+  };
 }
 
 async function init() {

@@ -1,0 +1,204 @@
+"""End to end: a real uvicorn server with real tiny checkpoints, the page in headless Chromium.
+
+Debian's ``chromium`` (``/usr/bin/chromium``) is driven by Playwright's Python package with its own
+driver (never ``playwright install``). The test loads an example scene, predicts with two models, checks
+the drawn SVG elements against the scene and the responses, moves the time slider, pastes a scene, and
+saves a screenshot to ``artifacts/viewer-e2e.png``. Every request the page makes must go to the service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from _store import running_server, write_store
+from _viz_scenes import load_example
+from playwright.sync_api import BrowserContext, Page, sync_playwright
+
+from mtpgo.service.app import create_app
+from mtpgo.service.routes.viewer import EXAMPLES_DIR
+from mtpgo.service.settings import Settings
+from mtpgo.viz.cli import register
+from mtpgo.viz.predict import predict_with_models
+from mtpgo.viz.scenefile import scene_metrics, scene_view
+
+torch.set_num_threads(1)
+
+CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]  # fmt: skip
+MODELS = ("round/2xi-heun", "round/st-rk4", "highd/2xi-rk4")
+COMPONENTS = 3  # tests/_store.py TINY
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
+
+pytestmark = pytest.mark.skipif(
+    not CHROMIUM.is_file(),
+    reason=f"{CHROMIUM} missing: install Debian's chromium (apt-get install -y chromium)",
+)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("store")
+    write_store(root, MODELS)
+    return root
+
+
+@pytest.fixture(scope="module")
+def server(store: Path) -> Iterator[str]:
+    with running_server(create_app(Settings(model_store=store, backend="torch"))) as url:
+        yield url
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext]:
+    with sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")),
+            executable_path=str(CHROMIUM),
+            headless=True,
+            args=FLAGS,
+            viewport={"width": 1500, "height": 950},
+        )
+        yield context
+        context.close()
+
+
+@pytest.fixture
+def page(browser: BrowserContext, server: str) -> Iterator[tuple[Page, list[str]]]:
+    requests: list[str] = []
+    page = browser.new_page()
+    page.on("request", lambda r: requests.append(r.url))
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{server}/")
+    page.wait_for_selector("body[data-ready=true]", timeout=20_000)
+    yield page, requests
+    page.close()
+    assert not errors, f"JavaScript errors: {errors}"
+
+
+def _predict(page: Page, models: tuple[str, ...]) -> None:
+    for box in page.query_selector_all("#models input:not([disabled])"):
+        box.set_checked(box.get_attribute("value") in models)
+    rounds = int(page.evaluate("Number(document.body.dataset.predictions || 0)"))
+    page.click("#predict")
+    page.wait_for_function(f"Number(document.body.dataset.predictions || 0) > {rounds}", timeout=30_000)
+
+
+def _count(panel: Any, selector: str) -> int:
+    return int(panel.eval_on_selector_all(selector, "els => els.length"))
+
+
+def test_two_models_side_by_side_on_an_example(page: tuple[Page, list[str]], server: str) -> None:
+    page_, requests = page
+    options = page_.eval_on_selector_all("#example option", "os => os.map(o => o.value).filter(Boolean)")
+    assert sorted(options) == ["highway", "roundabout"]
+    page_.select_option("#example", "roundabout")
+    page_.wait_for_function("document.querySelector('#scene-info').textContent.includes('roundabout')")
+    enabled = page_.eval_on_selector_all("#models input:not([disabled])", "xs => xs.map(x => x.value)")
+    assert sorted(enabled) == ["round/2xi-heun", "round/st-rk4"]  # the highway model does not fit
+
+    _predict(page_, ("round/2xi-heun", "round/st-rk4"))
+    assert page_.get_attribute("body", "data-predicted") == "2", page_.text_content("#status")
+    doc = load_example("roundabout")
+    view = scene_view(doc)
+    n = len(view.agents)
+    expected = predict_with_models(doc, ["round/2xi-heun", "round/st-rk4"], server=server)
+    panels = page_.query_selector_all(".panel")
+    assert [p.get_attribute("data-model") for p in panels] == ["round/2xi-heun", "round/st-rk4"]
+    for panel, response in zip(panels, expected, strict=True):
+        assert _count(panel, "path.history") == n and _count(panel, "path.box") == n
+        assert _count(panel, "path.truth") == n and _count(panel, "image.background") == 1
+        assert _count(panel, "path.mean") == n * COMPONENTS
+        assert _count(panel, "ellipse.cov") == n * COMPONENTS  # at the slider's step (5 s)
+        sizes = panel.eval_on_selector_all(
+            "path.mean", "ps => ps.map(p => p.getBBox().width + p.getBBox().height)"
+        )
+        assert all(s > 0 for s in sizes)  # drawn, not empty
+        # the page's ADE/FDE agree with the library's on the same (deterministic) answer
+        metrics = scene_metrics(view, response["scenes"][0])
+        stats = panel.query_selector(".stats")
+        assert stats is not None
+        assert float(stats.get_attribute("data-ade") or "nan") == pytest.approx(metrics["ade"], rel=1e-9)
+        assert float(stats.get_attribute("data-fde") or "nan") == pytest.approx(metrics["fde"], rel=1e-9)
+        text = stats.inner_text()
+        assert "ADE / FDE" in text and f"{metrics['ade']:.2f} m" in text
+        assert "inference" in text and "Server-Timing" in text and "round trip" in text
+
+    # the time slider: paths up to 1 s (5 steps), ellipses at that step
+    page_.eval_on_selector("#time", "e => { e.value = '5'; e.dispatchEvent(new Event('input')); }")
+    assert page_.text_content("#time-label") == "t0 + 1.0 s"
+    first = page_.query_selector_all(".panel")[0]
+    points = first.eval_on_selector_all(
+        "path.mean", "ps => ps.map(p => p.getAttribute('d').split('L').length)"
+    )
+    assert points == [5] * (n * COMPONENTS) and _count(first, "ellipse.cov") == n * COMPONENTS
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    page_.eval_on_selector("#time", "e => { e.value = '25'; e.dispatchEvent(new Event('input')); }")
+    page_.screenshot(path=str(ARTIFACTS / "viewer-e2e.png"), full_page=True)
+    assert all(u.startswith(server) for u in requests), [u for u in requests if not u.startswith(server)]
+    posted = [u for u in requests if u.endswith("/predict")]
+    assert len(posted) == 2
+
+
+def test_pasted_scene_and_errors(page: tuple[Page, list[str]], server: str) -> None:
+    page_, requests = page
+    doc = load_example("highway")
+    del doc["scenes"][0]["viewer"]  # a plain /predict body: no ground truth, no background
+    page_.fill("#scene-json", json.dumps(doc))
+    page_.click("#use-json")
+    page_.wait_for_function("document.querySelector('#scene-info').textContent.includes('no ground truth')")
+    _predict(page_, ("highd/2xi-rk4",))
+    assert page_.get_attribute("body", "data-predicted") == "1"
+    panel = page_.query_selector(".panel")
+    assert panel is not None and _count(panel, "path.mean") == len(doc["scenes"][0]["agents"]) * COMPONENTS
+    assert _count(panel, "path.truth") == 0 and _count(panel, "path.marking") == 4
+    assert "ADE" not in panel.inner_text()
+
+    page_.fill("#scene-json", "{not json")
+    page_.click("#use-json")
+    page_.wait_for_selector("#status.error")
+    doc["scenes"][0]["agents"][0]["history"][-1]["t"] = -1.0  # non-increasing time stamps: the service's 422
+    page_.fill("#scene-json", json.dumps(doc))
+    page_.click("#use-json")
+    _predict(page_, ("highd/2xi-rk4",))
+    assert "HTTP 422" in (page_.text_content("#status") or "")
+    assert all(u.startswith(server) for u in requests)
+
+
+@pytest.mark.parametrize("where", ["server", "store"])
+def test_cli_plots_two_models(
+    where: str, server: str, store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scene = EXAMPLES_DIR / "roundabout.json"
+    out = tmp_path / "fig.png"
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    target = ["--server", server] if where == "server" else ["--store", str(store)]
+    args = parser.parse_args(
+        [
+            "plot",
+            str(scene),
+            "--model",
+            "round/2xi-heun",
+            "--model",
+            "round/st-rk4",
+            *target,
+            "--out",
+            str(out),
+        ]
+    )
+    assert args.func(args) == 0
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(" ")[0] for line in lines[:2]] == ["round/2xi-heun", "round/st-rk4"]
+    assert all("ADE" in line for line in lines[:2]) and lines[-1] == f"wrote {out}"
