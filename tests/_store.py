@@ -1,9 +1,11 @@
-"""Real (tiny) checkpoints for the service and client tests, and a real ``mtpgo serve`` on loopback.
+"""Real (tiny) checkpoints for the service, viewer and client tests, and real uvicorn servers on loopback.
 
 :func:`write_store` builds seeded, randomly initialised small models with the one construction path
 (:func:`mtpgo.models.build.build_model`) and writes them with :func:`~mtpgo.models.build.save_checkpoint`,
-so the store is exactly what training would ship, only untrained. :func:`running_server` starts the
-README's entry point (``python -m mtpgo.cli serve``) on a free 127.0.0.1 port and waits for readiness.
+so the store is exactly what training would ship, only untrained. :func:`running_server` serves an app
+with uvicorn in a thread of this process; :func:`running_cli_server` starts the README's entry point
+(``python -m mtpgo.cli serve``) as a subprocess. Both pick a free 127.0.0.1 port and wait until
+``/health/ready`` answers 200.
 """
 
 from __future__ import annotations
@@ -13,39 +15,60 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import torch
+import uvicorn
+from fastapi import FastAPI
 
 from mtpgo.models.build import build_model, save_checkpoint
 from mtpgo.models.config import ModelConfig
 
-__all__ = ["STORE_MODELS", "TINY", "free_port", "running_server", "write_store"]
+__all__ = [
+    "STORE_MODELS",
+    "TINY",
+    "free_port",
+    "parse_model_id",
+    "running_cli_server",
+    "running_server",
+    "write_store",
+]
 
 TINY: dict[str, Any] = {"hidden": 16, "components": 3}  # small enough to export and run in seconds
-# (dataset, motion, solver): one highway and one roundabout model, both with fixed-step solvers (exportable)
-STORE_MODELS: tuple[tuple[str, str, str], ...] = (("highd", "2xi", "rk4"), ("round", "ct", "heun"))
+# one highway and one roundabout model, both with fixed-step solvers (exportable to ONNX)
+STORE_MODELS: tuple[str, ...] = ("highd/2xi-rk4", "round/ct-heun")
+
+
+def parse_model_id(model_id: str) -> tuple[str, str, str]:
+    """``"round/2xi-heun"`` -> ``("round", "2xi", "heun")``."""
+    dataset, _, rest = model_id.partition("/")
+    motion, _, solver = rest.rpartition("-")
+    if not (dataset and motion and solver):
+        raise ValueError(f"model id {model_id!r} is not <dataset>/<motion>-<solver>")
+    return dataset, motion, solver
 
 
 def write_store(
-    root: Path, models: Sequence[tuple[str, str, str]] = STORE_MODELS, seed: int = 0, **config: Any
+    root: Path, models: Sequence[str] = STORE_MODELS, seed: int = 0, **config: Any
 ) -> dict[str, Path]:
-    """Write one checkpoint per ``(dataset, motion, solver)`` into ``root``; returns ``{model id: path}``.
+    """Write one checkpoint per model id into ``root``; returns ``{model id: path}``.
 
     Args:
         root: the store directory (created).
-        models: which models.
-        seed: torch seed of the weights (the same seed gives the same bytes).
+        models: model ids ``<dataset>/<motion>-<solver>``.
+        seed: torch seed of the weights (the same seed gives the same weights).
         config: :class:`ModelConfig` fields overriding :data:`TINY` (e.g. ``jacobian="autodiff"``).
     """
     paths: dict[str, Path] = {}
-    for i, (dataset, motion, solver) in enumerate(models):
+    for i, model_id in enumerate(models):
+        dataset, motion, solver = parse_model_id(model_id)
         torch.manual_seed(seed + i)
         cfg = ModelConfig(dataset=dataset, motion=motion, solver=solver, **{**TINY, **config})
         path = root / f"{dataset}-{motion}-{solver}.pt"
@@ -72,8 +95,34 @@ def _ready(url: str) -> dict[str, Any] | None:
         return None
 
 
+def _wait_ready(url: str, timeout_s: float, alive: Callable[[], bool], why: Callable[[], str]) -> None:
+    deadline = time.monotonic() + timeout_s
+    while (_ready(url) or {}).get("ready") is not True:
+        if not alive() or time.monotonic() > deadline:
+            raise RuntimeError(f"server on {url} not ready after {timeout_s} s: {why()}")
+        time.sleep(0.1)
+
+
 @contextmanager
-def running_server(
+def running_server(app: FastAPI, timeout_s: float = 300.0) -> Iterator[str]:
+    """Serve ``app`` with uvicorn in a thread on a free loopback port; yields its URL once ready."""
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(
+            url, timeout_s, thread.is_alive, lambda: "uvicorn thread exited" if not thread.is_alive() else ""
+        )
+        yield url
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+
+
+@contextmanager
+def running_cli_server(
     store: Path, env: Mapping[str, str] | None = None, timeout_s: float = 300.0, log: Path | None = None
 ) -> Iterator[str]:
     """Run ``mtpgo serve`` on ``store`` in a subprocess; yields its base URL once ``/health/ready`` is 200.
@@ -95,12 +144,12 @@ def running_server(
         proc = subprocess.Popen([*argv, "--model-store", str(store)], env=full_env, stdout=out, stderr=out)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + timeout_s
-        while (_ready(url) or {}).get("ready") is not True:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                tail = log.read_text(errors="replace")[-3000:]
-                raise RuntimeError(f"mtpgo serve (exit {proc.poll()}) not ready on {url}:\n{tail}")
-            time.sleep(0.2)
+        _wait_ready(
+            url,
+            timeout_s,
+            lambda: proc.poll() is None,
+            lambda: f"exit {proc.poll()}, log:\n{log.read_text(errors='replace')[-3000:]}",
+        )
         yield url
     finally:
         proc.terminate()
