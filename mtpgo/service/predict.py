@@ -7,8 +7,11 @@ the groups run concurrently. Request timing takes the maximum queue and inferenc
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from collections import defaultdict
+
+import numpy as np
 
 from mtpgo.service.batcher import BatchResult
 from mtpgo.service.errors import InvalidInput, PayloadTooLarge, detail
@@ -26,6 +29,8 @@ from mtpgo.service.schemas import (
 from mtpgo.service.settings import Settings
 
 __all__ = ["check_limits", "run_predict"]
+
+log = logging.getLogger(__name__)
 
 
 def check_limits(request: PredictRequest, settings: Settings) -> None:
@@ -123,13 +128,19 @@ async def run_predict(
     scenes = []
     for k, (model, scene) in enumerate(prepared):
         out, batch = outputs[k]
+        if not (np.isfinite(out.pi).all() and np.isfinite(out.mean).all() and np.isfinite(out.cov).all()):
+            message = (
+                f"model {model.id} gave a non-finite prediction for this scene (inputs far out of range?)"
+            )
+            log.warning("scene %d: %s", k, message)
+            raise InvalidInput(message, [detail(("scenes", k), message, "non_finite_prediction")])
         scenes.append(
             ScenePrediction(
                 id=scene.scene_id,
                 model=model.id,
                 backend=model.info.backend,
                 t0=scene.t0,
-                timestamps=future_times(scene.t0, options.decimals),
+                timestamps=future_times(scene.t0, out.mean.shape[2], options.decimals),
                 agents=agent_predictions(scene, out, options, wanted),
                 timing=_timing(batch, total_ms),
             )

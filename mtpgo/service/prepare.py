@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from torch_geometric.data import Data
 
 from mtpgo.data import AgentHistory, HighwayRoad, Road, RoundaboutRoad, SceneFrame, build_scene
-from mtpgo.scene import DT, HORIZON_STEPS
+from mtpgo.scene import DT
 from mtpgo.service.errors import InvalidInput, detail
 from mtpgo.service.history import resample_history
 from mtpgo.service.schemas import (
@@ -146,9 +146,9 @@ def prepare_scene(scene: SceneInput, index: int, dataset: str, steps: int) -> Pr
     return PreparedScene(data, frame, y_sign, t0, ids, scene.id)
 
 
-def future_times(t0: float, decimals: int) -> list[float]:
-    """Client time stamps of the 25 future steps."""
-    return [round(t0 + DT * (k + 1), decimals) for k in range(HORIZON_STEPS)]
+def future_times(t0: float, steps: int, decimals: int) -> list[float]:
+    """Client time stamps of the future steps (25 for every shipped model): ``t0 + (k + 1) DT``."""
+    return [round(t0 + DT * (k + 1), decimals) for k in range(steps)]
 
 
 def _to_list(a: NDArray[np.floating], decimals: int) -> list[Any]:
