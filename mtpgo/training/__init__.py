@@ -1,4 +1,4 @@
-"""Training, evaluation, the paper's tables and the shipped model store (``mtpgo train|evaluate|reproduce``)."""
+"""Training, evaluation, the paper's tables and the model store (``mtpgo train|evaluate|reproduce``)."""
 
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import evaluate_model, fit_baseline_noise, full_evaluation

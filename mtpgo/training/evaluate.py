@@ -8,7 +8,7 @@ The baselines CV and CA need a process-noise covariance :math:`Q = \mathrm{diag}
 \sigma_2^2)` for their NLL: it enters the velocity (CV, white-noise acceleration [m/s^2]) or the
 acceleration (CA, white-noise jerk [m/s^3]) through the EKF. :func:`fit_baseline_noise` fits it on the
 training split by minimising the ANLL of the first ``scenes`` training scenes over a log-spaced grid of
-:math:`(\sigma_1, \sigma_2)` (13 x 13 points over 1e-2 .. 1e2), refined once on a 9 x 9 grid spanning
+:math:`(\sigma_1, \sigma_2)` (9 x 9 points over 1e-2 .. 1e2), refined once on a 7 x 7 grid spanning
 one grid cell either side of the best point.
 """
 
@@ -86,7 +86,7 @@ def _anll(model: MTPGO, batch: Batch, sigma: tuple[float, float]) -> float:
 
 
 def fit_baseline_noise(
-    config: ModelConfig, train: Dataset[Data], scenes: int = 512
+    config: ModelConfig, train: Dataset[Data], scenes: int = 256
 ) -> tuple[tuple[float, float], dict[str, Any]]:
     """Fit the baseline's :math:`(\\sigma_1, \\sigma_2)` on training scenes (see the module docstring).
 
@@ -107,7 +107,7 @@ def fit_baseline_noise(
     batch = Batch.from_data_list([Subset(train, range(n))[i] for i in range(n)])
     model = build_model(config).eval()
     best, best_val = (1.0, 1.0), math.inf
-    grid = np.logspace(-2, 2, 13)
+    grid = np.logspace(-2, 2, 9)
     step = float(np.log10(grid[1] / grid[0]))
     for s1 in grid:
         for s2 in grid:
@@ -115,13 +115,13 @@ def fit_baseline_noise(
             if val < best_val:
                 best, best_val = (float(s1), float(s2)), val
     centre = np.log10(best)
-    for s1 in np.logspace(centre[0] - step, centre[0] + step, 9):
-        for s2 in np.logspace(centre[1] - step, centre[1] + step, 9):
+    for s1 in np.logspace(centre[0] - step, centre[0] + step, 7):
+        for s2 in np.logspace(centre[1] - step, centre[1] + step, 7):
             val = _anll(model, batch, (float(s1), float(s2)))
             if val < best_val:
                 best, best_val = (float(s1), float(s2)), val
     log.info("%s: fitted process noise sigma = (%.4g, %.4g), train ANLL %.3f", config.motion, *best, best_val)
-    record = {"method": "grid search of the training ANLL (13x13 log grid 1e-2..1e2, refined 9x9)"}
+    record = {"method": "grid search of the training ANLL (9x9 log grid 1e-2..1e2, refined 7x7)"}
     return best, record | {"scenes": n, "anll": best_val}
 
 

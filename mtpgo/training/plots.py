@@ -122,7 +122,7 @@ def _example(entries: dict[str, dict[str, Any]], store: Path, root: Path, path: 
     ax.plot(*hist.T, color="white", lw=2, label="history")
     ax.plot(*fut.T, color="black", lw=2, label="ground truth")
     batch = Batch.from_data_list([scene])
-    for mid, colour in zip(models, plt.get_cmap("tab10").colors, strict=False):
+    for mid, colour in zip(models, [plt.get_cmap("tab10")(i) for i in range(10)], strict=False):
         model, _ = load_checkpoint(store / f"{mid}.pt")
         with torch.inference_mode():
             pred = model(batch)

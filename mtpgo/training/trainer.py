@@ -159,7 +159,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     )
     kin_weight = cfg.kinematics_weight if _uses_velocity(model) else 0.0
     cfg_eff = TrainConfig.from_dict(cfg.to_dict() | {"kinematics_weight": kin_weight})
-    sampler = DistributedSampler(
+    sampler: DistributedSampler[Any] = DistributedSampler(
         train_ds, num_replicas=world.size, rank=world.rank, shuffle=True, seed=cfg.seed
     )
     writer = _tensorboard(out) if cfg.tensorboard and world.main else None
@@ -195,8 +195,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             sums: dict[str, float] = {}
             n_batches = 0
             net.train()
-            bar = tqdm(loader, desc=f"{model_config.model_id} epoch {epoch + 1}/{planned}", disable=not world.main,
-                       mininterval=2.0, leave=False)  # fmt: skip
+            desc = f"{model_config.model_id} epoch {epoch + 1}/{planned}"
+            bar = tqdm(loader, desc=desc, disable=not world.main, mininterval=2.0, leave=False)
             for batch in bar:
                 pred = net(batch, teacher_forcing=weights.teacher_forcing)
                 loss, parts = training_loss(

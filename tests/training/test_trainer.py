@@ -1,0 +1,57 @@
+"""Smoke training on real generated data, evaluation of the result, and bit-exact resume."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from mtpgo.data.cache import load_split
+from mtpgo.models.build import load_checkpoint
+from mtpgo.models.metrics import METRICS
+from mtpgo.training.config import TrainConfig
+from mtpgo.training.evaluate import evaluate_model
+from mtpgo.training.trainer import CSV_COLUMNS, train
+
+
+def test_smoke_train_then_evaluate(tiny_config: TrainConfig) -> None:
+    result = train(tiny_config)
+    assert result.finished and result.best is not None
+    assert len(result.history) == 2 and result.summary["steps"] == 4
+    rows = list(csv.DictReader((tiny_config.out_dir / "metrics.csv").open()))
+    assert [int(float(r["epoch"])) for r in rows] == [1, 2]
+    assert list(rows[0]) == list(CSV_COLUMNS)
+    summary = json.loads((tiny_config.out_dir / "train.json").read_text())
+    assert summary["model_id"] == "round/2xi-rk4" and summary["data"]["samples"]["train"] > 0
+    model, _ = load_checkpoint(result.best)
+    assert model.config.hidden == 8 and model.config.components == 2
+    assert tuple(model.motion.bounds.tolist()) == tuple(summary["input_bounds"])
+    metrics = evaluate_model(model, load_split(Path(tiny_config.data), "round", "test"))
+    for split in ("all", "target"):
+        assert all(math.isfinite(metrics[split][k]) for k in METRICS)
+        assert metrics[split]["agents"] > 0
+    assert metrics["all"]["agents"] >= metrics["target"]["agents"]
+
+
+def test_resume_after_interruption_is_bit_exact(tiny_config: TrainConfig, tmp_path: Path) -> None:
+    straight = train(dataclasses.replace(tiny_config, out=str(tmp_path / "straight")))
+    cut = dataclasses.replace(tiny_config, out=str(tmp_path / "cut"), max_steps=3)  # inside epoch 2
+    first = train(cut)
+    assert not first.finished and first.summary["stopped"] == "max_steps"
+    resumed = train(dataclasses.replace(cut, max_steps=None), resume=True)
+    assert resumed.finished and resumed.summary["steps"] == straight.summary["steps"] == 4
+    a = torch.load(tmp_path / "straight" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    assert a["progress"]["history"][-1]["val_ade"] == b["progress"]["history"][-1]["val_ade"]
+
+
+def test_budget_stop_still_keeps_a_validated_best(tiny_config: TrainConfig) -> None:
+    result = train(dataclasses.replace(tiny_config, epochs=50, max_minutes=1e-4))
+    assert not result.finished and result.summary["stopped"] == "budget"
+    assert result.best is not None and result.summary["steps"] == 1
