@@ -35,6 +35,7 @@ __all__ = [
     "main",
     "meters_per_pixel",
     "road_json",
+    "standard_split",
     "synth_manifest",
     "write_example",
 ]
@@ -57,6 +58,22 @@ def synth_manifest(tracks_csv: Path) -> dict[str, Any]:
     for folder in (tracks_csv.parent, tracks_csv.parent.parent):
         if (folder / "synth.json").is_file():
             return dict(json.loads((folder / "synth.json").read_text()))
+    return {}
+
+
+def standard_split(recording: Recording) -> dict[str, Any]:
+    """Which split of the project's standard data sets the recording is in (``{}`` if not one of them).
+
+    Reads ``standard.json`` of :mod:`mtpgo.training.standard` (``DIR/standard.json`` above
+    ``DIR/raw/<dataset>/data``).
+    """
+    for folder in recording.files[0].parents[:4]:
+        path = folder / "standard.json"
+        if path.is_file():
+            entry = json.loads(path.read_text()).get(recording.dataset, {})
+            for split, ids in (entry.get("recordings") or {}).items():
+                if recording.recording_id in ids:
+                    return {"standard_set": entry.get("spec"), "split": split}
     return {}
 
 
@@ -209,9 +226,11 @@ def example_from_recording(
     site = manifest.get("site", {})
     kind = "synthetic " if manifest else ""
     scene_id = f"{dataset}-{recording.recording_id:02d}-f{int(best.frame)}-t{ids[0]}"
+    split = standard_split(recording)
+    where = f" ({split['split']} set)" if split else ""
     viewer: dict[str, Any] = {
         "source": {
-            "title": f"{kind}{DATASET_ROAD[dataset]}, recording {recording.recording_id:02d}, "
+            "title": f"{kind}{DATASET_ROAD[dataset]}{where}, recording {recording.recording_id:02d}, "
             f"frame {int(best.frame)}, {len(ids)} agents",
             "dataset": dataset,
             "recording": recording.recording_id,
@@ -219,7 +238,8 @@ def example_from_recording(
             "target_track": ids[0],
             "generator": manifest.get("generator"),
             "synth": {k: manifest[k] for k in ("scenario", "seed", "minutes") if k in manifest},
-        },
+        }
+        | split,
         "ground_truth": [truth for _, truth in pairs],
     }
     if "innerRadius" in site and "outerRadius" in site:

@@ -133,6 +133,7 @@ def test_bundled_examples_are_small_valid_and_complete(name: str) -> None:
     body, extras = split_request(doc)
     PredictRequest.model_validate(body)
     assert extras[0]["ground_truth"] and extras[0]["source"]["synth"]["scenario"] == name
+    assert extras[0]["source"]["split"] == "test"  # from the project's standard synthetic test sets
     assert (EXAMPLES_DIR / extras[0]["background"]["image"]).stat().st_size < 16_000
 
 

@@ -17,8 +17,9 @@ from typing import Any
 import pytest
 import torch
 from _store import running_server, write_store
-from _viz_scenes import load_example
-from playwright.sync_api import BrowserContext, Page, sync_playwright
+from _viz_scenes import load_example as load_example_file
+from PIL import Image
+from playwright.sync_api import BrowserContext, Page
 
 from mtpgo.service.app import create_app
 from mtpgo.service.routes.viewer import EXAMPLES_DIR
@@ -26,14 +27,17 @@ from mtpgo.service.settings import Settings
 from mtpgo.viz.cli import register
 from mtpgo.viz.predict import predict_with_models
 from mtpgo.viz.scenefile import scene_metrics, scene_view
+from mtpgo.viz.screenshot import (
+    CHROMIUM,
+    capture,
+    chromium_context,
+    load_example,
+    open_viewer,
+    predict_in_page,
+)
 
 torch.set_num_threads(1)
 
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]  # fmt: skip
 MODELS = ("round/2xi-heun", "round/st-rk4", "highd/2xi-rk4")
 COMPONENTS = 3  # tests/_store.py TINY
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
@@ -59,38 +63,29 @@ def server(store: Path) -> Iterator[str]:
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext]:
-    with sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(
-            str(tmp_path_factory.mktemp("chromium-profile")),
-            executable_path=str(CHROMIUM),
-            headless=True,
-            args=FLAGS,
-            viewport={"width": 1500, "height": 950},
-        )
+    with chromium_context(tmp_path_factory.mktemp("chromium-profile")) as context:  # a fresh profile
         yield context
-        context.close()
 
 
 @pytest.fixture
 def page(browser: BrowserContext, server: str) -> Iterator[tuple[Page, list[str]]]:
     requests: list[str] = []
-    page = browser.new_page()
-    page.on("request", lambda r: requests.append(r.url))
     errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(f"{server}/")
-    page.wait_for_selector("body[data-ready=true]", timeout=20_000)
+
+    def on_request(r: Any) -> None:
+        requests.append(r.url)
+
+    def on_error(e: Any) -> None:
+        errors.append(str(e.error))
+
+    browser.on("request", on_request)
+    browser.on("weberror", on_error)
+    page = open_viewer(browser, server)
     yield page, requests
     page.close()
+    browser.remove_listener("request", on_request)
+    browser.remove_listener("weberror", on_error)
     assert not errors, f"JavaScript errors: {errors}"
-
-
-def _predict(page: Page, models: tuple[str, ...]) -> None:
-    for box in page.query_selector_all("#models input:not([disabled])"):
-        box.set_checked(box.get_attribute("value") in models)
-    rounds = int(page.evaluate("Number(document.body.dataset.predictions || 0)"))
-    page.click("#predict")
-    page.wait_for_function(f"Number(document.body.dataset.predictions || 0) > {rounds}", timeout=30_000)
 
 
 def _count(panel: Any, selector: str) -> int:
@@ -101,14 +96,14 @@ def test_two_models_side_by_side_on_an_example(page: tuple[Page, list[str]], ser
     page_, requests = page
     options = page_.eval_on_selector_all("#example option", "os => os.map(o => o.value).filter(Boolean)")
     assert sorted(options) == ["highway", "roundabout"]
-    page_.select_option("#example", "roundabout")
-    page_.wait_for_function("document.querySelector('#scene-info').textContent.includes('roundabout')")
+    load_example(page_, "roundabout")
+    assert "roundabout" in (page_.text_content("#scene-info") or "")
     enabled = page_.eval_on_selector_all("#models input:not([disabled])", "xs => xs.map(x => x.value)")
     assert sorted(enabled) == ["round/2xi-heun", "round/st-rk4"]  # the highway model does not fit
 
-    _predict(page_, ("round/2xi-heun", "round/st-rk4"))
+    predict_in_page(page_, ("round/2xi-heun", "round/st-rk4"))
     assert page_.get_attribute("body", "data-predicted") == "2", page_.text_content("#status")
-    doc = load_example("roundabout")
+    doc = load_example_file("roundabout")
     view = scene_view(doc)
     n = len(view.agents)
     expected = predict_with_models(doc, ["round/2xi-heun", "round/st-rk4"], server=server)
@@ -152,12 +147,12 @@ def test_two_models_side_by_side_on_an_example(page: tuple[Page, list[str]], ser
 
 def test_pasted_scene_and_errors(page: tuple[Page, list[str]], server: str) -> None:
     page_, requests = page
-    doc = load_example("highway")
+    doc = load_example_file("highway")
     del doc["scenes"][0]["viewer"]  # a plain /predict body: no ground truth, no background
     page_.fill("#scene-json", json.dumps(doc))
     page_.click("#use-json")
     page_.wait_for_function("document.querySelector('#scene-info').textContent.includes('no ground truth')")
-    _predict(page_, ("highd/2xi-rk4",))
+    predict_in_page(page_, ("highd/2xi-rk4",))
     assert page_.get_attribute("body", "data-predicted") == "1"
     panel = page_.query_selector(".panel")
     assert panel is not None and _count(panel, "path.mean") == len(doc["scenes"][0]["agents"]) * COMPONENTS
@@ -170,7 +165,7 @@ def test_pasted_scene_and_errors(page: tuple[Page, list[str]], server: str) -> N
     doc["scenes"][0]["agents"][0]["history"][-1]["t"] = -1.0  # non-increasing time stamps: the service's 422
     page_.fill("#scene-json", json.dumps(doc))
     page_.click("#use-json")
-    _predict(page_, ("highd/2xi-rk4",))
+    predict_in_page(page_, ("highd/2xi-rk4",))
     assert "HTTP 422" in (page_.text_content("#status") or "")
     assert all(u.startswith(server) for u in requests)
 
@@ -202,3 +197,11 @@ def test_cli_plots_two_models(
     lines = capsys.readouterr().out.splitlines()
     assert [line.split(" ")[0] for line in lines[:2]] == ["round/2xi-heun", "round/st-rk4"]
     assert all("ADE" in line for line in lines[:2]) and lines[-1] == f"wrote {out}"
+
+
+def test_screenshot_tool(server: str, tmp_path: Path) -> None:
+    out = capture(server, tmp_path / "shot.png", example="highway", models=["highd/2xi-rk4"])
+    with Image.open(out) as png:
+        assert png.width >= 1000 and png.height >= 600
+    with pytest.raises(ValueError, match=r"\['round/st-rk4'\] are not loaded"):  # not for a highway scene
+        capture(server, tmp_path / "bad.png", example="highway", models=["highd/2xi-rk4", "round/st-rk4"])
