@@ -3,20 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
+from _synth_runs import HighwayRun, RoundaboutRun
 
 from mtpgo.data.synth.generate import synthesize
-from mtpgo.data.synth.highd_writer import HighdRecording, highd_recording, highway_geometry, write_highd
+from mtpgo.data.synth.highd_writer import highd_recording, highway_geometry, write_highd
 from mtpgo.data.synth.images import highway_image, roundabout_image
 from mtpgo.data.synth.kinematics import to_trajectories
-from mtpgo.data.synth.round_writer import RoundRecording, round_recording, write_round
+from mtpgo.data.synth.round_writer import round_recording, write_round
 from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, get_scenario
-from mtpgo.data.synth.simulate import FRAME_RATE, SimulationResult, simulate
+from mtpgo.data.synth.simulate import FRAME_RATE, simulate
 
 SEED = 20230611
 # short recordings: enough traffic for the statistics, a few seconds of SUMO each
@@ -25,28 +24,6 @@ ROUNDABOUT_FRAMES = 60 * 25
 HIGHWAY = dataclasses.replace(get_scenario("highway"), warmup=30.0)
 ROUNDABOUT = dataclasses.replace(get_scenario("roundabout"), warmup=40.0)
 assert isinstance(HIGHWAY, HighwayScenario) and isinstance(ROUNDABOUT, RoundaboutScenario)
-
-
-@dataclass
-class HighwayRun:
-    """One highway recording: the SUMO result, the world-frame trajectories, the tables and the files."""
-
-    scn: HighwayScenario
-    sim: SimulationResult
-    traj: pd.DataFrame
-    rec: HighdRecording
-    root: Path
-
-
-@dataclass
-class RoundaboutRun:
-    """One roundabout recording, as :class:`HighwayRun`."""
-
-    scn: RoundaboutScenario
-    sim: SimulationResult
-    traj: pd.DataFrame
-    rec: RoundRecording
-    root: Path
 
 
 @pytest.fixture(scope="session")

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import HighwayRun, RoundaboutRun
+from _synth_runs import HighwayRun, RoundaboutRun
 
 from mtpgo.data.readers import read_recordings
 from mtpgo.data.synth.highd_writer import (

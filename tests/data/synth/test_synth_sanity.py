@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import sumolib
-from conftest import HighwayRun, RoundaboutRun
+from _synth_runs import HighwayRun, RoundaboutRun
 
 from mtpgo.data.readers import read_recordings
 from mtpgo.data.report import RecordingStats, recording_stats
