@@ -114,16 +114,30 @@ def capture(
     example: str = "roundabout",
     models: Sequence[str] = ("round/2xi-heun", "round/st-rk4"),
     executable: str | Path = CHROMIUM,
+    context: BrowserContext | None = None,
 ) -> Path:
     """Screenshot the viewer with ``example`` predicted by ``models`` side by side.
 
+    Args:
+        server: base URL of the service.
+        out: PNG to write (parent folders created).
+        example: bundled example scene.
+        models: model ids, one panel each.
+        executable: Chromium to launch (when no ``context`` is given).
+        context: an open browser context to use instead of launching one (Playwright's sync API runs
+            one instance per thread).
+
     Raises:
+        ValueError: a model is not loaded for the example's road.
         RuntimeError: a prediction failed (the page's status line is in the message).
     """
     target = Path(out)
     target.parent.mkdir(parents=True, exist_ok=True)
-    with chromium_context(executable=executable) as context:
+    with contextlib.ExitStack() as stack:
+        if context is None:
+            context = stack.enter_context(chromium_context(executable=executable))
         page = open_viewer(context, server)
+        stack.callback(page.close)
         load_example(page, example)
         predict_in_page(page, models)
         if page.get_attribute("body", "data-predicted") != str(len(models)):

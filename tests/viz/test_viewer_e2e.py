@@ -199,9 +199,15 @@ def test_cli_plots_two_models(
     assert all("ADE" in line for line in lines[:2]) and lines[-1] == f"wrote {out}"
 
 
-def test_screenshot_tool(server: str, tmp_path: Path) -> None:
-    out = capture(server, tmp_path / "shot.png", example="highway", models=["highd/2xi-rk4"])
+def test_screenshot_tool(browser: BrowserContext, server: str, tmp_path: Path) -> None:
+    out = capture(server, tmp_path / "shot.png", example="highway", models=["highd/2xi-rk4"], context=browser)
     with Image.open(out) as png:
         assert png.width >= 1000 and png.height >= 600
     with pytest.raises(ValueError, match=r"\['round/st-rk4'\] are not loaded"):  # not for a highway scene
-        capture(server, tmp_path / "bad.png", example="highway", models=["highd/2xi-rk4", "round/st-rk4"])
+        capture(
+            server,
+            tmp_path / "bad.png",
+            example="highway",
+            models=["highd/2xi-rk4", "round/st-rk4"],
+            context=browser,
+        )
