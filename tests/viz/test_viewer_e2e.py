@@ -159,6 +159,14 @@ def test_pasted_scene_and_errors(page: tuple[Page, list[str]], server: str) -> N
     assert _count(panel, "path.truth") == 0 and _count(panel, "path.marking") == 4
     assert "ADE" not in panel.inner_text()
 
+    page_.set_input_files("#upload", str(EXAMPLES_DIR / "roundabout.json"))  # an uploaded file
+    page_.wait_for_function("document.querySelector('#scene-info').textContent.startsWith('roundabout')")
+    panel = page_.query_selector(".panel")
+    assert panel is not None and _count(panel, "path.truth") == len(
+        load_example_file("roundabout")["scenes"][0]["agents"]
+    )
+    assert _count(panel, "circle.ring") == 1 and _count(panel, "image.background") == 0  # no image URL known
+
     page_.fill("#scene-json", "{not json")
     page_.click("#use-json")
     page_.wait_for_selector("#status.error")
