@@ -27,6 +27,7 @@ def run_plot(args: argparse.Namespace) -> int:
     from mtpgo.viz.predict import predict_with_models
     from mtpgo.viz.scenefile import scene_metrics, scene_view
 
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request is noise here
     doc = json.loads(Path(args.scene).read_text())
     models = args.model or [None]
     options = {"components": args.components} if args.components else None

@@ -22,6 +22,7 @@ from PIL import Image
 from playwright.sync_api import BrowserContext, Page
 
 from mtpgo.service.app import create_app
+from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE
 from mtpgo.service.routes.viewer import EXAMPLES_DIR
 from mtpgo.service.settings import Settings
 from mtpgo.viz.cli import register
@@ -86,6 +87,26 @@ def page(browser: BrowserContext, server: str) -> Iterator[tuple[Page, list[str]
     browser.remove_listener("request", on_request)
     browser.remove_listener("weberror", on_error)
     assert not errors, f"JavaScript errors: {errors}"
+
+
+# screen-y change per metre of world y in the first panel (the world group's transform)
+Y_DIRECTION = "document.querySelector('.panel g.world').getCTM().d"
+
+
+def _inside(page: Page) -> bool:
+    """Whether every drawn history lies within its panel's SVG on screen (the view was fitted)."""
+    return bool(
+        page.evaluate(
+            """() => [...document.querySelectorAll('.panel')].every(panel => {
+                const box = panel.querySelector('svg').getBoundingClientRect();
+                return [...panel.querySelectorAll('path.history')].every(p => {
+                    const r = p.getBoundingClientRect();
+                    return r.left >= box.left - 1 && r.right <= box.right + 1
+                        && r.top >= box.top - 1 && r.bottom <= box.bottom + 1;
+                });
+            })"""
+        )
+    )
 
 
 def _count(panel: Any, selector: str) -> int:
@@ -159,6 +180,18 @@ def test_pasted_scene_and_errors(page: tuple[Page, list[str]], server: str) -> N
     assert _count(panel, "path.truth") == 0 and _count(panel, "path.marking") == 4
     assert "ADE" not in panel.inner_text()
 
+    # a y-down (image-frame) scene without ground truth: drawn unflipped, fitted into the panel
+    page_.fill("#scene-json", json.dumps(EXAMPLE_HIGHWAY_SCENE))
+    page_.click("#use-json")
+    predict_in_page(page_, ("highd/2xi-rk4",))
+    assert page_.get_attribute("body", "data-predicted") == "1", page_.text_content("#status")
+    assert (
+        _inside(page_)
+        and _count(page_, ".panel path.mean") == len(EXAMPLE_HIGHWAY_SCENE["agents"]) * COMPONENTS
+    )
+    downward = page_.evaluate(Y_DIRECTION)
+    assert downward > 0  # world y grows down the screen in a y-down frame...
+
     page_.set_input_files("#upload", str(EXAMPLES_DIR / "roundabout.json"))  # an uploaded file
     page_.wait_for_function("document.querySelector('#scene-info').textContent.startsWith('roundabout')")
     panel = page_.query_selector(".panel")
@@ -166,6 +199,7 @@ def test_pasted_scene_and_errors(page: tuple[Page, list[str]], server: str) -> N
         load_example_file("roundabout")["scenes"][0]["agents"]
     )
     assert _count(panel, "circle.ring") == 1 and _count(panel, "image.background") == 0  # no image URL known
+    assert _inside(page_) and page_.evaluate(Y_DIRECTION) < 0  # ... and up the screen in a y-up frame
 
     page_.fill("#scene-json", "{not json")
     page_.click("#use-json")
