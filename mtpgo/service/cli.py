@@ -2,8 +2,9 @@
 
 The environment must be set before torch loads: ``OMP_WAIT_POLICY=PASSIVE`` (spinning OpenMP workers
 made one scene up to 200x slower on a busy 2-core machine) and one intra-op thread per runner. The
-``mtpgo`` command imports every subcommand (and so torch) before it runs one, so when these variables are
-unset, ``serve`` sets them and re-executes itself.
+``mtpgo`` command imports every subcommand module before it runs one, so this module sets them when it
+is imported for an ``mtpgo serve`` command line; if torch was loaded before that, ``serve`` re-executes
+itself with them.
 """
 
 from __future__ import annotations
@@ -14,6 +15,16 @@ import sys
 from pathlib import Path
 
 __all__ = ["register", "serve"]
+
+_SERVE_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "1"}
+
+
+def _serving() -> bool:
+    return "serve" in sys.argv[1:] and "OMP_WAIT_POLICY" not in os.environ
+
+
+if _serving() and "torch" not in sys.modules:
+    os.environ.update({k: v for k, v in _SERVE_ENV.items() if k not in os.environ})
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,11 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def serve(args: argparse.Namespace) -> int:
     """Run uvicorn on :func:`mtpgo.service.create_app` until interrupted."""
-    if "OMP_WAIT_POLICY" not in os.environ:
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        if "torch" in sys.modules and "serve" in sys.argv[1:]:  # OpenMP read its settings already
-            os.execv(sys.executable, [sys.executable, "-m", "mtpgo.cli", *sys.argv[1:]])
+    if _serving():  # torch (and OpenMP) loaded before this module: start again with the settings
+        os.environ.update({k: v for k, v in _SERVE_ENV.items() if k not in os.environ})
+        os.execv(sys.executable, [sys.executable, "-m", "mtpgo.cli", *sys.argv[1:]])
     import uvicorn
 
     from mtpgo.service import Settings, create_app

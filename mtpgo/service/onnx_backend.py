@@ -5,14 +5,17 @@ adaptive/multistep solvers are never exported (their TorchScript trace bakes one
 silently wrong). The export traces the tensor-only rollout with the TorchScript exporter (``dynamo=False``,
 opset 18) with dynamic node and edge counts; the whole 25-step rollout is unrolled in the graph.
 
-Export is the slow part of loading a model, so graphs are cached by checkpoint hash (plus the
-versions of this export code and of torch), and ONNX Runtime's optimised graph is cached next to it so
-that a restart skips both export and graph optimisation.
+Export is the slow part of loading a model, so graphs are cached by checkpoint hash plus a fingerprint
+of the code that defines the graph (the sources of :mod:`mtpgo.models`, this module, and the torch
+version): a changed model implementation never reuses a stale graph. ONNX Runtime's optimised graph is
+cached next to it, so that a restart skips both export and graph optimisation.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import hashlib
 import logging
 import os
 import time
@@ -26,13 +29,22 @@ import onnxruntime as ort
 import torch
 from torch import Tensor, nn
 
+import mtpgo.models as models_package
 from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURE_DIM
 from mtpgo.service.backends import ROLLOUT_INPUTS, ROLLOUT_OUTPUTS, collate, split
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
-__all__ = ["EXPORT_VERSION", "OPSET", "OnnxRunner", "cached_export", "export_rollout", "exportable"]
+__all__ = [
+    "EXPORT_VERSION",
+    "OPSET",
+    "OnnxRunner",
+    "cached_export",
+    "code_fingerprint",
+    "export_rollout",
+    "exportable",
+]
 
 log = logging.getLogger(__name__)
 OPSET: Final[int] = 18
@@ -112,10 +124,21 @@ def export_rollout(model: MTPGO, path: Path) -> None:
     log.info("exported %s to %s in %.1f s", model.config.model_id, path, time.perf_counter() - start)
 
 
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """Hash of everything that shapes an exported graph besides the checkpoint (12 hex digits)."""
+    digest = hashlib.sha256(f"{EXPORT_VERSION}|{torch.__version__}|{OPSET}".encode())
+    sources = [*sorted(Path(models_package.__file__).parent.rglob("*.py")), Path(__file__)]
+    for source in sources:
+        digest.update(source.name.encode())
+        digest.update(source.read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def cached_export(model: MTPGO, sha256: str, cache_dir: Path) -> Path:
     """The ONNX file of a checkpoint (hash ``sha256``) in ``cache_dir``, exported on a miss."""
     cache_dir.mkdir(parents=True, exist_ok=True)
-    path = cache_dir / f"{sha256[:24]}-e{EXPORT_VERSION}-torch{torch.__version__.split('+')[0]}.onnx"
+    path = cache_dir / f"{sha256[:24]}-{code_fingerprint()}.onnx"
     if path.is_file():
         log.info("using cached ONNX graph %s for %s", path.name, model.config.model_id)
     else:

@@ -15,6 +15,8 @@ import torch
 from _service_fakes import FakeRunner, fake_registry
 from fastapi import FastAPI
 
+from mtpgo.models.build import build_model, save_checkpoint
+from mtpgo.models.config import ModelConfig
 from mtpgo.service.app import create_app
 from mtpgo.service.deps import get_registry
 from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
@@ -71,6 +73,44 @@ def make_service(tmp_path: Path) -> Iterator[Callable[..., FakeService]]:
 def service(make_service: Callable[..., FakeService]) -> FakeService:
     """A fake service with default settings."""
     return make_service()
+
+
+# Real tiny checkpoints (random weights: wire tests need no training). One full-size model of each
+# backend: round/2xi-ef exports to ONNX (Euler: the smallest learned rollout graph, ~30 s to export),
+# highd/1xi-dopri5 is served by torch. Plus two checkpoints the service must skip.
+STORE_MODELS: tuple[ModelConfig, ...] = (
+    ModelConfig(dataset="round", motion="2xi", solver="ef", hidden=16, components=3),
+    ModelConfig(dataset="highd", motion="1xi", solver="dopri5", hidden=16, components=3),
+)
+BAD_CHECKPOINTS = ("corrupt.pt", "incompatible/old-version.pt")
+
+
+def checkpoint_name(model_id: str) -> str:
+    return model_id.replace("/", "_") + ".pt"
+
+
+@pytest.fixture(scope="session")
+def model_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A model store with :data:`STORE_MODELS` and :data:`BAD_CHECKPOINTS` (ONNX cache inside)."""
+    store = tmp_path_factory.mktemp("store")
+    for i, config in enumerate(STORE_MODELS):
+        torch.manual_seed(i)
+        meta = {"metrics": {"ade": 1.0 + i, "fde": 2.0 + i}, "training": {"data": "none (random weights)"}}
+        save_checkpoint(store / checkpoint_name(config.model_id), build_model(config), meta)
+    (store / BAD_CHECKPOINTS[0]).write_bytes(b"this is not a checkpoint")
+    old = torch.load(store / checkpoint_name(STORE_MODELS[0].model_id), weights_only=True)
+    old["version"] = 0
+    (store / BAD_CHECKPOINTS[1]).parent.mkdir()
+    torch.save(old, store / BAD_CHECKPOINTS[1])
+    return store
+
+
+@pytest.fixture(scope="session")
+def onnx_cache(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """ONNX graphs kept across test sessions (keyed by checkpoint hash and code fingerprint, so a
+    changed model implementation re-exports; the seeded checkpoints hash the same every run)."""
+    cache = getattr(request.config, "cache", None)
+    return Path(cache.mkdir("mtpgo-onnx")) if cache is not None else tmp_path_factory.mktemp("onnx")
 
 
 @pytest.fixture
