@@ -37,8 +37,9 @@ class TrainConfig:
         lr_final: learning-rate factor reached at the last planned epoch (cosine annealing).
         grad_clip: gradient-norm clip.
         seed: seeds the initial weights, the shuffling and the teacher-forcing draws.
-        max_minutes: wall-clock budget; after the first epoch the planned epochs are cut to fit it, and
-            training stops (resumably) when it is spent.
+        max_minutes: wall-clock budget; after the first epoch the planned epochs are cut to
+            ``ceil(budget / first epoch time)``, and training stops (resumably, after validating its last
+            weights) when the budget is spent.
         max_steps: stop (resumably) after this many optimizer steps in all (for tests and interruption).
         workers: data-loader worker processes.
         teacher_forcing: initial teacher-forcing probability (decays linearly to 0 over the first

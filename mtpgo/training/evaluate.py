@@ -8,7 +8,7 @@ The baselines CV and CA need a process-noise covariance :math:`Q = \mathrm{diag}
 \sigma_2^2)` for their NLL: it enters the velocity (CV, white-noise acceleration [m/s^2]) or the
 acceleration (CA, white-noise jerk [m/s^3]) through the EKF. :func:`fit_baseline_noise` fits it on the
 training split by minimising the ANLL of the first ``scenes`` training scenes over a log-spaced grid of
-:math:`(\sigma_1, \sigma_2)` (9 x 9 points over 1e-2 .. 1e2), refined once on a 7 x 7 grid spanning
+:math:`(\sigma_1, \sigma_2)` (17 x 17 points over 1e-2 .. 1e2), refined once on a 9 x 9 grid spanning
 one grid cell either side of the best point.
 """
 
@@ -28,7 +28,7 @@ from torch_geometric.data import Batch, Data
 from mtpgo.data.dataset import make_loader
 from mtpgo.models.build import build_model
 from mtpgo.models.config import ModelConfig
-from mtpgo.models.ekf import process_noise
+from mtpgo.models.losses import mixture_nll
 from mtpgo.models.metrics import METRICS, MetricAccumulator
 from mtpgo.models.predictor import MTPGO
 
@@ -75,18 +75,42 @@ def baseline_model(config: ModelConfig, sigma: tuple[float, float]) -> MTPGO:
     return build_model(dataclasses.replace(config, baseline_noise=(float(sigma[0]), float(sigma[1]))))
 
 
-@torch.no_grad()
-def _anll(model: MTPGO, batch: Batch, sigma: tuple[float, float]) -> float:
-    q = process_noise(torch.tensor(sigma, dtype=torch.float32), torch.zeros(()))
-    model.baseline_q.copy_(q)
-    acc = MetricAccumulator()
-    acc.update_prediction(model(batch), batch)
-    value = acc.compute()["anll"]
-    return value if math.isfinite(value) else math.inf
+class _NoiseBasis:
+    r"""Position covariances of a linear baseline as an exact function of :math:`Q`.
+
+    CV and CA are linear with a constant :math:`F`, and their means do not depend on :math:`Q`, so
+
+    .. math::
+        P_k(\sigma) = P_k^{(0)} + \sigma_1^2 (P_k^{(1)} - P_k^{(0)}) + \sigma_2^2 (P_k^{(2)} - P_k^{(0)})
+
+    with :math:`P^{(0)}` the rollout with :math:`Q = 0` and :math:`P^{(i)}` with :math:`Q = e_i e_i^\top`:
+    three rollouts serve the whole grid search.
+    """
+
+    def __init__(self, model: MTPGO, batch: Batch) -> None:
+        covs = []
+        with torch.no_grad():
+            for q in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):
+                model.baseline_q.copy_(torch.diag(torch.tensor(q)))
+                pred = model(batch)
+                covs.append(pred.cov.double())
+        self.pi, self.mean, self.target = pred.pi, pred.mean, batch.y[..., :2]
+        self.mask = batch.fut_mask
+        self.base, self.d1, self.d2 = covs[0], covs[1] - covs[0], covs[2] - covs[0]
+
+    def anll(self, sigma: tuple[float, float]) -> float:
+        """ANLL as :class:`MetricAccumulator` computes it (per-agent mean over observed steps, then mean)."""
+        cov = (self.base + sigma[0] ** 2 * self.d1 + sigma[1] ** 2 * self.d2).float()
+        nll = mixture_nll(self.pi, self.mean, cov, self.target)  # (N, H)
+        m = self.mask.to(nll.dtype)
+        per_agent = torch.where(self.mask, nll, torch.zeros_like(nll)).sum(1) / m.sum(1).clamp_min(1.0)
+        observed = self.mask.any(1)
+        value = float(per_agent[observed].double().mean()) if bool(observed.any()) else math.inf
+        return value if math.isfinite(value) else math.inf
 
 
 def fit_baseline_noise(
-    config: ModelConfig, train: Dataset[Data], scenes: int = 256
+    config: ModelConfig, train: Dataset[Data], scenes: int = 512
 ) -> tuple[tuple[float, float], dict[str, Any]]:
     """Fit the baseline's :math:`(\\sigma_1, \\sigma_2)` on training scenes (see the module docstring).
 
@@ -105,23 +129,26 @@ def fit_baseline_noise(
         raise ValueError(f"fit_baseline_noise is for the baselines cv, ca; got {config.motion!r}")
     n = min(scenes, len(train))  # type: ignore[arg-type]
     batch = Batch.from_data_list([Subset(train, range(n))[i] for i in range(n)])
-    model = build_model(config).eval()
+    basis = _NoiseBasis(build_model(config).eval(), batch)
     best, best_val = (1.0, 1.0), math.inf
-    grid = np.logspace(-2, 2, 9)
+    grid = np.logspace(-2, 2, 17)
     step = float(np.log10(grid[1] / grid[0]))
     for s1 in grid:
         for s2 in grid:
-            val = _anll(model, batch, (float(s1), float(s2)))
+            val = basis.anll((float(s1), float(s2)))
             if val < best_val:
                 best, best_val = (float(s1), float(s2)), val
     centre = np.log10(best)
-    for s1 in np.logspace(centre[0] - step, centre[0] + step, 7):
-        for s2 in np.logspace(centre[1] - step, centre[1] + step, 7):
-            val = _anll(model, batch, (float(s1), float(s2)))
+    for s1 in np.logspace(centre[0] - step, centre[0] + step, 9):
+        for s2 in np.logspace(centre[1] - step, centre[1] + step, 9):
+            val = basis.anll((float(s1), float(s2)))
             if val < best_val:
                 best, best_val = (float(s1), float(s2)), val
     log.info("%s: fitted process noise sigma = (%.4g, %.4g), train ANLL %.3f", config.motion, *best, best_val)
-    record = {"method": "grid search of the training ANLL (9x9 log grid 1e-2..1e2, refined 7x7)"}
+    record = {
+        "method": "grid search of the training ANLL (17x17 log grid 1e-2..1e2, refined 9x9), "
+        "covariances exact in Q from three rollouts"
+    }
     return best, record | {"scenes": n, "anll": best_val}
 
 

@@ -259,7 +259,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
                     if (
                         epoch == 0 and epoch_done and cfg.max_minutes is not None
                     ):  # fit the plan to the budget
-                        planned = max(1, min(cfg.epochs, int(budget // max(row["wall_s"], 1e-6))))
+                        planned = max(1, min(cfg.epochs, math.ceil(budget / max(row["wall_s"], 1e-6))))
                 progress["planned_epochs"] = world.broadcast_int(planned)
                 if epoch_done:
                     progress["epoch"] = epoch + 1

@@ -1,0 +1,109 @@
+"""Benchmark: the training step of ``mtpgo train`` and the time per epoch on the standard data set.
+
+Run ``python -m bench.training`` (``--help`` for options). On one thread, in the same run:
+
+1. one training step exactly as :func:`mtpgo.training.trainer.train` takes it (forward with teacher
+   forcing, EWTA/NLL/speed-yaw loss of an NLL-phase epoch, backward, gradient clipping, Adam) on a batch
+   of the standard rounD training split, with the closed-form EKF Jacobians (this implementation) and
+   with the autodiff reference path (``jacobian="autodiff"``); it prints both and their ratio;
+2. the time of one epoch over the whole standard training split at the paper's batch size,
+   extrapolated from the measured step time (steps per epoch x step time), plus the validation pass
+   over ``--val-scenes`` scenes, measured.
+
+Times are process CPU time (on this shared 2-core machine wall-clock medians swing 3x between identical
+runs; one thread, so CPU time is close to wall time on an idle core), medians over ``--reps`` steps.
+The standard data set must exist (``mtpgo reproduce`` or :func:`mtpgo.training.standard.ensure_standard`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch.utils.data import Subset
+from torch_geometric.data import Batch
+
+from mtpgo.data.cache import load_split
+from mtpgo.models.build import build_model
+from mtpgo.models.config import ModelConfig
+from mtpgo.models.losses import training_loss
+from mtpgo.training.bounds import input_bounds
+from mtpgo.training.config import TrainConfig
+from mtpgo.training.evaluate import evaluate_model
+from mtpgo.training.standard import cache_dir
+
+
+def _median(fn: Callable[[], None], reps: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(reps):
+        start = time.process_time()
+        fn()
+        times.append(time.process_time() - start)
+    return statistics.median(times)
+
+
+def _step_fn(config: ModelConfig, batch: Batch, train_cfg: TrainConfig) -> Callable[[], None]:
+    torch.manual_seed(0)
+    model = build_model(config).train()
+    opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
+    weights = dataclasses.replace(train_cfg.schedule(100).at(30), teacher_forcing=0.5)
+
+    def step() -> None:
+        pred = model(batch, teacher_forcing=weights.teacher_forcing)
+        loss, _ = training_loss(pred.pi, pred.mean, pred.cov, pred.kin, batch.y, batch.fut_mask, weights)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip)
+        opt.step()
+
+    return step
+
+
+def main() -> None:
+    """Parse arguments, run, print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models", default="2xi-rk4,st-rk4,node2-rk4", help="comma-separated motion-solver")
+    parser.add_argument("--batch", type=int, default=128, help="scenes per step (paper: 128)")
+    parser.add_argument("--reps", type=int, default=3)
+    parser.add_argument("--val-scenes", type=int, default=256)
+    parser.add_argument("--data", type=Path, default=cache_dir())
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    train = load_split(args.data, "round", "train")
+    val = Subset(load_split(args.data, "round", "val"), range(args.val_scenes))
+    batch = Batch.from_data_list([train[i] for i in range(args.batch)])
+    steps = math.ceil(len(train) / args.batch)
+    print(f"rounD standard set: {len(train)} training scenes, batch {args.batch} ({batch.num_nodes} agents), "
+          f"{steps} steps per epoch; CPU seconds, 1 thread, median of {args.reps}")  # fmt: skip
+    print(
+        f"{'model':<12}{'step closed':>13}{'step autodiff':>15}{'ratio':>8}{'epoch [min]':>13}{'val [s]':>9}"
+    )
+    for name in args.models.split(","):
+        motion, solver = name.split("-")
+        cfg = TrainConfig(dataset="round", motion=motion, solver=solver)
+        config = ModelConfig(
+            dataset="round", motion=motion, solver=solver, input_bounds=input_bounds(train, motion)
+        )
+        times = {}
+        for jac in ("closed", "autodiff"):
+            times[jac] = _median(_step_fn(dataclasses.replace(config, jacobian=jac), batch, cfg), args.reps)
+        model = build_model(config)
+        start = time.process_time()
+        evaluate_model(model, val)
+        val_s = time.process_time() - start
+        epoch_min = (steps * times["closed"] + val_s) / 60.0
+        ratio = times["autodiff"] / times["closed"]
+        print(
+            f"{name:<12}{times['closed']:>13.2f}{times['autodiff']:>15.2f}{ratio:>8.2f}{epoch_min:>13.1f}{val_s:>9.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""The paper's grid, the targets check, the timing summary and the generated report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mtpgo.models.motion import LEARNED_MOTION_MODELS
+from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3
+from mtpgo.training.report import check_targets, results_markdown
+from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
+from mtpgo.training.timing import summarize_times
+
+
+@pytest.mark.parametrize("motion", [*LEARNED_MOTION_MODELS, *BASELINES])
+@pytest.mark.parametrize("dataset", ["highd", "round"])
+def test_table2_has_every_motion_model_with_rk4(dataset: str, motion: str) -> None:
+    ids = [e.id for e in grid("table2")]
+    assert f"{dataset}/{motion}-rk4" in ids
+    assert (dataset, motion) in PAPER_TABLE2
+
+
+def test_grid_order_and_table3() -> None:
+    ids = [e.id for e in grid()]
+    assert len(ids) == len(set(ids)) == 2 * (len(LEARNED_MOTION_MODELS) + 2) + 3 * 5
+    learned = [i for i in ids if not any(f"/{b}-" in i for b in BASELINES)]
+    assert learned[:4] == ["round/2xi-rk4", "round/st-rk4", "round/node2-rk4", "round/1xi-rk4"]
+    assert learned[4:8] == ["highd/2xi-rk4", "highd/st-rk4", "highd/node2-rk4", "highd/1xi-rk4"]
+    t3 = {e.id for e in grid("table3")}
+    assert t3 == {f"round/{m}-{s}" for m in TABLE3_MOTIONS for s in TABLE3_SOLVERS}
+    assert set(PAPER_TABLE3) == {(m, s) for m in TABLE3_MOTIONS for s in TABLE3_SOLVERS}
+    with pytest.raises(ValueError, match="unknown table 'table4'"):
+        grid("table4")
+
+
+def _entry(dataset: str, motion: str, ade: float, fde: float, mr: float) -> dict[str, Any]:
+    metrics = {"ade": ade, "fde": fde, "mr": mr, "apde": ade, "anll": 1.0, "fnll": 2.0, "agents": 10.0}
+    return {
+        "id": f"{dataset}/{motion}-rk4",
+        "dataset": dataset,
+        "motion": motion,
+        "solver": "rk4",
+        "metrics": metrics,
+    }
+
+
+def _store(learned_ade: float, learned_mr: float) -> dict[str, dict[str, Any]]:
+    rows = [_entry("round", "cv", 3.0, 9.0, 0.9), _entry("round", "ca", 4.0, 12.0, 0.95)]
+    rows += [_entry("round", "2xi", learned_ade, 3.0, learned_mr), _entry("round", "st", 1.5, 4.0, 0.5)]
+    return {r["id"]: r for r in rows}
+
+
+def test_targets_pass_and_fail_with_numbers() -> None:
+    ok = check_targets(_store(0.9, 0.3))
+    assert "rounD (synthetic): all 2 learned models in the store beat CV and CA on ADE, FDE, MR: met" in ok[1]
+    assert "best learned ADE 0.900 (round/2xi-rk4) vs CV 3.000 (ratio 0.300, target ≤ 0.333): met" in ok[2]
+    assert ok[0].startswith("- highD (synthetic): not checkable yet")
+    bad = check_targets(_store(1.1, 0.95))
+    assert "NOT met: round/2xi-rk4 MR 0.950 ≥ 0.900" in bad[1]
+    assert "ratio 0.367" in bad[2] and bad[2].endswith("NOT met")
+
+
+def test_summarize_times() -> None:
+    out = summarize_times([1.0, 2.0, 3.0, 4.0], [2, 2, 4, 4])
+    assert out["mean_ms"] == pytest.approx(2.5)
+    half = 1.96 * (5.0 / 3.0) ** 0.5 / 2.0
+    assert out["ci95_ms"] == pytest.approx([2.5 - half, 2.5 + half])
+    assert out["per_agent_ms"] == pytest.approx(10.0 / 12.0)
+    with pytest.raises(ValueError, match="one agent count per time"):
+        summarize_times([1.0], [])
+
+
+def test_results_markdown_from_an_empty_store(tmp_path: Path) -> None:
+    text = results_markdown(tmp_path / "store", tmp_path / "data", [])
+    assert "0 of 37 grid entries" in text
+    assert "| 2XI | not trained (0.28) |" in text  # highD row beside the paper's ADE
+    assert "| ST ef | not trained (1.82) |" in text
+    assert "round/2xi-rk4" in text.split("## Missing")[1]

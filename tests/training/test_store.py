@@ -1,0 +1,95 @@
+"""The store layout, metadata == ``mtpgo evaluate`` of the stored checkpoint, and the baselines' Q fit."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from torch.utils.data import Subset
+from torch_geometric.data import Batch
+
+from mtpgo.cli import main
+from mtpgo.data.cache import load_split
+from mtpgo.models.build import load_checkpoint
+from mtpgo.models.config import ModelConfig
+from mtpgo.models.metrics import METRICS, MetricAccumulator
+from mtpgo.training.config import TrainConfig
+from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
+from mtpgo.training.standard import DEFAULT_ROOT, cache_dir
+from mtpgo.training.store import DEFAULT_STORE, entry_paths, read_entries, read_entry, write_entry
+from mtpgo.training.trainer import train
+
+
+def _cli_metrics(checkpoint: Path, data: Path, out: Path, capsys: pytest.CaptureFixture[str]) -> dict:
+    code = main(
+        ["evaluate", str(checkpoint), "--data", str(data), "--json", str(out), "--timing-scenes", "2"]
+    )
+    assert code == 0
+    assert "ADE" in capsys.readouterr().out  # the table
+    return json.loads(out.read_text())
+
+
+def test_metadata_matches_mtpgo_evaluate(
+    tiny_config: TrainConfig, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    best = train(tiny_config).best
+    assert best is not None
+    model, _ = load_checkpoint(best)
+    store = tmp_path / "store"
+    result = full_evaluation(model, Path(tiny_config.data), timing_scenes=3)
+    pt, side = write_entry(store, model, {**result, "training": {"seconds": 1.0}})
+    assert (pt, side) == entry_paths(store, "round/2xi-rk4")
+    meta = read_entry(store, "round/2xi-rk4")
+    assert meta is not None and list(read_entries(store)) == ["round/2xi-rk4"]
+    assert meta["checkpoint"] == "round/2xi-rk4.pt" and set(meta["input_bounds"]) == {"ax", "ay"}
+    assert (
+        meta["inference"]["scenes"] == 3 and meta["inference"]["ci95_ms"][0] <= meta["inference"]["mean_ms"]
+    )
+    _, ckpt_meta = load_checkpoint(pt)
+    assert ckpt_meta["metrics"] == meta["metrics"]  # sidecar and checkpoint agree
+    again = _cli_metrics(pt, Path(tiny_config.data), tmp_path / "eval.json", capsys)
+    for key in METRICS:
+        assert again["metrics"][key] == pytest.approx(meta["metrics"][key], rel=1e-6, abs=1e-9)
+
+
+def test_entry_ids_are_checked() -> None:
+    for bad in ("round", "round/2xi", "../x/2xi-rk4", "a/b/c-d"):
+        with pytest.raises(ValueError, match="model id must be"):
+            entry_paths(Path("store"), bad)
+
+
+def test_baseline_noise_fit_minimises_the_training_anll(tiny_cache: Path) -> None:
+    train_ds = load_split(tiny_cache, "round", "train")
+    config = ModelConfig(dataset="round", motion="cv")
+    sigma, record = fit_baseline_noise(config, train_ds, scenes=32)
+    batch = Batch.from_data_list([Subset(train_ds, range(32))[i] for i in range(32)])
+
+    def anll(s: tuple[float, float]) -> float:
+        acc = MetricAccumulator()
+        with torch.no_grad():
+            acc.update_prediction(baseline_model(config, s).eval()(batch), batch)
+        return acc.compute()["anll"]
+
+    assert record["anll"] == pytest.approx(anll(sigma), rel=1e-5)  # the exact-in-Q shortcut is exact
+    for other in ((1.0, 1.0), (sigma[0] * 2, sigma[1]), (sigma[0], sigma[1] / 2)):
+        assert anll(sigma) <= anll(other) + 1e-9
+    with pytest.raises(ValueError, match="for the baselines cv, ca"):
+        fit_baseline_noise(ModelConfig(dataset="round", motion="2xi"), train_ds)
+
+
+@pytest.mark.slow
+def test_a_shipped_entry_reproduces_its_metadata(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``mtpgo evaluate`` on one shipped checkpoint gives the test metrics of its metadata."""
+    entries = read_entries(DEFAULT_STORE)
+    if not entries or not (cache_dir(DEFAULT_ROOT) / "round" / "test.pt").is_file():
+        pytest.skip("needs the shipped store and the standard data (mtpgo reproduce generates it)")
+    model_id = sorted(entries)[0]
+    pt, _ = entry_paths(DEFAULT_STORE, model_id)
+    torch.set_num_threads(1)
+    again = _cli_metrics(pt, cache_dir(DEFAULT_ROOT), tmp_path / "eval.json", capsys)
+    for key in METRICS:
+        want = entries[model_id]["metrics"][key]
+        assert math.isclose(again["metrics"][key], want, rel_tol=1e-5, abs_tol=1e-9), (model_id, key)
