@@ -15,25 +15,21 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
-import pandas as pd
-from PIL import Image
 
 from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad
 from mtpgo.data.preprocess import GridTrack, PreprocessConfig, downsample, recording_scenes
 from mtpgo.data.readers import Recording, find_recordings, read_recording
 from mtpgo.scene import DATASETS, HISTORY_STEPS, HORIZON_STEPS
+from mtpgo.viz.background import crop_background, meters_per_pixel
 
 __all__ = [
-    "background_extent",
     "example_from_recording",
     "main",
-    "meters_per_pixel",
     "road_json",
     "standard_split",
     "synth_manifest",
@@ -43,10 +39,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DATASET_ROAD: Final[dict[str, str]] = {"highd": "highway", "round": "roundabout"}
-HIGHD_METERS_PER_PIXEL: Final[float] = 0.4
-ROUND_IMAGE_SCALE: Final[int] = 10
-IMAGE_MARGIN: Final[float] = 30.0  # [m] of background kept around the scene
-IMAGE_METERS_PER_PIXEL: Final[float] = 0.25  # at least this coarse after down-scaling
 MAX_AGENTS: Final[int] = 6  # the default pick keeps files small: a few KB
 MAX_EXTENT: Final[dict[str, float]] = {"highd": 150.0, "round": 80.0}  # [m] from the target
 _ROUND = 2  # decimals of positions [m] and times [s] (times are multiples of 0.04 s)
@@ -77,21 +69,6 @@ def standard_split(recording: Recording) -> dict[str, Any]:
     return {}
 
 
-def meters_per_pixel(recording: Recording, manifest: dict[str, Any]) -> float:
-    """Scale of the recording's background image: the generator's, else the dataset's convention.
-
-    highD images are 0.1 m per pixel down-scaled by 4; rounD images ``orthoPxToMeter`` down-scaled by 10
-    (the conventions lxd-io applies).
-    """
-    site = manifest.get("site", {})
-    if "imageMetersPerPixel" in site:
-        return float(site["imageMetersPerPixel"])
-    if recording.dataset == "highd":
-        return HIGHD_METERS_PER_PIXEL
-    meta = pd.read_csv(recording.files[2])
-    return float(meta["orthoPxToMeter"].iloc[0]) * ROUND_IMAGE_SCALE
-
-
 def road_json(road: Road) -> dict[str, Any]:
     """The wire form (``SceneInput.road``) of a road context of the data pipeline."""
     if isinstance(road, HighwayRoad):
@@ -103,15 +80,6 @@ def road_json(road: Road) -> dict[str, Any]:
     if isinstance(road, RoundaboutRoad):
         return {"type": "roundabout", "centre": [round(c, _ROUND) for c in road.centre]}
     raise ValueError(f"unknown road context {type(road).__name__}; valid: HighwayRoad, RoundaboutRoad")
-
-
-def background_extent(width_px: int, height_px: int, meters_per_pixel: float) -> tuple[float, ...]:
-    """World extent ``(xmin, xmax, ymin, ymax)`` of a highD/rounD background image.
-
-    Both datasets put pixel ``(u, v)`` at image-frame position ``(u, v) * meters_per_pixel``; the readers'
-    world frame is that with ``y -> -y``, so the image spans ``[0, W m] x [-H m, 0]``.
-    """
-    return 0.0, width_px * meters_per_pixel, -height_px * meters_per_pixel, 0.0
 
 
 def _state(row: np.ndarray, t: float) -> dict[str, float]:
@@ -255,35 +223,6 @@ def example_from_recording(
     return {"scenes": [scene], "options": {"covariances": True}}, manifest
 
 
-def _crop_background(
-    recording: Recording, scene: dict[str, Any], mpp: float, out: Path
-) -> dict[str, Any] | None:
-    """Crop and down-scale the recording's background around the scene; write it to ``out``."""
-    if recording.background is None:
-        return None
-    with Image.open(recording.background) as source:
-        image = source.convert("RGB")
-    x0, x1, y0, y1 = background_extent(image.width, image.height, float(mpp))
-    pts = [(s["x"], s["y"]) for a in scene["agents"] for s in a["history"]]
-    pts += [(r[1], r[2]) for g in scene["viewer"]["ground_truth"] for r in g["future"]]
-    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
-    lo_x, hi_x = max(x0, min(xs) - IMAGE_MARGIN), min(x1, max(xs) + IMAGE_MARGIN)
-    lo_y, hi_y = max(y0, min(ys) - IMAGE_MARGIN), min(y1, max(ys) + IMAGE_MARGIN)
-    # pixel box: u = x / mpp, v = -y / mpp (see background_extent)
-    box = (
-        math.floor(lo_x / mpp),
-        math.floor(-hi_y / mpp),
-        math.ceil(hi_x / mpp),
-        math.ceil(-lo_y / mpp),
-    )
-    crop = image.crop(box)
-    scale = max(1.0, IMAGE_METERS_PER_PIXEL / float(mpp))
-    size = (max(1, round(crop.width / scale)), max(1, round(crop.height / scale)))
-    crop.resize(size, Image.Resampling.LANCZOS).quantize(colors=32).save(out, optimize=True)
-    extent = [box[0] * mpp, box[2] * mpp, -box[3] * mpp, -box[1] * mpp]
-    return {"image": out.name, "extent": [round(v, _ROUND) for v in extent]}
-
-
 def write_example(
     raw: Path, dataset: str, out: Path, *, recording: int | None = None, **pick: Any
 ) -> dict[str, Any]:
@@ -310,7 +249,7 @@ def write_example(
     doc, manifest = example_from_recording(rec, **pick)
     scene = doc["scenes"][0]
     out.parent.mkdir(parents=True, exist_ok=True)
-    background = _crop_background(rec, scene, meters_per_pixel(rec, manifest), out.with_suffix(".png"))
+    background = crop_background(rec, scene, meters_per_pixel(rec, manifest), out.with_suffix(".png"))
     if background is not None:
         scene["viewer"]["background"] = background
     out.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
