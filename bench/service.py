@@ -2,7 +2,7 @@
 
 Starts real ``mtpgo serve`` processes, one at a time, on free 127.0.0.1 ports over a store of
 randomly initialised paper-sized models (timing does not depend on training), and drives them with the
-SDK's ``AsyncClient`` from this process:
+a light asyncio load generator in this process (the SDK's ``Client`` waits for readiness):
 
 1. Load: throughput and client-side p50/p99 latency of 9-agent roundabout scenes at concurrency 1, 16
    and 64, with batching on (the defaults: up to 512 agents, 4 ms delay) and off (one graph per request:
@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
+import json
 import math
 import os
 import socket
@@ -30,9 +32,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import httpx
 import numpy as np
 import torch
-from mtpgo_client import AsyncClient, Client, RoundaboutRoad, SceneInput, scene_from_arrays
+from mtpgo_client import Client, PredictRequest, RoundaboutRoad, SceneInput, scene_from_arrays
 
 from mtpgo.models.build import build_model, save_checkpoint
 from mtpgo.models.config import ModelConfig
@@ -61,7 +64,7 @@ def scene(agents: int = AGENTS, seed: int = 0) -> SceneInput:
 def write_store(root: Path, jacobian: str) -> Path:
     """A store holding MODEL (seeded weights) with the given EKF Jacobian; the same weights every call."""
     torch.manual_seed(0)
-    config = ModelConfig(**{**MODEL.to_dict(), "jacobian": jacobian})
+    config = dataclasses.replace(MODEL, jacobian=jacobian)
     store = root / f"store-{jacobian}"
     save_checkpoint(
         store / f"{MODEL.dataset}-{MODEL.motion}-{MODEL.solver}.pt", build_model(config), {"bench": True}
@@ -130,12 +133,18 @@ class Cell:
         )
 
 
-async def load(url: str, body: SceneInput, concurrency: int, requests: int, seconds: float) -> Cell:
-    """``concurrency`` workers send ``body`` back to back until ``requests`` are sent or time is up."""
+async def load(url: str, body: bytes, concurrency: int, requests: int, seconds: float) -> Cell:
+    """``concurrency`` workers post ``body`` back to back until ``requests`` are sent or time is up.
+
+    The load generator is kept light (raw httpx, the body encoded once, answers decoded by the C json
+    module only), since it shares the cores with the server; the SDK is what the tests exercise.
+    """
     cell = Cell(0, 0, 0.0, [], [], [])
-    async with AsyncClient(url, max_retries=0, timeout=60.0) as client:
+    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    headers = {"Content-Type": "application/json"}
+    async with httpx.AsyncClient(base_url=url, timeout=120.0, limits=limits, headers=headers) as client:
         for _ in range(3):  # warm the connection and the model
-            await client.predict(body)
+            (await client.post("/predict", content=body)).raise_for_status()
         sent = 0
         deadline = time.perf_counter() + seconds
 
@@ -145,13 +154,15 @@ async def load(url: str, body: SceneInput, concurrency: int, requests: int, seco
                 sent += 1
                 start = time.perf_counter()
                 try:
-                    response = await client.predict(body, covariances=True)
-                except Exception:  # counted, not raised: a benchmark reports its failures
+                    answer = await client.post("/predict", content=body)
+                    answer.raise_for_status()
+                except httpx.HTTPError:  # counted, not raised: a benchmark reports its failures
                     cell.errors += 1
                     continue
                 cell.latencies_ms.append(1e3 * (time.perf_counter() - start))
-                cell.batch_scenes.append(response.timing.batch_scenes)
-                cell.inference_ms.append(response.timing.inference_ms)
+                timing = json.loads(answer.content)["timing"]
+                cell.batch_scenes.append(timing["batch_scenes"])
+                cell.inference_ms.append(timing["inference_ms"])
                 cell.done += 1
 
         start = time.perf_counter()
@@ -167,7 +178,7 @@ def main() -> None:
     parser.add_argument("--single", type=int, default=30, help="sequential requests of the single-scene test")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    body = scene()
+    body = PredictRequest(scenes=[scene()]).model_dump_json(by_alias=True, exclude_none=True).encode()
     rows: list[tuple[str, str, int, Cell]] = []
     single: dict[str, Cell] = {}
     with tempfile.TemporaryDirectory(prefix="mtpgo-bench-") as tmp:
