@@ -82,8 +82,9 @@ def open_viewer(context: BrowserContext, server: str, timeout_ms: float = 20_000
 
 def load_example(page: Page, name: str) -> None:
     """Choose a bundled example scene and wait until it is drawn."""
+    loads = int(page.evaluate("Number(document.body.dataset.loads || 0)"))
     page.select_option("#example", name)
-    page.wait_for_function("document.querySelector('#scene-info').textContent.length > 0")
+    page.wait_for_function(f"Number(document.body.dataset.loads || 0) > {loads}")
 
 
 def predict_in_page(page: Page, models: Sequence[str], timeout_ms: float = 60_000) -> None:

@@ -161,6 +161,9 @@ def test_two_models_side_by_side_on_an_example(page: tuple[Page, list[str]], ser
     ARTIFACTS.mkdir(exist_ok=True)
     page_.eval_on_selector("#time", "e => { e.value = '25'; e.dispatchEvent(new Event('input')); }")
     page_.screenshot(path=str(ARTIFACTS / "viewer-e2e.png"), full_page=True)
+    load_example(page_, "highway")  # another road: the round ticks go, the highway default is ticked
+    checked = page_.eval_on_selector_all("#models input:checked", "xs => xs.map(x => x.value)")
+    assert checked == ["highd/2xi-rk4"]
     assert all(u.startswith(server) for u in requests), [u for u in requests if not u.startswith(server)]
     posted = [u for u in requests if u.endswith("/predict")]
     assert len(posted) == 2

@@ -47,6 +47,7 @@ function loadDoc(doc, imageBase) {
   $("scene-pick").hidden = scenes.length < 2;
   $("scene-json").value = JSON.stringify(doc, null, 1);
   selectScene(0);
+  document.body.dataset.loads = String(Number(document.body.dataset.loads || 0) + 1); // for scripted use
 }
 
 function selectScene(index) {
@@ -73,10 +74,12 @@ async function loadExample(name) {
 function renderModels() {
   const box = $("models");
   const road = state.view ? state.view.roadType : null;
-  const ticked = new Set([...box.querySelectorAll("input:checked")].map((i) => i.value));
+  const fitting = new Set(state.models.filter((m) => road === null || m.road === road).map((m) => m.id));
+  // keep the ticks that still fit the scene's road; with none left, tick the road's default model
+  const ticked = new Set([...box.querySelectorAll("input:checked")].map((i) => i.value).filter((id) => fitting.has(id)));
   box.replaceChildren();
   for (const m of state.models) {
-    const fits = road === null || m.road === road;
+    const fits = fitting.has(m.id);
     const label = document.createElement("label");
     label.className = fits ? "" : "off";
     const input = Object.assign(document.createElement("input"), { type: "checkbox", value: m.id, disabled: !fits });
