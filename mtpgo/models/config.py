@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Final
 
+from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import JACOBIANS, MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS
@@ -59,6 +60,10 @@ class ModelConfig:
         feature_scale: divisors of the ``FEATURE_DIM`` node features; ``None`` takes
             :data:`DEFAULT_FEATURE_SCALE` of the dataset.
         solver_options: keyword options of :func:`mtpgo.models.solvers.get_solver` (e.g. ``rtol``).
+        gnn: how the GAT+ layers run, one of :data:`mtpgo.models.dense.GNN_BACKENDS`: ``"pyg"`` (PyG's
+            GATv2Conv over an edge list) or ``"dense"`` (the same layer over padded scenes, no
+            scatter). Both have the same parameters and state_dict and give the same predictions, so a
+            checkpoint runs with either; a dict without this key (older checkpoints) reads as ``"pyg"``.
     """
 
     dataset: str = "round"
@@ -78,12 +83,14 @@ class ModelConfig:
     dropout: float = 0.0
     feature_scale: tuple[float, ...] | None = None
     solver_options: Mapping[str, _SolverOption] = field(default_factory=dict)
+    gnn: str = "pyg"
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)
         _check_choice("motion model", self.motion, list(MOTION_MODELS))
         _check_choice("solver", self.solver, SOLVERS)
         _check_choice("jacobian", self.jacobian, JACOBIANS)
+        _check_choice("gnn", self.gnn, GNN_BACKENDS)
         for name in ("hidden", "gnn_layers", "heads", "components", "horizon"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -148,6 +155,7 @@ class ModelConfig:
         if unknown:
             raise ValueError(f"unknown ModelConfig keys {unknown}; valid: {', '.join(valid)}")
         kwargs = dict(data)
+        kwargs.setdefault("gnn", "pyg")  # written before the field existed: PyG, as then
         for key in ("input_bounds", "baseline_noise", "feature_scale"):
             if kwargs.get(key) is not None:
                 kwargs[key] = tuple(kwargs[key])

@@ -5,17 +5,24 @@ edges never cross scenes. :func:`scene_edges` builds every within-scene pair of 
 (vectorised over the ``batch`` vector); a time step's graph is the subset whose two ends are present
 (:func:`present_edges`). The edge attribute is the squared distance between the two agents; each GAT+
 layer turns it into the weight :math:`w = \exp(-d^2 / b^2)` with its own learnable bandwidth ``b``.
+
+Every layer also runs on dense padded scenes (the ``*_dense`` methods, over a
+:class:`~mtpgo.models.dense.DenseGraph`): the same parameters and the same function, without PyG's
+scatter/gather over an edge list.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+from typing import cast
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.nn import GATv2Conv
+
+from mtpgo.models.dense import DenseGraph, gatv2_scores
 
 __all__ = ["GNN", "GATPlus", "GraphGRUCell", "edge_sq_dist", "present_edges", "scene_edges"]
 
@@ -103,6 +110,47 @@ class GATPlus(nn.Module):
         out: Tensor = self.lin(x) + self.gat(x, edge_index, weight[:, None])
         return out
 
+    def forward_dense(self, x: Tensor, graph: DenseGraph) -> Tensor:
+        r"""The same layer over dense padded graphs (no scatter): equal to :meth:`forward` on the edges
+        of ``graph.mask``.
+
+        With :math:`x^l = \Theta_l x`, :math:`x^r = \Theta_r x` gathered into (S, A, heads, C) slots,
+        :math:`e_{sij} = x^l_{sj} + x^r_{si} + \Theta_e w_{sij}` and :math:`s_{sij} = a^\top
+        \operatorname{LeakyReLU}(e_{sij})`, the attention is PyG's masked softmax over the neighbours j
+        of i, :math:`\alpha_{sij} = e^{s_{sij} - m_{si}} / (\sum_{j'} e^{s_{sij'} - m_{si}} + 10^{-16})`
+        (``m`` the detached maximum over the neighbours; a node without neighbours gets zero
+        attention, as in PyG), followed by GATv2Conv's attention dropout and head mean (or concat)
+        and bias.
+
+        Args:
+            x: (K, in_channels) node features (flat rows).
+            graph: S padded graphs over the rows of ``x``.
+
+        Returns:
+            (K, out_channels).
+        """
+        gat = self.gat
+        heads, out_ch = gat.heads, gat.out_channels
+        s, a = graph.node.shape
+        x_l = gat.lin_l(x)  # (K, heads * C)
+        x_r = x_l if gat.share_weights else gat.lin_r(x)
+        x_l = x_l[graph.node].view(s, a, heads, out_ch)
+        x_r = x_r[graph.node].view(s, a, heads, out_ch)
+        weight = torch.exp(-graph.sq_dist * torch.exp(-2.0 * self.log_bandwidth))  # (S, A, A)
+        w_edge, att = gat.lin_edge.weight.view(heads, out_ch), gat.att.view(heads, out_ch)
+        score = gatv2_scores(x_l, x_r, weight, w_edge, att, gat.negative_slope)  # (S, A, A, heads)
+        mask = graph.mask[..., None]
+        top = score.detach().masked_fill(~mask, torch.finfo(score.dtype).min).amax(2, keepdim=True)
+        expo = torch.exp((score - top).masked_fill(~mask, -math.inf))
+        alpha = expo / (expo.sum(2, keepdim=True) + 1e-16)
+        alpha = F.dropout(alpha, p=gat.dropout, training=gat.training)
+        agg = alpha.permute(0, 3, 1, 2) @ x_l.permute(0, 2, 1, 3)  # (S, heads, A, C)
+        agg = agg.transpose(1, 2).reshape(s, a, heads * out_ch) if gat.concat else agg.mean(1)
+        if gat.bias is not None:
+            agg = agg + gat.bias
+        out: Tensor = self.lin(x) + agg.flatten(0, 1)[graph.slot]
+        return out
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.in_channels}, {self.out_channels}, heads={self.heads})"
 
@@ -134,6 +182,14 @@ class GNN(nn.Module):
             if i:
                 x = F.elu(x)
             x = layer(x, edge_index, sq_dist)
+        return x
+
+    def forward_dense(self, x: Tensor, graph: DenseGraph) -> Tensor:
+        """:meth:`forward` over dense padded graphs (:meth:`GATPlus.forward_dense`)."""
+        for i, layer in enumerate(self.layers):
+            if i:
+                x = F.elu(x)
+            x = cast(GATPlus, layer).forward_dense(x, graph)
         return x
 
 
@@ -176,13 +232,30 @@ class GraphGRUCell(nn.Module):
 
     def step(self, gx: Tensor, h: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
         """Finish the update from precomputed input gates ``gx`` (N, 3 * hidden)."""
-        gh = self.gnn_h(h, edge_index, sq_dist)
-        xr, xz, xh = gx.chunk(3, dim=-1)
-        hr, hz, hh = gh.chunk(3, dim=-1)
-        r = torch.sigmoid(xr + hr)
-        z = torch.sigmoid(xz + hz)
-        cand = torch.tanh(xh + r * hh)
-        return (1.0 - z) * cand + z * h
+        return _gru_update(gx, self.gnn_h(h, edge_index, sq_dist), h)
 
     def forward(self, f: Tensor, h: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
         return self.step(self.input_gates(f, edge_index, sq_dist), h, edge_index, sq_dist)
+
+    def input_gates_dense(self, f: Tensor, graph: DenseGraph) -> Tensor:
+        """:meth:`input_gates` over dense padded graphs."""
+        out: Tensor = self.gnn_x.forward_dense(f, graph) + self.bias
+        return out
+
+    def step_dense(self, gx: Tensor, h: Tensor, graph: DenseGraph) -> Tensor:
+        """:meth:`step` over dense padded graphs."""
+        return _gru_update(gx, self.gnn_h.forward_dense(h, graph), h)
+
+    def forward_dense(self, f: Tensor, h: Tensor, graph: DenseGraph) -> Tensor:
+        """:meth:`forward` over dense padded graphs."""
+        return self.step_dense(self.input_gates_dense(f, graph), h, graph)
+
+
+def _gru_update(gx: Tensor, gh: Tensor, h: Tensor) -> Tensor:
+    """The GRU equations from the input gates ``gx`` (bias included) and hidden gates ``gh``."""
+    xr, xz, xh = gx.chunk(3, dim=-1)
+    hr, hz, hh = gh.chunk(3, dim=-1)
+    r = torch.sigmoid(xr + hr)
+    z = torch.sigmoid(xz + hz)
+    cand = torch.tanh(xh + r * hh)
+    return (1.0 - z) * cand + z * h

@@ -24,6 +24,7 @@ The baselines ``cv``/``ca`` have no network: M = 1, :math:`\pi = 1`, zero input 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -32,6 +33,7 @@ from torch import Tensor, nn
 from torch_geometric.data import Batch
 
 from mtpgo.models.config import ModelConfig
+from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.ekf import process_noise
 from mtpgo.models.motion import build_motion_model
 from mtpgo.models.network import GraphGRUCell, edge_sq_dist, present_edges, scene_edges
@@ -86,12 +88,33 @@ class Encoder(nn.Module):
             [(edge_index[0, :, None] + offset)[live], (edge_index[1, :, None] + offset)[live]]
         )
         gx = self.cell.input_gates(x.transpose(0, 1).reshape(t * n, -1), stacked, sq[live]).view(t, n, -1)
-        h = self.h0.expand(n, -1)
+        return self._recur(
+            gx, hist_mask, lambda i, g, h: self.cell.step(g, h, edge_index[:, live[:, i]], sq[live[:, i], i])
+        )
+
+    def forward_dense(
+        self, x: Tensor, hist_mask: Tensor, pos: Tensor, slots: DenseSlots
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`forward` on dense padded scene graphs (:func:`~mtpgo.models.dense.dense_slots`)."""
+        n, t = hist_mask.shape
+        mask, sq = dense_mask(slots, hist_mask), dense_sq_dist(slots, pos)  # (T, B, A, A)
+        graph = DenseGraph(slots.node, slots.slot, mask[0], sq[0])
+        flat = x.transpose(0, 1).reshape(t * n, -1)
+        gx = self.cell.input_gates_dense(flat, graph.stacked(t, n, mask, sq)).view(t, n, -1)
+        return self._recur(
+            gx,
+            hist_mask,
+            lambda i, g, h: self.cell.step_dense(g, h, graph._replace(mask=mask[i], sq_dist=sq[i])),
+        )
+
+    def _recur(
+        self, gx: Tensor, hist_mask: Tensor, step: Callable[[int, Tensor, Tensor], Tensor]
+    ) -> tuple[Tensor, Tensor]:
+        """Run ``step(i, gx[i], h)`` over the history; absent agents keep their state."""
+        h = self.h0.expand(hist_mask.shape[0], -1)
         states = []
-        for i in range(t):
-            m = live[:, i]
-            h_new = self.cell.step(gx[i], h, edge_index[:, m], sq[m, i])
-            h = torch.where(hist_mask[:, i, None], h_new, h)  # absent agents keep their state
+        for i in range(hist_mask.shape[1]):
+            h = torch.where(hist_mask[:, i, None], step(i, gx[i], h), h)
             states.append(h)
         pi = torch.softmax(self.mixture(F.elu(h)), dim=-1)
         return torch.stack(states, dim=1), pi
@@ -135,14 +158,29 @@ class Decoder(nn.Module):
         edge_index: Tensor,
         sq_dist: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        h = self.cell(self._cell_input(kin, h, enc, keys, hist_mask), h, edge_index, sq_dist)
+        return self._outputs(h)
+
+    def step_dense(
+        self, kin: Tensor, h: Tensor, enc: Tensor, keys: Tensor, hist_mask: Tensor, graph: DenseGraph
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """:meth:`step` on a dense padded scene graph."""
+        h = self.cell.forward_dense(self._cell_input(kin, h, enc, keys, hist_mask), h, graph)
+        return self._outputs(h)
+
+    def _cell_input(self, kin: Tensor, h: Tensor, enc: Tensor, keys: Tensor, hist_mask: Tensor) -> Tensor:
+        """The graph-GRU input ``f`` (N, hidden): embedding and temporal attention."""
         n = h.shape[0]
         emb = self.dropout(F.elu(self.embed(kin.reshape(n, -1))))  # (N, hidden)
         query = self.query(torch.cat([emb, h], dim=-1))  # (N, hidden)
         score = (keys @ query[:, :, None]).squeeze(-1) * self.att_scale  # (N, T)
         score = score.masked_fill(~hist_mask, torch.finfo(score.dtype).min)
         context = (torch.softmax(score, dim=-1)[:, None, :] @ enc).squeeze(1)  # (N, hidden)
-        f = F.leaky_relu(self.combine(torch.cat([emb, context], dim=-1)), 0.2)
-        h = self.cell(f, h, edge_index, sq_dist)
+        return F.leaky_relu(self.combine(torch.cat([emb, context], dim=-1)), 0.2)
+
+    def _outputs(self, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``h`` and the unclamped inputs, sigmas and rho from the new hidden state."""
+        n = h.shape[0]
         out = self.head(self.dropout(F.elu(self.trunk(F.elu(h))))).view(n, 5, self.components)
         u = out[:, 0:2].transpose(1, 2)  # (N, M, 2)
         sigma = F.softplus(out[:, 2:4]).transpose(1, 2)  # (N, M, 2)
@@ -261,21 +299,35 @@ class MTPGO(nn.Module):
             for _ in range(cfg.horizon):
                 state, cov, _ = advance(state, cov, u, q)
         else:
-            if edge_index is None:
-                edge_index = scene_edges(batch)
             scale = self.feature_scale.to(x.dtype)
-            enc, pi = self.encoder(x / scale, hist_mask, x[..., :2], edge_index)
-            keys = self.decoder.keys(enc)
-            dec_edges = edge_index[:, present_edges(edge_index, hist_mask[:, -1])]
+            step: Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor, Tensor, Tensor]]
+            if cfg.gnn == "dense":
+                slots = dense_slots(batch)
+                enc, pi = self.encoder.forward_dense(x / scale, hist_mask, x[..., :2], slots)
+                keys, dec = self.decoder.keys(enc), self.decoder
+                graph = DenseGraph(
+                    slots.node, slots.slot, dense_mask(slots, hist_mask[:, -1]), x.new_empty(0)
+                )
+
+                def step(kin: Tensor, h: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                    g = graph._replace(sq_dist=dense_sq_dist(slots, pos))
+                    return dec.step_dense(kin, h, enc, keys, hist_mask, g)
+            else:
+                if edge_index is None:
+                    edge_index = scene_edges(batch)
+                enc, pi = self.encoder(x / scale, hist_mask, x[..., :2], edge_index)
+                keys, dec = self.decoder.keys(enc), self.decoder
+                dec_edges = edge_index[:, present_edges(edge_index, hist_mask[:, -1])]
+
+                def step(kin: Tensor, h: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                    return dec.step(kin, h, enc, keys, hist_mask, dec_edges, edge_sq_dist(dec_edges, pos))
+
             h = enc[:, -1]
             kin_in = kin0[:, None, :].expand(n, m, _NUM_KIN)
             weights = pi.detach()[:, :, None]
             for k in range(cfg.horizon):
                 pos = (weights * kin_in[..., :2]).sum(1)  # (N, 2) mixture-mean position
-                sq = edge_sq_dist(dec_edges, pos)
-                h, u, sigma, rho = self.decoder.step(
-                    kin_in / scale[:_NUM_KIN], h, enc, keys, hist_mask, dec_edges, sq
-                )
+                h, u, sigma, rho = step(kin_in / scale[:_NUM_KIN], h, pos)
                 state, cov, kin = advance(state, cov, motion.clamp(u), process_noise(sigma, rho))
                 kin_in = kin.detach()
                 if y is not None and fut_mask is not None and teacher_forcing > 0:

@@ -110,6 +110,8 @@ def export_rollout(model: MTPGO, path: Path) -> None:
     start = time.perf_counter()
     with _fast_trace_export(), torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)  # shape asserts and masks, by design
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter, chosen on purpose
+        warnings.filterwarnings("ignore", "Exporting aten::index operator with indices of type Byte")  # 1-D
         torch.onnx.export(
             _Rollout(model.eval()),
             _sample_inputs(model),

@@ -47,6 +47,7 @@ def _train(args: argparse.Namespace) -> int:
         hidden=args.hidden,
         components=args.components,
         tensorboard=args.tensorboard,
+        gnn=args.gnn,
     )
     result = train(cfg, resume=args.resume)
     if int(__import__("os").environ.get("RANK", "0")) == 0:
@@ -154,6 +155,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hidden", type=int, default=64)
     p.add_argument("--components", type=int, default=8)
     p.add_argument("--tensorboard", action="store_true", help="also log to OUT/tb")
+    p.add_argument(
+        "--gnn",
+        default="dense",
+        choices=("dense", "pyg"),
+        help="GAT+ implementation (same model, dense is faster)",
+    )
     p.set_defaults(func=_train)
 
 

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.losses import LossSchedule
 from mtpgo.models.motion import MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
@@ -54,6 +55,8 @@ class TrainConfig:
         hidden: network hidden size (paper: 64).
         components: mixture components (paper: 8).
         tensorboard: also log to TensorBoard under ``out/tb`` (needs the ``tensorboard`` package).
+        gnn: how the GAT+ layers run (``ModelConfig.gnn``): ``dense`` (default here, the faster one to
+            train on a CPU) or ``pyg``; the checkpoint runs with either.
     """
 
     dataset: str
@@ -80,12 +83,14 @@ class TrainConfig:
     hidden: int = 64
     components: int = 8
     tensorboard: bool = False
+    gnn: str = "dense"
 
     def __post_init__(self) -> None:
         _check("dataset", self.dataset, DATASETS)
         learned = [m for m, cls in MOTION_MODELS.items() if cls.learnable]
         _check("learned motion model", self.motion, learned)
         _check("solver", self.solver, SOLVERS)
+        _check("gnn", self.gnn, GNN_BACKENDS)
         for name in ("epochs", "batch_size", "hidden", "components"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")

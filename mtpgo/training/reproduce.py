@@ -102,6 +102,7 @@ class ReproduceOptions:
     epoch_scenes: int = 1024
     val_scenes: int = 256
     max_steps: int | None = None  # for tests: cap each training run
+    gnn: str = "dense"  # GAT+ implementation of the trainings (same model either way)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -134,6 +135,7 @@ def _train_command(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: P
         "--epoch-scenes",
         str(opts.epoch_scenes),
     ]
+    cmd += ["--gnn", opts.gnn]
     if opts.max_steps is not None:
         cmd += ["--max-steps", str(opts.max_steps)]
     if opts.resume:

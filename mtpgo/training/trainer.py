@@ -139,6 +139,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             hidden=cfg.hidden,
             components=cfg.components,
             input_bounds=bounds,
+            gnn=cfg.gnn,
         )
     torch.manual_seed(cfg.seed)
     model = build_model(model_config)
