@@ -18,9 +18,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from mtpgo.service.app import create_app
 
 from mtpgo.cli import build_parser
+from mtpgo.service.app import create_app
 from mtpgo.service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -43,8 +44,9 @@ MODELS = ("round/2xi-heun", "round/st-rk4", "highd/2xi-rk4")
 COMPONENTS = 3  # tests/_store.py TINY
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
+# CI installs chromium and sets MTPGO_REQUIRE_CHROMIUM=1, so there a missing browser fails, never skips.
 pytestmark = pytest.mark.skipif(
-    not CHROMIUM.is_file(),
+    not CHROMIUM.is_file() and os.environ.get("MTPGO_REQUIRE_CHROMIUM") != "1",
     reason=f"{CHROMIUM} missing: install Debian's chromium (apt-get install -y chromium)",
 )
 
