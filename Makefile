@@ -23,6 +23,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check mtpgo tests bench clients
 	$(VENV)/bin/ruff format --check mtpgo tests bench clients
 	$(VENV)/bin/mypy
+	$(VENV)/bin/mypy clients/python/src bench
 
 test: lint
 	$(VENV)/bin/pytest -q
