@@ -32,6 +32,7 @@ from torch_geometric.data import Batch
 from mtpgo.data.cache import load_split
 from mtpgo.models.build import build_model
 from mtpgo.models.config import ModelConfig
+from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.losses import training_loss
 from mtpgo.training.bounds import input_bounds
 from mtpgo.training.config import TrainConfig
@@ -74,6 +75,9 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--val-scenes", type=int, default=256)
     parser.add_argument("--data", type=Path, default=cache_dir())
+    parser.add_argument(
+        "--gnn", choices=GNN_BACKENDS, default="dense", help="GAT+ implementation (as trained)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     train = load_split(args.data, "round", "train")
@@ -81,7 +85,7 @@ def main() -> None:
     batch = Batch.from_data_list([train[i] for i in range(args.batch)])
     steps = math.ceil(len(train) / args.batch)
     print(f"rounD standard set: {len(train)} training scenes, batch {args.batch} ({batch.num_nodes} agents), "
-          f"{steps} steps per epoch; CPU seconds, 1 thread, median of {args.reps}")  # fmt: skip
+          f"{steps} steps per epoch; GAT+ {args.gnn}; CPU s, 1 thread, median of {args.reps}")  # fmt: skip
     print(
         f"{'model':<12}{'step closed':>13}{'step autodiff':>15}{'ratio':>8}{'epoch [min]':>13}{'val [s]':>9}"
     )
@@ -89,7 +93,11 @@ def main() -> None:
         motion, solver = name.split("-")
         cfg = TrainConfig(dataset="round", motion=motion, solver=solver)
         config = ModelConfig(
-            dataset="round", motion=motion, solver=solver, input_bounds=input_bounds(train, motion)
+            dataset="round",
+            motion=motion,
+            solver=solver,
+            input_bounds=input_bounds(train, motion),
+            gnn=args.gnn,
         )
         times = {}
         for jac in ("closed", "autodiff"):
