@@ -41,6 +41,7 @@ __all__ = [
     "OPSET",
     "OnnxRunner",
     "cached_export",
+    "cached_path",
     "code_fingerprint",
     "export_rollout",
     "exportable",
@@ -137,10 +138,15 @@ def code_fingerprint() -> str:
     return digest.hexdigest()[:12]
 
 
+def cached_path(sha256: str, cache_dir: Path) -> Path:
+    """Where the graph of a checkpoint (hash ``sha256``) lives in ``cache_dir`` under this code."""
+    return cache_dir / f"{sha256[:24]}-{code_fingerprint()}.onnx"
+
+
 def cached_export(model: MTPGO, sha256: str, cache_dir: Path) -> Path:
     """The ONNX file of a checkpoint (hash ``sha256``) in ``cache_dir``, exported on a miss."""
     cache_dir.mkdir(parents=True, exist_ok=True)
-    path = cache_dir / f"{sha256[:24]}-{code_fingerprint()}.onnx"
+    path = cached_path(sha256, cache_dir)
     if path.is_file():
         log.info("using cached ONNX graph %s for %s", path.name, model.config.model_id)
     else:

@@ -59,6 +59,12 @@ class Settings(BaseSettings):
         default=10.0, gt=0.0, description="Deadline of a request; later answers are 504."
     )
     warmup: bool = Field(default=True, description="Run each model once before reporting ready.")
+    export_workers: int = Field(
+        default=0,
+        ge=0,
+        description="Processes that export missing ONNX graphs in parallel at start-up "
+        "(0: one per CPU core; 1: export one after another in the service process).",
+    )
     retry_after_s: int = Field(default=1, ge=0, description="`Retry-After` of 503 answers [s].")
 
     def default_model(self, road: str) -> str | None:

@@ -10,7 +10,9 @@ The store is a directory searched recursively for ``*.pt`` checkpoints written b
 
 A checkpoint that fails any step is recorded in the registry's ``skipped`` list with the reason; the
 others still serve. ONNX graphs are cached in ``Settings.cache_dir`` (default ``<store>/.onnx-cache``,
-a temporary directory if the store is read-only), keyed by the checkpoint's SHA-256.
+a temporary directory if the store is read-only), keyed by the checkpoint's SHA-256; before the loop,
+:func:`mtpgo.service.prefetch.prefetch_exports` exports the missing ones in parallel worker processes
+(``Settings.export_workers``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from mtpgo.service.batcher import Batcher
 from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.onnx_backend import OnnxRunner, cached_export, exportable
+from mtpgo.service.prefetch import prefetch_exports
 from mtpgo.service.prepare import DATASET_ROAD, prepare_scene
 from mtpgo.service.registry import LoadedModel, ModelRegistry, SceneRunner
 from mtpgo.service.schemas import ModelInfo, SceneInput
@@ -147,6 +150,12 @@ def load_store(registry: ModelRegistry, settings: Settings, metrics: ServiceMetr
     paths = sorted(p for p in store.rglob("*.pt") if ".onnx-cache" not in p.parts) if store.is_dir() else []
     if not store.is_dir():
         log.warning("model store %s does not exist: serving no models", store)
+    if settings.backend == "onnx" and paths:
+        try:
+            jobs = [(path, file_sha256(path)) for path in paths]
+            prefetch_exports(jobs, cache_dir(settings), settings.export_workers)
+        except Exception:  # only a head start: the loop below exports (or skips) what is missing
+            log.exception("parallel ONNX export failed; exporting while loading")
     for path in paths:
         rel = path.relative_to(store).as_posix()
         try:
