@@ -23,19 +23,28 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every registered subcommand."""
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """Build the top-level parser.
+
+    Args:
+        argv: the command line about to be parsed: when it names a subcommand, only that subcommand's
+            module is imported (``mtpgo data ...`` never loads torch, ``mtpgo serve`` loads it only after
+            setting its threading environment); ``None`` or no subcommand registers every one.
+    """
     parser = argparse.ArgumentParser(prog="mtpgo", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
-    for module_name in SUBCOMMANDS.values():
+    chosen = next((arg for arg in argv or () if arg in SUBCOMMANDS), None)
+    modules = [SUBCOMMANDS[chosen]] if chosen else list(dict.fromkeys(SUBCOMMANDS.values()))
+    for module_name in modules:
         importlib.import_module(module_name).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: parse ``argv`` and run the chosen subcommand's ``func(args) -> int``."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,

@@ -1,10 +1,10 @@
 """``mtpgo serve``: run the prediction service with uvicorn.
 
 The environment must be set before torch loads: ``OMP_WAIT_POLICY=PASSIVE`` (spinning OpenMP workers
-made one scene up to 200x slower on a busy 2-core machine) and one intra-op thread per runner. The
-``mtpgo`` command imports every subcommand module before it runs one, so this module sets them when it
-is imported for an ``mtpgo serve`` command line; if torch was loaded before that, ``serve`` re-executes
-itself with them.
+made one scene up to 200x slower on a busy 2-core machine) and one intra-op thread per runner. For an
+``mtpgo serve`` command line the ``mtpgo`` command imports only this module (and the lazy
+:mod:`mtpgo.service` package), which sets them on import; if torch was loaded before that anyway (an
+embedding program), ``serve`` re-executes itself with them.
 """
 
 from __future__ import annotations

@@ -1,0 +1,31 @@
+"""The ``mtpgo`` command table: every subcommand registers, and a named one imports only its module."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from mtpgo.cli import SUBCOMMANDS, build_parser
+
+
+def test_every_subcommand_registers() -> None:
+    parser = build_parser()
+    action = next(a for a in parser._actions if a.dest == "command")
+    assert set(SUBCOMMANDS) <= set(action.choices)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("command", ["data", "serve"])
+def test_a_named_subcommand_does_not_load_torch_while_parsing(command: str) -> None:
+    code = (
+        "import sys\n"
+        "from mtpgo.cli import build_parser\n"
+        f"parser = build_parser(['-v', {command!r}])\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+        "action = next(a for a in parser._actions if a.dest == 'command')\n"
+        "print(sorted(action.choices))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str([command])
