@@ -64,6 +64,10 @@ class ModelConfig:
             GATv2Conv over an edge list) or ``"dense"`` (the same layer over padded scenes, no
             scatter). Both have the same parameters and state_dict and give the same predictions, so a
             checkpoint runs with either; a dict without this key (older checkpoints) reads as ``"pyg"``.
+        scale_inputs: the decoder's input units are in multiples of the bounds: u = HardTanh_b(b * z)
+            for the network output z, so every motion model starts from the same output scale (1XI's
+            inputs are velocities of ~10 m/s, ST's steering angles of ~0.1 rad). The same function class;
+            ``False`` (and older checkpoints) feeds z itself.
     """
 
     dataset: str = "round"
@@ -84,6 +88,7 @@ class ModelConfig:
     feature_scale: tuple[float, ...] | None = None
     solver_options: Mapping[str, _SolverOption] = field(default_factory=dict)
     gnn: str = "pyg"
+    scale_inputs: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)
@@ -156,6 +161,7 @@ class ModelConfig:
             raise ValueError(f"unknown ModelConfig keys {unknown}; valid: {', '.join(valid)}")
         kwargs = dict(data)
         kwargs.setdefault("gnn", "pyg")  # written before the field existed: PyG, as then
+        kwargs.setdefault("scale_inputs", False)  # likewise
         for key in ("input_bounds", "baseline_noise", "feature_scale"):
             if kwargs.get(key) is not None:
                 kwargs[key] = tuple(kwargs[key])

@@ -328,6 +328,8 @@ class MTPGO(nn.Module):
             for k in range(cfg.horizon):
                 pos = (weights * kin_in[..., :2]).sum(1)  # (N, 2) mixture-mean position
                 h, u, sigma, rho = step(kin_in / scale[:_NUM_KIN], h, pos)
+                if cfg.scale_inputs:
+                    u = u * motion.bounds.to(u.dtype)
                 state, cov, kin = advance(state, cov, motion.clamp(u), process_noise(sigma, rho))
                 kin_in = kin.detach()
                 if y is not None and fut_mask is not None and teacher_forcing > 0:

@@ -48,6 +48,7 @@ def _train(args: argparse.Namespace) -> int:
         components=args.components,
         tensorboard=args.tensorboard,
         gnn=args.gnn,
+        scale_inputs=args.scale_inputs,
     )
     result = train(cfg, resume=args.resume)
     if int(__import__("os").environ.get("RANK", "0")) == 0:
@@ -161,6 +162,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         choices=("dense", "pyg"),
         help="GAT+ implementation (same model, dense is faster)",
     )
+    p.add_argument("--scale-inputs", action="store_true", help="network outputs in units of the input bounds")
     p.set_defaults(func=_train)
 
 

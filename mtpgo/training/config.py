@@ -57,6 +57,7 @@ class TrainConfig:
         tensorboard: also log to TensorBoard under ``out/tb`` (needs the ``tensorboard`` package).
         gnn: how the GAT+ layers run (``ModelConfig.gnn``): ``dense`` (default here, the faster one to
             train on a CPU) or ``pyg``; the checkpoint runs with either.
+        scale_inputs: ``ModelConfig.scale_inputs`` (network outputs in units of the input bounds).
     """
 
     dataset: str
@@ -84,6 +85,7 @@ class TrainConfig:
     components: int = 8
     tensorboard: bool = False
     gnn: str = "dense"
+    scale_inputs: bool = False
 
     def __post_init__(self) -> None:
         _check("dataset", self.dataset, DATASETS)

@@ -140,6 +140,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             components=cfg.components,
             input_bounds=bounds,
             gnn=cfg.gnn,
+            scale_inputs=cfg.scale_inputs,
         )
     torch.manual_seed(cfg.seed)
     model = build_model(model_config)

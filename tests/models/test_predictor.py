@@ -87,6 +87,24 @@ def test_inputs_are_clamped_to_the_bounds(motion: str, monkeypatch: pytest.Monke
         assert (u.abs().amax(dim=tuple(range(u.dim() - 1))) == bounds).all()  # the bounds are reached
 
 
+@pytest.mark.parametrize("motion", ["1xi", "st", "node2"])
+def test_scaled_inputs_are_a_reparametrisation(motion: str) -> None:
+    """``scale_inputs``: u = b * z; dividing the head's u rows by b gives back the unscaled model."""
+    plain, scaled = _tiny(motion), _tiny(motion, scale_inputs=True)
+    assert scaled.decoder is not None
+    m, bounds = scaled.config.components, scaled.motion.bounds
+    with torch.no_grad():
+        for i in range(2):
+            rows = slice(i * m, (i + 1) * m)  # head output (5, M): u1 then u2 rows
+            scaled.decoder.head.weight[rows] /= bounds[i]
+            scaled.decoder.head.bias[rows] /= bounds[i]
+    batch = random_batch(4)
+    with torch.no_grad():
+        for a, b in zip(scaled.eval()(batch), plain.eval()(batch), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4)  # float32 rounding over 25 steps
+    assert not build_model({"motion": motion, **TINY}).config.scale_inputs  # off unless asked for
+
+
 def test_scenes_do_not_influence_each_other() -> None:
     model = _tiny("st").eval()
     batch = random_batch(2, agents=(3, 4, 2))
