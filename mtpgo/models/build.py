@@ -119,6 +119,14 @@ def save_checkpoint(
     logger.info("saved checkpoint %s (%s)", target, config.model_id)
 
 
+def with_legacy_defaults(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored config with the fields added since it was written set to what they meant then.
+
+    ``gnn`` (added later) was PyG's layer and ``scale_inputs`` was off; a config written now names both.
+    """
+    return {"gnn": "pyg", "scale_inputs": False, **config}
+
+
 def load_checkpoint(
     path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
 ) -> tuple[MTPGO, dict[str, Any]]:
@@ -153,7 +161,7 @@ def load_checkpoint(
             path, f"format version {payload['version']!r}, this mtpgo reads {CHECKPOINT_VERSION}"
         )
     try:
-        model = build_model(payload["config"])
+        model = build_model(with_legacy_defaults(payload["config"]))
     except (TypeError, ValueError) as exc:
         raise CheckpointError(path, f"invalid config: {exc}") from exc
     state = payload["state_dict"]

@@ -162,7 +162,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         choices=("dense", "pyg"),
         help="GAT+ implementation (same model, dense is faster)",
     )
-    p.add_argument("--scale-inputs", action="store_true", help="network outputs in units of the input bounds")
+    p.add_argument(
+        "--scale-inputs",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="network outputs in units of the input bounds (ModelConfig.scale_inputs)",
+    )
     p.set_defaults(func=_train)
 
 

@@ -85,7 +85,7 @@ class TrainConfig:
     components: int = 8
     tensorboard: bool = False
     gnn: str = "dense"
-    scale_inputs: bool = False
+    scale_inputs: bool = True
 
     def __post_init__(self) -> None:
         _check("dataset", self.dataset, DATASETS)

@@ -27,7 +27,7 @@ from torch_geometric.loader import DataLoader
 from tqdm import tqdm
 
 from mtpgo.data.cache import load_manifest, load_split
-from mtpgo.models.build import build_model, save_checkpoint
+from mtpgo.models.build import build_model, save_checkpoint, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import training_loss
 from mtpgo.models.predictor import MTPGO
@@ -128,7 +128,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     state: dict[str, Any] | None = None
     if resume and last_path.is_file():
         state = torch.load(last_path, map_location="cpu", weights_only=True)
-        model_config = ModelConfig.from_dict(state["model_config"])
+        model_config = ModelConfig.from_dict(with_legacy_defaults(state["model_config"]))
         log.info("resuming %s from epoch %d", last_path, state["progress"]["epoch"])
     else:
         bounds = input_bounds(train_ds, cfg.motion, cfg.bound_percentile)

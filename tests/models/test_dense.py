@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 import torch
 
-from mtpgo.models.build import build_model
+from mtpgo.models.build import build_model, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.examples import random_batch
@@ -91,9 +91,11 @@ def test_full_model_predictions_and_gradients_agree(motion: str) -> None:
         torch.testing.assert_close(grads[1][name], g, rtol=1e-3, atol=1e-5, msg=name)
 
 
-def test_configs_without_the_field_read_as_pyg() -> None:
+def test_stored_configs_without_the_newer_fields_read_as_before() -> None:
     data = ModelConfig(gnn="dense").to_dict()
-    del data["gnn"]
-    assert ModelConfig.from_dict(data).gnn == "pyg"
+    del data["gnn"], data["scale_inputs"]
+    legacy = ModelConfig.from_dict(with_legacy_defaults(data))
+    assert legacy.gnn == "pyg" and legacy.scale_inputs is False
+    assert ModelConfig.from_dict(data).scale_inputs is True  # a new config gets the defaults
     with pytest.raises(ValueError, match="gnn"):
         ModelConfig(gnn="sparse")

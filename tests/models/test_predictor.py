@@ -90,7 +90,7 @@ def test_inputs_are_clamped_to_the_bounds(motion: str, monkeypatch: pytest.Monke
 @pytest.mark.parametrize("motion", ["1xi", "st", "node2"])
 def test_scaled_inputs_are_a_reparametrisation(motion: str) -> None:
     """``scale_inputs``: u = b * z; dividing the head's u rows by b gives back the unscaled model."""
-    plain, scaled = _tiny(motion), _tiny(motion, scale_inputs=True)
+    plain, scaled = _tiny(motion, scale_inputs=False), _tiny(motion, scale_inputs=True)
     assert scaled.decoder is not None
     m, bounds = scaled.config.components, scaled.motion.bounds
     with torch.no_grad():
@@ -102,7 +102,7 @@ def test_scaled_inputs_are_a_reparametrisation(motion: str) -> None:
     with torch.no_grad():
         for a, b in zip(scaled.eval()(batch), plain.eval()(batch), strict=True):
             torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4)  # float32 rounding over 25 steps
-    assert not build_model({"motion": motion, **TINY}).config.scale_inputs  # off unless asked for
+    assert build_model({"motion": motion, **TINY}).config.scale_inputs  # the default
 
 
 def test_scenes_do_not_influence_each_other() -> None:
