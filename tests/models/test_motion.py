@@ -157,7 +157,8 @@ CASES: dict[str, tuple[list[float], list[float], list[float], Callable[[MotionMo
         [1.0, -2.0],
         [0.3, -0.6],
         [],
-        lambda m: [_np_mlp(m, "f1", [1.0, -2.0, 0.3]), _np_mlp(m, "f2", [1, -2, -0.6])],
+        # the fields read positions in units of 50 m (FirstOrderNODE.field_scale)
+        lambda m: [_np_mlp(m, "f1", [1.0 / 50, -2.0 / 50, 0.3]), _np_mlp(m, "f2", [1 / 50, -2 / 50, -0.6])],
     ),
     "node2": (
         [1.0, 2.0, 3.0, -1.0],

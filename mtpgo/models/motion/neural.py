@@ -80,6 +80,9 @@ class NeuralODEModel(MotionModel):
     input_names = ("u1", "u2")
     default_bounds = (10.0, 10.0)
     field_states: ClassVar[tuple[int, int]]
+    # Units of the field states as the MLPs read them: f(s) = g(s / field_scale, u), so that an MLP sees
+    # inputs of order one (NODE1 reads positions of up to hundreds of metres; NODE2 reads velocities).
+    field_scale: ClassVar[float] = 1.0
 
     def __init__(self, bounds: tuple[float, float] | None = None, hidden: int = 16, layers: int = 2) -> None:
         super().__init__(bounds)
@@ -88,13 +91,17 @@ class NeuralODEModel(MotionModel):
 
     def fields(self, state: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """:math:`f_1, f_2` (...,) and their gradients (..., 2) with respect to the field states."""
-        i = self.field_states[0]
+        i, scale = self.field_states[0], self.field_scale
         read = state[..., i : i + 2]
         lead = torch.broadcast_shapes(read.shape[:-1], u.shape[:-1])
         read = read.expand(*lead, 2)
         u = u.expand(*lead, 2)
+        if scale != 1.0:
+            read = read / scale
         v1, g1 = self.f1.value_and_grad(torch.cat([read, u[..., 0:1]], dim=-1), 2)
         v2, g2 = self.f2.value_and_grad(torch.cat([read, u[..., 1:2]], dim=-1), 2)
+        if scale != 1.0:  # chain rule of the scaling
+            g1, g2 = g1 / scale, g2 / scale
         return v1, v2, g1, g2
 
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
@@ -107,13 +114,16 @@ class FirstOrderNODE(NeuralODEModel):
     .. math::
         \\dot x = f_1(x, y, u_1), \\qquad \\dot y = f_2(x, y, u_2)
 
-    States ``x, y`` [m]; :math:`f_1, f_2` are :class:`ScalarMLP` fields (16 hidden, ELU).
+    States ``x, y`` [m]; :math:`f_1, f_2` are :class:`ScalarMLP` fields (16 hidden, ELU) that read the
+    positions in units of 50 m (agents lie up to 300 m from the target on highways; raw metres drove the
+    MLPs far outside their trained range and the first trained NODE1 models diverged).
     """
 
     name = "node1"
     state_names = ("x", "y")
     input_states = ("x", "y")
     field_states = (0, 1)
+    field_scale = 50.0
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         v1, v2, g1, g2 = self.fields(state, u)
