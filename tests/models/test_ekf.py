@@ -218,4 +218,4 @@ def test_float32_position_covariance_stays_positive_definite(name: str) -> None:
         u, q = random_inputs(model, 2, 3, gen)
         state, cov = model.propagate(state, cov, u.float(), q.float(), static, get_solver("rk4"), DT)
         assert bool((torch.linalg.eigvalsh(cov[..., :2, :2]) > 0).all())
-    assert math.isfinite(float(cov.abs().max()))
+    assert math.isfinite(float(cov.detach().abs().max()))
