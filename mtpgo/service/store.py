@@ -17,6 +17,7 @@ a temporary directory if the store is read-only), keyed by the checkpoint's SHA-
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -119,10 +120,15 @@ def _runner(model: MTPGO, sha256: str, settings: Settings) -> SceneRunner:
     return TorchRunner(model)
 
 
-def load_model(path: Path, settings: Settings, metrics: ServiceMetrics) -> LoadedModel:
-    """Load, back and warm up one checkpoint (any failure raises; :func:`load_store` records it)."""
+def load_model(
+    path: Path, settings: Settings, metrics: ServiceMetrics, sha256: str | None = None
+) -> LoadedModel:
+    """Load, back and warm up one checkpoint (any failure raises; :func:`load_store` records it).
+
+    ``sha256``: the file's hash when the caller already has it (else it is computed).
+    """
     model, meta = load_checkpoint(path)
-    sha = file_sha256(path)
+    sha = sha256 or file_sha256(path)
     runner = _runner(model, sha, settings)
     backend = "onnx" if isinstance(runner, OnnxRunner) else "torch"
     rel = path.relative_to(settings.model_store).as_posix()
@@ -150,16 +156,19 @@ def load_store(registry: ModelRegistry, settings: Settings, metrics: ServiceMetr
     paths = sorted(p for p in store.rglob("*.pt") if ".onnx-cache" not in p.parts) if store.is_dir() else []
     if not store.is_dir():
         log.warning("model store %s does not exist: serving no models", store)
-    if settings.backend == "onnx" and paths:
+    hashes: dict[Path, str] = {}
+    for path in paths:
+        with contextlib.suppress(OSError):  # load_model below fails on it too and records why
+            hashes[path] = file_sha256(path)
+    if settings.backend == "onnx" and hashes:
         try:
-            jobs = [(path, file_sha256(path)) for path in paths]
-            prefetch_exports(jobs, cache_dir(settings), settings.export_workers)
+            prefetch_exports(list(hashes.items()), cache_dir(settings), settings.export_workers)
         except Exception:  # only a head start: the loop below exports (or skips) what is missing
             log.exception("parallel ONNX export failed; exporting while loading")
     for path in paths:
         rel = path.relative_to(store).as_posix()
         try:
-            model = load_model(path, settings, metrics)
+            model = load_model(path, settings, metrics, hashes.get(path))
             if model.id in registry.models:
                 raise ValueError(
                     f"model id {model.id} already loaded from {registry.models[model.id].info.checkpoint}"

@@ -12,6 +12,7 @@ import logging
 import sys
 from pathlib import Path
 
+from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS
 
@@ -159,7 +160,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--gnn",
         default="dense",
-        choices=("dense", "pyg"),
+        choices=GNN_BACKENDS,
         help="GAT+ implementation (same model, dense is faster)",
     )
     p.add_argument(
