@@ -173,12 +173,13 @@ def _scores(
     x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor, negative_slope: float
 ) -> tuple[Tensor, Tensor]:
     """The logits and the activated (S, A, A, heads, C) tensor."""
-    e = x_l[:, None] + x_r[:, :, None]  # (S, A_i, A_j, heads, C)
-    e.addcmul_(weight[..., None, None], w_edge)
+    e = x_l.unsqueeze(1) + x_r.unsqueeze(2)  # (S, A_i, A_j, heads, C)
+    e.addcmul_(weight.unsqueeze(-1).unsqueeze(-1), w_edge)
     F.leaky_relu_(e, negative_slope)
     heads, channels = att.shape
-    if heads == 1:  # a matrix-vector product, twice as fast as the einsum
-        return (e.view(-1, channels) @ att.view(channels)).view(e.shape[:-1]), e
+    if heads == 1:  # a matrix-vector product, twice as fast as the einsum (no reshapes: they export
+        return (e @ att.view(channels, 1)).squeeze(-1), e  # as shape arithmetic; a matrix, not a vector:
+        # ONNX Runtime's MatMul with a 1-d right operand takes ~20x longer)
     return torch.einsum("sijhc,hc->sijh", e, att), e
 
 

@@ -45,8 +45,14 @@ def process_noise(sigma: Tensor, rho: Tensor) -> Tensor:
 
 
 def process_noise_term(gain: Tensor, q: Tensor) -> Tensor:
-    """:math:`G Q G^\\top`: gain (S, 2), q (..., 2, 2) -> (..., S, S)."""
-    return gain @ q @ gain.transpose(-1, -2)
+    """:math:`G Q G^\\top`: gain (S, 2), q (..., 2, 2) symmetric -> (..., S, S).
+
+    Computed as :math:`(Q G^\\top)^\\top G^\\top` (equal for a symmetric ``Q``): only right-multiplications
+    by the constant matrix, which fold the batch into one matrix product (a broadcast left
+    multiplication runs one tiny product per batch element, in torch and ONNX Runtime alike).
+    """
+    gt = gain.transpose(-1, -2)
+    return (q @ gt).transpose(-1, -2) @ gt
 
 
 def time_update(cov: Tensor, transition: Tensor, noise: Tensor) -> Tensor:

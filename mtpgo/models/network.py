@@ -134,8 +134,8 @@ class GATPlus(nn.Module):
         s, a = graph.node.shape
         x_l = gat.lin_l(x)  # (K, heads * C)
         x_r = x_l if gat.share_weights else gat.lin_r(x)
-        x_l = x_l[graph.node].view(s, a, heads, out_ch)
-        x_r = x_r[graph.node].view(s, a, heads, out_ch)
+        x_l = x_l.view(-1, heads, out_ch)[graph.node]  # (S, A, heads, C): gathered into the slots
+        x_r = x_r.view(-1, heads, out_ch)[graph.node]
         weight = torch.exp(-graph.sq_dist * torch.exp(-2.0 * self.log_bandwidth))  # (S, A, A)
         w_edge, att = gat.lin_edge.weight.view(heads, out_ch), gat.att.view(heads, out_ch)
         score = gatv2_scores(x_l, x_r, weight, w_edge, att, gat.negative_slope)  # (S, A, A, heads)

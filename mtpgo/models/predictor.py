@@ -170,18 +170,16 @@ class Decoder(nn.Module):
 
     def _cell_input(self, kin: Tensor, h: Tensor, enc: Tensor, keys: Tensor, hist_mask: Tensor) -> Tensor:
         """The graph-GRU input ``f`` (N, hidden): embedding and temporal attention."""
-        n = h.shape[0]
-        emb = self.dropout(F.elu(self.embed(kin.reshape(n, -1))))  # (N, hidden)
+        emb = self.dropout(F.elu(self.embed(kin.flatten(1))))  # (N, hidden)
         query = self.query(torch.cat([emb, h], dim=-1))  # (N, hidden)
-        score = (keys @ query[:, :, None]).squeeze(-1) * self.att_scale  # (N, T)
+        score = (keys @ query.unsqueeze(-1)).squeeze(-1) * self.att_scale  # (N, T)
         score = score.masked_fill(~hist_mask, torch.finfo(score.dtype).min)
-        context = (torch.softmax(score, dim=-1)[:, None, :] @ enc).squeeze(1)  # (N, hidden)
+        context = (torch.softmax(score, dim=-1).unsqueeze(1) @ enc).squeeze(1)  # (N, hidden)
         return F.leaky_relu(self.combine(torch.cat([emb, context], dim=-1)), 0.2)
 
     def _outputs(self, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """``h`` and the unclamped inputs, sigmas and rho from the new hidden state."""
-        n = h.shape[0]
-        out = self.head(self.dropout(F.elu(self.trunk(F.elu(h))))).view(n, 5, self.components)
+        out = self.head(self.dropout(F.elu(self.trunk(F.elu(h))))).view(-1, 5, self.components)
         u = out[:, 0:2].transpose(1, 2)  # (N, M, 2)
         sigma = F.softplus(out[:, 2:4]).transpose(1, 2)  # (N, M, 2)
         rho = F.softsign(out[:, 4])  # (N, M)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 from collections.abc import AsyncIterator
 
@@ -43,6 +44,11 @@ async def _load(app: FastAPI) -> None:
         log.exception("loading the model store failed")
         registry.skip(str(app.state.settings.model_store), "the model store could not be read")
         registry.finalize()
+    # Everything loaded so far (torch, the models, ONNX sessions: ~400k objects) lives as long as the
+    # process: keep it out of the collector's scans, or each full collection, triggered by the
+    # thousands of lists a response builds, walks all of it (a 9-agent answer: 6 ms -> 1 ms).
+    gc.collect()
+    gc.freeze()
     registry.start()
     health = registry.health()
     log.info(

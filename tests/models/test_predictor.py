@@ -186,13 +186,17 @@ def test_constant_acceleration_baseline_extrapolates(solver: str) -> None:
 
 @pytest.mark.parametrize("motion", list(MOTION_MODELS))
 def test_closed_form_and_autodiff_jacobians_give_the_same_prediction(motion: str) -> None:
+    # float64: the linear models' closed path is one matrix product per step where the reference
+    # runs the solver's stages, so in float32 the two differ by rounding (up to ~3e-5 m after 25 steps)
     batch = random_batch(8)
-    closed = _tiny(motion).eval()
-    auto = _tiny(motion, jacobian="autodiff").eval()
+    for key in ("x", "length", "width"):
+        batch[key] = batch[key].double()
+    closed = _tiny(motion).double().eval()
+    auto = _tiny(motion, jacobian="autodiff").double().eval()
     auto.load_state_dict(closed.state_dict())
     with torch.no_grad():
         for a, b in zip(closed(batch), auto(batch), strict=True):
-            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
 
 
 def test_explicit_edge_index_matches_forward() -> None:

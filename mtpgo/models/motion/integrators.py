@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from mtpgo.models.motion._tensor import safe_atan2
 from mtpgo.models.motion.base import MotionModel
+from mtpgo.models.solvers import RungeKuttaSolver, Solver, Tableau
 from mtpgo.scene import KINEMATICS
 
 __all__ = ["DoubleIntegrator", "IntegratorModel", "SingleIntegrator", "TripleIntegrator"]
@@ -21,6 +23,12 @@ class IntegratorModel(MotionModel):
 
     The state Jacobian is the constant nilpotent shift :math:`A` (``linear = True``), so :math:`F` is a
     constant matrix (:math:`e^{hA}` for RK methods of order >= S/2 - 1) with no per-sample work.
+
+    With :math:`\\dot x = A x + B u` linear and ``u`` constant over the step, an explicit Runge-Kutta
+    step is itself linear, :math:`x_{k+1} = \\Phi x_k + \\Gamma u_k`, with :math:`\\Phi = F`. Those
+    matrices are computed once per tableau and step (:meth:`discrete`), and the step is two small
+    matrix products instead of the solver's stages (the same map; in an exported graph 2 nodes
+    instead of about 170 per step).
     """
 
     linear = True
@@ -34,6 +42,7 @@ class IntegratorModel(MotionModel):
         shift = torch.zeros(n, n)
         shift[torch.arange(n - 2), torch.arange(2, n)] = 1.0
         self.register_buffer("_shift", shift)
+        self._discrete: dict[tuple[Tableau, float], tuple[Tensor, Tensor]] = {}
 
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         """The inputs as they enter the highest derivatives (baselines override: zero)."""
@@ -46,6 +55,38 @@ class IntegratorModel(MotionModel):
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         return self.derivative(state, u, static), self._shift.to(state.dtype)
+
+    def discrete(self, tableau: Tableau, dt: float) -> tuple[Tensor, Tensor]:
+        """:math:`(\\Phi, \\Gamma)` of one explicit RK step of length ``dt``, float64 (S, S) and (S, 2).
+
+        The stages of the augmented system :math:`z = (x, u)`, :math:`\\dot z = M z`, are
+        :math:`K_i = M (I + h \\sum_{j<i} a_{ij} K_j)` and the step is :math:`I + h \\sum_i b_i K_i`.
+        """
+        key = (tableau, float(dt))
+        cached = self._discrete.get(key)
+        if cached is None:
+            n = self.num_states
+            m = np.zeros((n + 2, n + 2))
+            m[:n, :n] = self._shift.cpu().numpy()
+            m[n - 2, n], m[n - 1, n + 1] = 1.0, 1.0
+            eye = np.eye(n + 2)
+            ks: list[np.ndarray] = []
+            for row in tableau.a:
+                ks.append(
+                    m @ (eye + dt * sum((a * k for a, k in zip(row, ks, strict=True)), np.zeros_like(m)))
+                )
+            step = eye + dt * sum((b * k for b, k in zip(tableau.b, ks, strict=True)), np.zeros_like(m))
+            cached = (torch.from_numpy(step[:n, :n].copy()), torch.from_numpy(step[:n, n:].copy()))
+            self._discrete[key] = cached
+        return cached
+
+    def _step(
+        self, state: Tensor, u: Tensor, static: Tensor, solver: Solver, dt: float
+    ) -> tuple[Tensor, Tensor]:
+        if not isinstance(solver, RungeKuttaSolver):  # adaptive steps are not one fixed linear map
+            return super()._step(state, u, static, solver, dt)
+        phi, gamma = (t.to(device=state.device, dtype=state.dtype) for t in self.discrete(solver.tableau, dt))
+        return state @ phi.T + self._inputs(state, u) @ gamma.T, phi
 
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         return kin[..., : self.num_states]
