@@ -37,10 +37,27 @@ class LoadedModel:
         return self.info.id
 
 
-def _rank(model: LoadedModel) -> tuple[float, int, str]:
-    """Automatic default: lowest test ADE, then the paper's default solver rk4, then the id."""
+DEFAULT_ADE_MARGIN = 0.05  # an ONNX-served model within 5 % of the best test ADE is preferred
+
+
+def _ade(model: LoadedModel) -> float:
     ade = model.info.metrics.get("ade", model.info.metrics.get("ADE", math.inf))
-    return (ade if math.isfinite(ade) else math.inf, model.info.solver != "rk4", model.id)
+    return ade if math.isfinite(ade) else math.inf
+
+
+def _rank(model: LoadedModel) -> tuple[float, int, str]:
+    """Among equally good models: lowest test ADE, then the paper's default solver rk4, then the id."""
+    return (_ade(model), model.info.solver != "rk4", model.id)
+
+
+def _pick_default(candidates: list[LoadedModel]) -> LoadedModel:
+    """Automatic default of one road type: the best test ADE, but an ONNX-served model whose ADE is
+    within :data:`DEFAULT_ADE_MARGIN` of the best one beats a torch-served one (it answers several
+    times faster); then :func:`_rank`."""
+    best = min(_ade(m) for m in candidates)
+    close = [m for m in candidates if _ade(m) <= best * (1.0 + DEFAULT_ADE_MARGIN)]
+    onnx = [m for m in close if m.info.backend == "onnx"]
+    return min(onnx or candidates, key=_rank)
 
 
 @dataclass
@@ -78,7 +95,7 @@ class ModelRegistry:
         if configured is not None:
             return configured if configured in self.models else None
         candidates = [m for m in self.models.values() if DATASET_ROAD[m.info.dataset] == road]
-        return min(candidates, key=_rank).id if candidates else None
+        return _pick_default(candidates).id if candidates else None
 
     def finalize(self) -> None:
         """Mark each model's ``default`` flag and end the loading phase."""

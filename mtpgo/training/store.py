@@ -114,5 +114,9 @@ def read_entries(store: Path) -> dict[str, dict[str, Any]]:
 
 
 def store_size(store: Path) -> int:
-    """Total bytes of the store's files."""
-    return sum(p.stat().st_size for p in Path(store).rglob("*") if p.is_file())
+    """Total bytes of the store's files (not the service's hidden caches, such as ``.onnx-cache``)."""
+    root = Path(store)
+    files = (p for p in root.rglob("*") if p.is_file())
+    return sum(
+        p.stat().st_size for p in files if not any(part.startswith(".") for part in p.relative_to(root).parts)
+    )

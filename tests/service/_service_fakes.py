@@ -11,11 +11,17 @@ sleep first (for deadline and queue tests).
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
+from dataclasses import dataclass
+from typing import Any
 
+import httpx
 import numpy as np
+from fastapi import FastAPI
 
+from mtpgo.models.config import ModelConfig
 from mtpgo.scene import DT, HISTORY_STEPS, HORIZON_STEPS
 from mtpgo.service.batcher import Batcher
 from mtpgo.service.metrics import ServiceMetrics
@@ -111,3 +117,41 @@ def fake_registry(
         runners[model_id] = runner
     registry.finalize()
     return registry, runners
+
+
+@dataclass
+class FakeService:
+    """An app whose registry holds fake models (started), with helpers to call it in process."""
+
+    app: FastAPI
+    registry: ModelRegistry
+    runners: dict[str, FakeRunner]
+    settings: Settings
+
+    async def arequest(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        transport = httpx.ASGITransport(app=self.app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://service") as client:
+            return await client.request(method, path, **kwargs)
+
+    def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        return asyncio.run(self.arequest(method, path, **kwargs))
+
+    def post(self, path: str, body: Any) -> httpx.Response:
+        return self.request("POST", path, json=body)
+
+    def get(self, path: str) -> httpx.Response:
+        return self.request("GET", path)
+
+
+# Real tiny checkpoints (random weights: wire tests need no training). One full-size model of each
+# backend: round/2xi-ef exports to ONNX (Euler: the smallest learned rollout graph, ~30 s to export),
+# highd/1xi-dopri5 is served by torch. Plus two checkpoints the service must skip.
+STORE_MODELS: tuple[ModelConfig, ...] = (
+    ModelConfig(dataset="round", motion="2xi", solver="ef", hidden=16, components=3),
+    ModelConfig(dataset="highd", motion="1xi", solver="dopri5", hidden=16, components=3),
+)
+BAD_CHECKPOINTS = ("corrupt.pt", "incompatible/old-version.pt")
+
+
+def checkpoint_name(model_id: str) -> str:
+    return model_id.replace("/", "_") + ".pt"

@@ -2,52 +2,28 @@
 
 from __future__ import annotations
 
-import asyncio
 import copy
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
 import torch
-from _service_fakes import FakeRunner, fake_registry
-from fastapi import FastAPI
+from _service_fakes import (
+    BAD_CHECKPOINTS,
+    STORE_MODELS,
+    FakeService,
+    checkpoint_name,
+    fake_registry,
+)
 
 from mtpgo.models.build import build_model, save_checkpoint
-from mtpgo.models.config import ModelConfig
 from mtpgo.service.app import create_app
 from mtpgo.service.deps import get_registry
 from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
-from mtpgo.service.registry import ModelRegistry
 from mtpgo.service.settings import Settings
 
 torch.set_num_threads(1)
-
-
-@dataclass
-class FakeService:
-    """An app whose registry holds fake models (started), with helpers to call it in process."""
-
-    app: FastAPI
-    registry: ModelRegistry
-    runners: dict[str, FakeRunner]
-    settings: Settings
-
-    async def arequest(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        transport = httpx.ASGITransport(app=self.app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://service") as client:
-            return await client.request(method, path, **kwargs)
-
-    def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        return asyncio.run(self.arequest(method, path, **kwargs))
-
-    def post(self, path: str, body: Any) -> httpx.Response:
-        return self.request("POST", path, json=body)
-
-    def get(self, path: str) -> httpx.Response:
-        return self.request("GET", path)
 
 
 @pytest.fixture
@@ -73,20 +49,6 @@ def make_service(tmp_path: Path) -> Iterator[Callable[..., FakeService]]:
 def service(make_service: Callable[..., FakeService]) -> FakeService:
     """A fake service with default settings."""
     return make_service()
-
-
-# Real tiny checkpoints (random weights: wire tests need no training). One full-size model of each
-# backend: round/2xi-ef exports to ONNX (Euler: the smallest learned rollout graph, ~30 s to export),
-# highd/1xi-dopri5 is served by torch. Plus two checkpoints the service must skip.
-STORE_MODELS: tuple[ModelConfig, ...] = (
-    ModelConfig(dataset="round", motion="2xi", solver="ef", hidden=16, components=3),
-    ModelConfig(dataset="highd", motion="1xi", solver="dopri5", hidden=16, components=3),
-)
-BAD_CHECKPOINTS = ("corrupt.pt", "incompatible/old-version.pt")
-
-
-def checkpoint_name(model_id: str) -> str:
-    return model_id.replace("/", "_") + ".pt"
 
 
 @pytest.fixture(scope="session")

@@ -23,7 +23,7 @@ import httpx
 import numpy as np
 import pytest
 import torch
-from conftest import BAD_CHECKPOINTS, STORE_MODELS, checkpoint_name
+from _service_fakes import BAD_CHECKPOINTS, STORE_MODELS, checkpoint_name
 from hypothesis import HealthCheck, given, settings
 from test_fuzz import requests
 from torch_geometric.data import Batch

@@ -10,7 +10,7 @@ from typing import Any
 
 import httpx
 import pytest
-from conftest import FakeService
+from _service_fakes import FakeService
 
 Mutate = Callable[[dict[str, Any]], None]
 

@@ -7,8 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _service_fakes import LATERAL, WEIGHTS
-from conftest import FakeService
+from _service_fakes import LATERAL, WEIGHTS, FakeService
 
 from mtpgo.scene import DT, HORIZON_STEPS
 

@@ -19,7 +19,7 @@ from mtpgo.models.metrics import METRICS, MetricAccumulator
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.standard import DEFAULT_ROOT, cache_dir
-from mtpgo.training.store import DEFAULT_STORE, entry_paths, read_entries, read_entry, write_entry
+from mtpgo.training.store import DEFAULT_STORE, entry_paths, read_entries, read_entry, store_size, write_entry
 from mtpgo.training.trainer import train
 
 
@@ -93,3 +93,12 @@ def test_a_shipped_entry_reproduces_its_metadata(tmp_path: Path, capsys: pytest.
     for key in METRICS:
         want = entries[model_id]["metrics"][key]
         assert math.isclose(again["metrics"][key], want, rel_tol=1e-5, abs_tol=1e-9), (model_id, key)
+
+
+def test_store_size_counts_entries_not_the_service_caches(tmp_path: Path) -> None:
+    (tmp_path / "round").mkdir()
+    (tmp_path / "round" / "2xi-rk4.pt").write_bytes(b"x" * 100)
+    (tmp_path / "round" / "2xi-rk4.json").write_bytes(b"{}")
+    (tmp_path / ".onnx-cache").mkdir()
+    (tmp_path / ".onnx-cache" / "graph.onnx").write_bytes(b"x" * 10_000)
+    assert store_size(tmp_path) == 102
