@@ -67,7 +67,7 @@ def _check_times(t: NDArray[np.float64], t0: float, loc: Loc) -> None:
         raise _fail(
             (*loc, i, "t"), f"time stamps must increase: t={t[i]:g} after t={t[i - 1]:g}", "time_order"
         )
-    step = float(np.median(d))
+    step = float(np.sort(d)[(len(d) - 1) // 2]) if len(d) % 2 else float(np.median(d))
     if step > DT * (1.0 + RATE_TOLERANCE):
         raise _fail(
             (*loc, 1, "t"),
@@ -102,7 +102,28 @@ def _column(states: Sequence[State], names: tuple[str, ...], loc: Loc) -> NDArra
 
 
 def _gradient(values: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.asarray(np.gradient(values, t, axis=0, edge_order=2 if len(t) >= 3 else 1))
+    """``numpy.gradient(values, t, axis=0, edge_order=2)`` (edge order 1 for two samples), written out:
+    the same second-order formulas for uneven spacing at a tenth of the general function's cost."""
+    f = values
+    if len(t) < 3:
+        slope = (f[1] - f[0]) / (t[1] - t[0])
+        return np.stack([slope, slope])
+    out = np.empty_like(f)
+    hs, hd = (t[1:-1] - t[:-2])[:, None], (t[2:] - t[1:-1])[:, None]
+    out[1:-1] = (hs**2 * f[2:] + (hd**2 - hs**2) * f[1:-1] - hd**2 * f[:-2]) / (hs * hd * (hd + hs))
+    d1, d2 = t[1] - t[0], t[2] - t[1]
+    out[0] = (
+        (-(2 * d1 + d2) / (d1 * (d1 + d2))) * f[0]
+        + ((d1 + d2) / (d1 * d2)) * f[1]
+        - (d1 / (d2 * (d1 + d2))) * f[2]
+    )
+    d1, d2 = t[-2] - t[-3], t[-1] - t[-2]
+    out[-1] = (
+        (d2 / (d1 * (d1 + d2))) * f[-3]
+        - ((d1 + d2) / (d1 * d2)) * f[-2]
+        + ((2 * d2 + d1) / (d2 * (d1 + d2))) * f[-1]
+    )
+    return out
 
 
 def _heading_from_velocity(v: NDArray[np.float64], fallback: float) -> NDArray[np.float64]:
@@ -180,7 +201,11 @@ def resample_history(
     raw = np.concatenate([pos, vel, acc, psi[:, None]], axis=1)  # (n, 7)
     out = np.zeros((steps, _K))
     tg = np.clip(grid[present], t[0], t[-1])
-    for j in range(_K):
-        out[present, j] = np.interp(tg, t, raw[:, j])
+    m = len(tg)
+    if m <= n and np.abs(tg - t[n - m :]).max() <= 1e-9:  # sampled on the grid: nothing to interpolate
+        out[present] = raw[n - m :]
+    else:
+        for j in range(_K):
+            out[present, j] = np.interp(tg, t, raw[:, j])
     out[present, 6] = wrap_angle(out[present, 6])
     return out, present
