@@ -71,6 +71,9 @@ class ModelConfig:
             but far quicker to train (1XI on rounD: validation ADE 1.9 m against 4.2 m after the same
             288 steps). ``False`` feeds z itself, as checkpoints written before the field existed do
             (:func:`mtpgo.models.build.with_legacy_defaults`).
+        node_output_scale: output unit of the neural ODEs' MLP fields, f = s * g (``None``: the motion
+            model's ``default_output_scale``, 10 m/s for NODE1's velocities, 1 for NODE2); checkpoints
+            written before the field existed read as 1 (their fields output raw units).
     """
 
     dataset: str = "round"
@@ -92,6 +95,7 @@ class ModelConfig:
     solver_options: Mapping[str, _SolverOption] = field(default_factory=dict)
     gnn: str = "pyg"
     scale_inputs: bool = True
+    node_output_scale: float | None = None
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)
@@ -122,6 +126,11 @@ class ModelConfig:
             if len(scale) != FEATURE_DIM or not all(v > 0 for v in scale):
                 raise ValueError(f"feature_scale must be {FEATURE_DIM} positive numbers, got {scale!r}")
             object.__setattr__(self, "feature_scale", scale)
+        if self.node_output_scale is not None:
+            value = float(self.node_output_scale)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"node_output_scale must be a positive number or None, got {value!r}")
+            object.__setattr__(self, "node_output_scale", value)
         object.__setattr__(self, "solver_options", dict(self.solver_options))
         if not self.learnable:
             object.__setattr__(self, "components", 1)

@@ -206,7 +206,7 @@ class MTPGO(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.motion = build_motion_model(config.motion, config.input_bounds)
+        self.motion = build_motion_model(config.motion, config.input_bounds, config.node_output_scale)
         self.solver = get_solver(config.solver, **config.solver_options)
         self.register_buffer("feature_scale", torch.tensor(config.scale, dtype=torch.float32))
         self.encoder: Encoder | None = Encoder(config) if config.learnable else None

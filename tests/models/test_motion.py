@@ -157,8 +157,11 @@ CASES: dict[str, tuple[list[float], list[float], list[float], Callable[[MotionMo
         [1.0, -2.0],
         [0.3, -0.6],
         [],
-        # the fields read positions in units of 50 m (FirstOrderNODE.field_scale)
-        lambda m: [_np_mlp(m, "f1", [1.0 / 50, -2.0 / 50, 0.3]), _np_mlp(m, "f2", [1 / 50, -2 / 50, -0.6])],
+        # the fields read positions in units of 50 m (FirstOrderNODE.field_scale) and output 10 m/s units
+        lambda m: [
+            10.0 * _np_mlp(m, "f1", [1.0 / 50, -2.0 / 50, 0.3]),
+            10.0 * _np_mlp(m, "f2", [1 / 50, -2 / 50, -0.6]),
+        ],
     ),
     "node2": (
         [1.0, 2.0, 3.0, -1.0],
@@ -389,3 +392,25 @@ def test_linear_models_have_a_constant_transition(name: str) -> None:
     f1, f2 = model.step(s1, u1, p1, solver, DT)[1], model.step(s2, u2, p2, solver, DT)[1]
     torch.testing.assert_close(f1, f2, rtol=0, atol=0)
     torch.testing.assert_close(f1[0, 0], torch.linalg.matrix_exp(DT * model.state_jacobian(s1, u1, p1)[0, 0]))
+
+
+def test_neural_ode_output_scale_multiplies_the_fields_and_old_checkpoints_read_as_one() -> None:
+    from mtpgo.models.build import with_legacy_defaults
+    from mtpgo.models.config import ModelConfig
+
+    a, b = make("node1"), build_motion_model("node1", None, output_scale=1.0).to(DTYPE)
+    b.load_state_dict(a.state_dict())
+    state, u = torch.tensor([3.0, -4.0], dtype=DTYPE), torch.tensor([0.2, 0.1], dtype=DTYPE)
+    fa, ja = a.derivative_and_jacobian(state, u, torch.zeros(0, dtype=DTYPE))
+    fb, jb = b.derivative_and_jacobian(state, u, torch.zeros(0, dtype=DTYPE))
+    torch.testing.assert_close(fa, 10.0 * fb)
+    torch.testing.assert_close(ja, 10.0 * jb)
+    old = ModelConfig(motion="node1").to_dict()
+    del old["node_output_scale"]
+    assert ModelConfig.from_dict(with_legacy_defaults(old)).node_output_scale == 1.0
+    assert (
+        ModelConfig.from_dict(with_legacy_defaults(ModelConfig(motion="node1").to_dict())).node_output_scale
+        is None
+    )
+    with pytest.raises(ValueError, match="node_output_scale"):
+        ModelConfig(motion="node1", node_output_scale=0.0)

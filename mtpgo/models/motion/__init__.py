@@ -59,12 +59,16 @@ LEARNED_MOTION_MODELS: dict[str, type[MotionModel]] = {
 }
 
 
-def build_motion_model(name: str, bounds: tuple[float, float] | None = None) -> MotionModel:
+def build_motion_model(
+    name: str, bounds: tuple[float, float] | None = None, output_scale: float | None = None
+) -> MotionModel:
     """Build a motion model by registry name.
 
     Args:
         name: one of :data:`MOTION_MODELS` (``1xi 2xi 3xi cl ct uc st node1 node2 cv ca``).
         bounds: symmetric input bounds ``(b1, b2)``; ``None`` takes the model's ``default_bounds``.
+        output_scale: output unit of the neural ODEs' fields (``None``: the model's
+            ``default_output_scale``); ignored by the other models.
 
     Raises:
         ValueError: for an unknown name (the message lists the valid ones) or invalid bounds.
@@ -75,4 +79,6 @@ def build_motion_model(name: str, bounds: tuple[float, float] | None = None) -> 
         raise ValueError(
             f"unknown motion model {name!r}; valid motion models: {', '.join(MOTION_MODELS)}"
         ) from None
+    if issubclass(cls, NeuralODEModel):
+        return cls(bounds, output_scale=output_scale)
     return cls(bounds)

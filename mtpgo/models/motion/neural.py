@@ -83,11 +83,23 @@ class NeuralODEModel(MotionModel):
     # Units of the field states as the MLPs read them: f(s) = g(s / field_scale, u), so that an MLP sees
     # inputs of order one (NODE1 reads positions of up to hundreds of metres; NODE2 reads velocities).
     field_scale: ClassVar[float] = 1.0
+    # Units of what the fields output: f = output_scale * g, so that an MLP with O(1) outputs at
+    # initialisation reaches the state derivatives the data need (NODE1: velocities of 10-40 m/s).
+    default_output_scale: ClassVar[float] = 1.0
 
-    def __init__(self, bounds: tuple[float, float] | None = None, hidden: int = 16, layers: int = 2) -> None:
+    def __init__(
+        self,
+        bounds: tuple[float, float] | None = None,
+        hidden: int = 16,
+        layers: int = 2,
+        output_scale: float | None = None,
+    ) -> None:
         super().__init__(bounds)
         self.f1 = ScalarMLP(3, hidden, layers)
         self.f2 = ScalarMLP(3, hidden, layers)
+        self.output_scale = float(self.default_output_scale if output_scale is None else output_scale)
+        if not self.output_scale > 0:
+            raise ValueError(f"output_scale must be positive, got {output_scale!r}")
 
     def fields(self, state: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """:math:`f_1, f_2` (...,) and their gradients (..., 2) with respect to the field states."""
@@ -102,6 +114,9 @@ class NeuralODEModel(MotionModel):
         v2, g2 = self.f2.value_and_grad(torch.cat([read, u[..., 1:2]], dim=-1), 2)
         if scale != 1.0:  # chain rule of the scaling
             g1, g2 = g1 / scale, g2 / scale
+        if self.output_scale != 1.0:
+            out = self.output_scale
+            v1, v2, g1, g2 = out * v1, out * v2, out * g1, out * g2
         return v1, v2, g1, g2
 
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
@@ -116,7 +131,9 @@ class FirstOrderNODE(NeuralODEModel):
 
     States ``x, y`` [m]; :math:`f_1, f_2` are :class:`ScalarMLP` fields (16 hidden, ELU) that read the
     positions in units of 50 m (agents lie up to 300 m from the target on highways; raw metres drove the
-    MLPs far outside their trained range and the first trained NODE1 models diverged).
+    MLPs far outside their trained range and the first trained NODE1 models diverged) and output
+    velocities in units of 10 m/s (``default_output_scale``: with O(1) outputs the trained highD NODE1
+    never reached highway speeds, every component stuck at the same too slow path, ADE 14 m).
     """
 
     name = "node1"
@@ -124,6 +141,7 @@ class FirstOrderNODE(NeuralODEModel):
     input_states = ("x", "y")
     field_states = (0, 1)
     field_scale = 50.0
+    default_output_scale = 10.0
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         v1, v2, g1, g2 = self.fields(state, u)
