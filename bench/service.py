@@ -2,7 +2,8 @@
 
 Starts real ``mtpgo serve`` processes, one at a time, on free 127.0.0.1 ports over a store of
 randomly initialised paper-sized models (timing does not depend on training), and drives them with the
-a light asyncio load generator in this process (the SDK's ``Client`` waits for readiness):
+a light asyncio load generator in this process (raw HTTP/1.1 on kept-alive loopback connections; the
+SDK's ``Client`` waits for readiness):
 
 1. Load: throughput and client-side p50/p99 latency of 9-agent roundabout scenes at concurrency 1, 16
    and 64, with batching on (the defaults: up to 512 agents, 4 ms delay) and off (one graph per request:
@@ -32,7 +33,6 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-import httpx
 import numpy as np
 import torch
 from mtpgo_client import Client, PredictRequest, RoundaboutRoad, SceneInput, scene_from_arrays
@@ -133,41 +133,80 @@ class Cell:
         )
 
 
+async def _post(
+    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, request: bytes
+) -> tuple[int, bytes]:
+    """One HTTP/1.1 request on a kept-alive connection: status and body (``Content-Length`` framed)."""
+    writer.write(request)
+    await writer.drain()
+    head = await reader.readuntil(b"\r\n\r\n")
+    status = int(head[9:12])
+    length = 0
+    for line in head.split(b"\r\n")[1:]:
+        name, _, value = line.partition(b":")
+        if name.strip().lower() == b"content-length":
+            length = int(value)
+    return status, await reader.readexactly(length)
+
+
+def _timing(body: bytes) -> dict[str, float]:
+    """The top-level ``timing`` object, the last member of a prediction (the rest is not decoded)."""
+    at = body.rfind(b'"timing":')
+    timing: dict[str, float] = json.loads(body[at + len(b'"timing":') : -1])
+    return timing
+
+
 async def load(url: str, body: bytes, concurrency: int, requests: int, seconds: float) -> Cell:
     """``concurrency`` workers post ``body`` back to back until ``requests`` are sent or time is up.
 
-    The load generator is kept light (raw httpx, the body encoded once, answers decoded by the C json
-    module only), since it shares the cores with the server; the SDK is what the tests exercise.
+    The load generator shares the cores with the server, so it is kept as light as a Python client can
+    be: one kept-alive loopback connection per worker, the request bytes built once, HTTP/1.1 framing
+    by hand and only the answer's ``timing`` decoded (an httpx client that decoded every answer took
+    10 ms of CPU per 9-agent request, half the server's). The SDK is what the tests exercise.
     """
     cell = Cell(0, 0, 0.0, [], [], [])
-    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
-    headers = {"Content-Type": "application/json"}
-    async with httpx.AsyncClient(base_url=url, timeout=120.0, limits=limits, headers=headers) as client:
+    host, port = url.removeprefix("http://").split(":")
+    request = (
+        f"POST /predict HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {len(body)}\r\n\r\n"
+    ).encode() + body
+    connections = [await asyncio.open_connection(host, int(port)) for _ in range(concurrency)]
+    try:
         for _ in range(3):  # warm the connection and the model
-            (await client.post("/predict", content=body)).raise_for_status()
+            status, answer = await _post(*connections[0], request)
+            if status != 200:
+                raise RuntimeError(f"warm-up request answered {status}: {answer[:300]!r}")
         sent = 0
         deadline = time.perf_counter() + seconds
 
-        async def worker() -> None:
+        async def worker(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
             nonlocal sent
             while sent < requests and time.perf_counter() < deadline:
                 sent += 1
                 start = time.perf_counter()
                 try:
-                    answer = await client.post("/predict", content=body)
-                    answer.raise_for_status()
-                except httpx.HTTPError:  # counted, not raised: a benchmark reports its failures
+                    status, answer = await _post(reader, writer, request)
+                except (OSError, asyncio.IncompleteReadError, ValueError):  # the server dropped it
+                    cell.errors += 1
+                    writer.close()
+                    reader, writer = await asyncio.open_connection(host, int(port))
+                    connections.append((reader, writer))
+                    continue
+                if status != 200:  # counted, not raised: a benchmark reports its failures
                     cell.errors += 1
                     continue
                 cell.latencies_ms.append(1e3 * (time.perf_counter() - start))
-                timing = json.loads(answer.content)["timing"]
-                cell.batch_scenes.append(timing["batch_scenes"])
+                timing = _timing(answer)
+                cell.batch_scenes.append(int(timing["batch_scenes"]))
                 cell.inference_ms.append(timing["inference_ms"])
                 cell.done += 1
 
         start = time.perf_counter()
-        await asyncio.gather(*(worker() for _ in range(concurrency)))
+        await asyncio.gather(*(worker(r, w) for r, w in connections))
         cell.seconds = time.perf_counter() - start
+    finally:
+        for _, writer in connections:
+            writer.close()
     return cell
 
 

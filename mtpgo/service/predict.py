@@ -10,8 +10,11 @@ import asyncio
 import logging
 import time
 from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import orjson
 
 from mtpgo.service.batcher import BatchResult
 from mtpgo.service.errors import InvalidInput, PayloadTooLarge, detail
@@ -22,13 +25,11 @@ from mtpgo.service.schemas import (
     ErrorDetail,
     HighwayRoad,
     PredictRequest,
-    PredictResponse,
-    ScenePrediction,
     Timing,
 )
 from mtpgo.service.settings import Settings
 
-__all__ = ["check_limits", "run_predict"]
+__all__ = ["Prediction", "check_limits", "run_predict"]
 
 log = logging.getLogger(__name__)
 
@@ -89,9 +90,23 @@ def _prepare(
     return prepared, groups
 
 
+@dataclass(frozen=True)
+class Prediction:
+    """The answer to a predict request: the :class:`~mtpgo.service.schemas.PredictResponse` body as
+    plain data (agents' means and covariances as numpy arrays, see
+    :func:`~mtpgo.service.prepare.agent_predictions`; :meth:`json` encodes it) and its timing."""
+
+    body: dict[str, Any]
+    timing: Timing
+
+    def json(self) -> bytes:
+        """The body as JSON (orjson writes the arrays without building Python lists)."""
+        return orjson.dumps(self.body, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
 async def run_predict(
     request: PredictRequest, registry: ModelRegistry, settings: Settings, arrived: float
-) -> PredictResponse:
+) -> Prediction:
     """Answer one predict request (``arrived``: ``time.perf_counter()`` at arrival).
 
     Raises:
@@ -135,21 +150,21 @@ async def run_predict(
             log.warning("scene %d: %s", k, message)
             raise InvalidInput(message, [detail(("scenes", k), message, "non_finite_prediction")])
         scenes.append(
-            ScenePrediction(
-                id=scene.scene_id,
-                model=model.id,
-                backend=model.info.backend,
-                t0=scene.t0,
-                timestamps=future_times(scene.t0, out.mean.shape[2], options.decimals),
-                agents=agent_predictions(scene, out, options, wanted),
-                timing=_timing(batch, total_ms),
-            )
+            {
+                "id": scene.scene_id,
+                "model": model.id,
+                "backend": model.info.backend,
+                "t0": scene.t0,
+                "timestamps": future_times(scene.t0, out.mean.shape[2], options.decimals),
+                "agents": agent_predictions(scene, out, options, wanted),
+                "timing": _timing(batch, total_ms).model_dump(),
+            }
         )
     longest = max(results.values(), key=lambda r: r.queue_s + r.inference_s)
     timing = _timing(longest, (time.perf_counter() - arrived) * 1e3)
     timing.queue_ms = round(max(r.queue_s for r in results.values()) * 1e3, 3)
     timing.inference_ms = round(max(r.inference_s for r in results.values()) * 1e3, 3)
-    return PredictResponse(scenes=scenes, timing=timing)
+    return Prediction({"scenes": scenes, "timing": timing.model_dump()}, timing)
 
 
 def _timing(batch: BatchResult[SceneOutput], total_ms: float) -> Timing:

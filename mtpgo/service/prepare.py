@@ -27,14 +27,7 @@ from mtpgo.data import AgentHistory, HighwayRoad, Road, RoundaboutRoad, SceneFra
 from mtpgo.scene import DT
 from mtpgo.service.errors import InvalidInput, detail
 from mtpgo.service.history import resample_history
-from mtpgo.service.schemas import (
-    AgentId,
-    AgentPrediction,
-    Component,
-    ErrorDetail,
-    PredictOptions,
-    SceneInput,
-)
+from mtpgo.service.schemas import AgentId, ErrorDetail, PredictOptions, SceneInput
 from mtpgo.service.schemas import HighwayRoad as WireHighway
 
 __all__ = [
@@ -151,20 +144,29 @@ def future_times(t0: float, steps: int, decimals: int) -> list[float]:
     return [round(t0 + DT * (k + 1), decimals) for k in range(steps)]
 
 
-def _to_list(a: NDArray[np.floating], decimals: int) -> list[Any]:
-    """float64 first, then round: float32 values would print as 30.000999450683594."""
-    out: list[Any] = np.round(np.asarray(a, dtype=np.float64), decimals).tolist()
-    return out
-
-
 def agent_predictions(
     prepared: PreparedScene, output: SceneOutput, options: PredictOptions, wanted: set[AgentId] | None
-) -> list[AgentPrediction]:
-    """The wire predictions of one scene's agents (``wanted`` ids only, if given), in request order."""
+) -> list[dict[str, Any]]:
+    """The wire predictions of one scene's agents (``wanted`` ids only, if given), in request order.
+
+    Each is an :class:`~mtpgo.service.schemas.AgentPrediction` as a plain dict whose ``means`` and
+    ``covariances`` are float64 arrays rounded to ``options.decimals`` (float64 first: float32 values
+    would print as 30.000999450683594), for the route to encode with orjson. Building the
+    pydantic models' nested lists instead cost 11 000 Python floats per 9-agent scene, the largest
+    non-inference part of a request.
+    """
     frame = prepared.frame
     mirror = np.array([1.0, prepared.y_sign])
-    mean = frame.to_world(np.asarray(output.mean, dtype=np.float64)) * mirror  # (n, M, H, 2)
-    cov = frame.cov_to_world(np.asarray(output.cov, dtype=np.float64)) * np.outer(mirror, mirror)
+    decimals = options.decimals
+    # C order: orjson writes only C-contiguous arrays (rounding keeps a runner's memory layout)
+    mean = np.ascontiguousarray(
+        np.round(frame.to_world(np.asarray(output.mean, dtype=np.float64)) * mirror, decimals)
+    )
+    cov = np.ascontiguousarray(
+        np.round(
+            frame.cov_to_world(np.asarray(output.cov, dtype=np.float64)) * np.outer(mirror, mirror), decimals
+        )
+    )
     pi = np.asarray(output.pi, dtype=np.float64)
     components = pi.shape[1] if options.components is None else min(options.components, pi.shape[1])
     result = []
@@ -173,17 +175,13 @@ def agent_predictions(
             continue
         order = np.argsort(-pi[i], kind="stable")[:components]
         weights = pi[i, order] / pi[i, order].sum()
-        means = _to_list(mean[i, order], options.decimals)
-        covs = _to_list(cov[i, order], options.decimals) if options.covariances else [None] * components
-        result.append(
-            AgentPrediction.model_construct(
-                id=agent_id,
-                components=[
-                    Component.model_construct(
-                        weight=round(float(w), options.decimals), means=m, covariances=c
-                    )
-                    for w, m, c in zip(weights, means, covs, strict=True)
-                ],
-            )
-        )
+        parts = [
+            {
+                "weight": round(float(w), decimals),
+                "means": mean[i, j],
+                "covariances": cov[i, j] if options.covariances else None,
+            }
+            for w, j in zip(weights, order, strict=True)
+        ]
+        result.append({"id": agent_id, "components": parts})
     return result

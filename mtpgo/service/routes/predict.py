@@ -11,7 +11,7 @@ from fastapi import APIRouter, Request, Response
 from mtpgo.service.deps import RegistryDep, SettingsDep
 from mtpgo.service.middleware import ARRIVED_KEY
 from mtpgo.service.predict import run_predict
-from mtpgo.service.schemas import ErrorResponse, PredictRequest, PredictResponse
+from mtpgo.service.schemas import ErrorResponse, PredictRequest, PredictResponse, Timing
 
 __all__ = ["CLIENT_CLOSED", "router"]
 
@@ -34,9 +34,8 @@ async def _disconnected(request: Request) -> None:
         pass
 
 
-def server_timing(body: PredictResponse) -> str:
+def server_timing(t: Timing) -> str:
     """The ``Server-Timing`` header of a prediction."""
-    t = body.timing
     return (
         f"queue;dur={t.queue_ms:.3f}, inference;dur={t.inference_ms:.3f}, total;dur={t.total_ms:.3f}, "
         f'batch;desc="{t.batch_size} agents in {t.batch_scenes} scenes"'
@@ -50,13 +49,15 @@ def server_timing(body: PredictResponse) -> str:
     responses={code: {"model": ErrorResponse, "description": text} for code, text in _ERRORS.items()},
 )
 async def predict(
-    body: PredictRequest, request: Request, response: Response, registry: RegistryDep, settings: SettingsDep
-) -> PredictResponse | Response:
+    body: PredictRequest, request: Request, registry: RegistryDep, settings: SettingsDep
+) -> Response:
     """Gaussian-mixture predictions of every agent's next 5 s, in the client's frame and time base.
 
     Concurrent requests for the same model are merged into one graph batch; the body and the
     ``Server-Timing`` header report queue, inference and total time and the batch size.
     """
+    # The body is a PredictResponse (the documented response_model), encoded here from plain data
+    # and numpy arrays (run_predict's Prediction) rather than validated and serialised by FastAPI.
     arrived = request.scope.get(ARRIVED_KEY, time.perf_counter())
     work = asyncio.ensure_future(run_predict(body, registry, settings, arrived))
     gone = asyncio.ensure_future(_disconnected(request))
@@ -75,5 +76,5 @@ async def predict(
             await work
         return Response(status_code=CLIENT_CLOSED)
     result = work.result()
-    response.headers["Server-Timing"] = server_timing(result)
-    return result
+    headers = {"Server-Timing": server_timing(result.timing)}
+    return Response(result.json(), media_type="application/json", headers=headers)
