@@ -43,7 +43,12 @@ class Settings(BaseSettings):
         description="Preferred runtime: `onnx` serves every exportable model with ONNX Runtime (the others "
         "with torch); `torch` serves all of them with torch.",
     )
-    max_batch_agents: int = Field(default=512, ge=1, description="Agents per graph batch at most.")
+    max_batch_agents: int = Field(
+        default=192,
+        ge=1,
+        description="Agents per graph batch at most (on a CPU the cost per scene stops falling at about "
+        "16 scenes of 9 agents: larger batches only add latency).",
+    )
     max_batch_delay_ms: float = Field(
         default=4.0, ge=0.0, description="How long a batch waits for more requests after its first one."
     )
