@@ -6,7 +6,7 @@ a light asyncio load generator in this process (raw HTTP/1.1 on kept-alive loopb
 SDK's ``Client`` waits for readiness):
 
 1. Load: throughput and client-side p50/p99 latency of 9-agent roundabout scenes at concurrency 1, 16
-   and 64, with batching on (the defaults: up to 192 agents, 4 ms delay) and off (one graph per request:
+   and 64, with batching on (the defaults: up to 192 agents, no added delay) and off (one graph per request:
    ``MTPGO_MAX_BATCH_AGENTS=1``, no delay), on the ONNX and the torch backend.
 2. Single scene: one 9-agent scene at a time on the ONNX backend vs the same model on eager torch with
    autodiff EKF Jacobians (``jacobian="autodiff"``).

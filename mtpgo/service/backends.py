@@ -14,7 +14,6 @@ from typing import ClassVar, Literal
 import numpy as np
 import torch
 from numpy.typing import NDArray
-from torch_geometric.data import Batch
 
 from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO
@@ -26,22 +25,33 @@ ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width",
 ROLLOUT_OUTPUTS: tuple[str, ...] = ("pi", "mean", "cov")
 
 
-def collate(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
-    """One PyG batch of ``scenes`` as the rollout's named inputs (:data:`ROLLOUT_INPUTS`).
+def collate(scenes: Sequence[PreparedScene], edges: bool = True) -> dict[str, torch.Tensor]:
+    """One graph batch of ``scenes`` as the rollout's named inputs (:data:`ROLLOUT_INPUTS`).
+
+    The node tensors are concatenated directly (what PyG's ``Batch.from_data_list`` does for them, at a
+    fraction of its cost per request).
+
+    Args:
+        scenes: the prepared scenes.
+        edges: also build ``edge_index`` (only the PyG GAT+ path reads it).
 
     Returns:
         ``x`` (N, T, 9) float32, ``hist_mask`` (N, T) bool, ``batch`` (N,) int64, ``length``/``width``
-        (N,) float32 and ``edge_index`` (2, E) int64 (every within-scene pair).
+        (N,) float32 and, with ``edges``, ``edge_index`` (2, E) int64 (every within-scene pair).
     """
-    batch = Batch.from_data_list([s.data for s in scenes])
-    return {
-        "x": batch.x,
-        "hist_mask": batch.hist_mask,
-        "batch": batch.batch,
-        "length": batch.length,
-        "width": batch.width,
-        "edge_index": scene_edges(batch.batch),
+    data = [s.data for s in scenes]
+    counts = torch.tensor([d.x.shape[0] for d in data])
+    batch = torch.repeat_interleave(torch.arange(len(data)), counts)
+    out = {
+        "x": torch.cat([d.x for d in data]),
+        "hist_mask": torch.cat([d.hist_mask for d in data]),
+        "batch": batch,
+        "length": torch.cat([d.length for d in data]),
+        "width": torch.cat([d.width for d in data]),
     }
+    if edges:
+        out["edge_index"] = scene_edges(batch)
+    return out
 
 
 def split(
@@ -78,14 +88,9 @@ class TorchRunner:
 
     def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
         """Run one graph batch."""
-        inputs = collate(scenes)
+        inputs = collate(scenes, edges=False)  # the rollout builds edges if its GAT+ path needs them
         with torch.no_grad():  # not inference_mode: torch.func Jacobians (jacobian="autodiff") need autograd
             pred = self.model.rollout(
-                inputs["x"],
-                inputs["hist_mask"],
-                inputs["batch"],
-                inputs["length"],
-                inputs["width"],
-                edge_index=inputs["edge_index"],
+                inputs["x"], inputs["hist_mask"], inputs["batch"], inputs["length"], inputs["width"]
             )
         return split(scenes, pred.pi.numpy(), pred.mean.numpy(), pred.cov.numpy())

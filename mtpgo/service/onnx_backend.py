@@ -189,7 +189,7 @@ class OnnxRunner:
 
     def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
         """Run one graph batch."""
-        inputs = collate(scenes)
+        inputs = collate(scenes, edges="edge_index" in self.input_names)
         feed = {name: np.ascontiguousarray(inputs[name].numpy()) for name in self.input_names}
         pi, mean, cov = self.session.run(list(ROLLOUT_OUTPUTS), feed)
         return split(scenes, pi, mean, cov)

@@ -50,7 +50,10 @@ class Settings(BaseSettings):
         "16 scenes of 9 agents: larger batches only add latency).",
     )
     max_batch_delay_ms: float = Field(
-        default=4.0, ge=0.0, description="How long a batch waits for more requests after its first one."
+        default=0.0,
+        ge=0.0,
+        description="How long a batch waits for more requests after its first one (0: none; requests "
+        "that arrive while a batch runs are merged into the next one anyway).",
     )
     queue_size: int = Field(
         default=256, ge=1, description="Pending work items per model before new ones get 503."
