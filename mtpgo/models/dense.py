@@ -177,9 +177,11 @@ def _scores(
     e.addcmul_(weight.unsqueeze(-1).unsqueeze(-1), w_edge)
     F.leaky_relu_(e, negative_slope)
     heads, channels = att.shape
-    if heads == 1:  # a matrix-vector product, twice as fast as the einsum (no reshapes: they export
-        return (e @ att.view(channels, 1)).squeeze(-1), e  # as shape arithmetic; a matrix, not a vector:
-        # ONNX Runtime's MatMul with a 1-d right operand takes ~20x longer)
+    if heads == 1:
+        # A matrix-vector product, twice as fast as the einsum; no reshapes (they export as shape
+        # arithmetic), and a (C, 1) matrix, not a vector: ONNX Runtime's MatMul with a 1-d right
+        # operand takes ~20x longer.
+        return (e @ att.view(channels, 1)).squeeze(-1), e
     return torch.einsum("sijhc,hc->sijh", e, att), e
 
 

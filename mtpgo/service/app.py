@@ -45,8 +45,9 @@ async def _load(app: FastAPI) -> None:
         registry.skip(str(app.state.settings.model_store), "the model store could not be read")
         registry.finalize()
     # Everything loaded so far (torch, the models, ONNX sessions: ~400k objects) lives as long as the
-    # process: keep it out of the collector's scans, or each full collection, triggered by the
-    # thousands of lists a response builds, walks all of it (a 9-agent answer: 6 ms -> 1 ms).
+    # process: keep it out of the collector's scans, or each full collection, triggered by the objects
+    # requests allocate, walks all of it (measured when answers were still built as nested lists: a
+    # 9-agent answer took 6 ms, 1 ms with the heap frozen).
     gc.collect()
     gc.freeze()
     registry.start()

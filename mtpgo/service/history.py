@@ -67,7 +67,7 @@ def _check_times(t: NDArray[np.float64], t0: float, loc: Loc) -> None:
         raise _fail(
             (*loc, i, "t"), f"time stamps must increase: t={t[i]:g} after t={t[i - 1]:g}", "time_order"
         )
-    step = float(np.sort(d)[(len(d) - 1) // 2]) if len(d) % 2 else float(np.median(d))
+    step = float(np.median(d))
     if step > DT * (1.0 + RATE_TOLERANCE):
         raise _fail(
             (*loc, 1, "t"),
@@ -103,7 +103,7 @@ def _column(states: Sequence[State], names: tuple[str, ...], loc: Loc) -> NDArra
 
 def _gradient(values: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
     """``numpy.gradient(values, t, axis=0, edge_order=2)`` (edge order 1 for two samples), written out:
-    the same second-order formulas for uneven spacing at a tenth of the general function's cost."""
+    the same second-order formulas for uneven spacing at about half the general function's cost."""
     f = values
     if len(t) < 3:
         slope = (f[1] - f[0]) / (t[1] - t[0])

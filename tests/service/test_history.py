@@ -9,7 +9,7 @@ import pytest
 
 from mtpgo.scene import DT
 from mtpgo.service.errors import InvalidInput
-from mtpgo.service.history import resample_history
+from mtpgo.service.history import _gradient, resample_history
 from mtpgo.service.schemas import State
 
 
@@ -135,3 +135,12 @@ def test_too_few_states_to_estimate() -> None:
     one = [State(t=0.0, x=0.0, y=0.0, vx=1.0, vy=0.0, ax=0.0, ay=0.0)]
     states, present = resample_history(one, 0.0, 10)  # a single full state is enough
     assert present.sum() == 1 and states[-1, 2] == 1.0
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 9])
+def test_gradient_is_numpys_on_uneven_spacing(n: int) -> None:
+    rng = np.random.default_rng(n)
+    t = np.cumsum(rng.uniform(0.02, 0.2, n))
+    values = rng.normal(size=(n, 2)) * 10
+    expected = np.gradient(values, t, axis=0, edge_order=2 if n >= 3 else 1)
+    np.testing.assert_allclose(_gradient(values, t), expected, rtol=1e-12, atol=1e-12)
