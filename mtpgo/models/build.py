@@ -122,10 +122,11 @@ def save_checkpoint(
 def with_legacy_defaults(config: Mapping[str, Any]) -> dict[str, Any]:
     """A stored config with the fields added since it was written set to what they meant then.
 
-    ``gnn`` (added later) was PyG's layer, ``scale_inputs`` was off and the neural ODEs' fields output
-    raw units (``node_output_scale`` 1); a config written now names all three.
+    ``gnn`` (added later) was PyG's layer, ``scale_inputs`` and ``input_offset`` were off and the neural
+    ODEs' fields output raw units (``node_output_scale`` 1); a config written now names all four.
     """
-    return {"gnn": "pyg", "scale_inputs": False, "node_output_scale": 1.0, **config}
+    legacy = {"gnn": "pyg", "scale_inputs": False, "node_output_scale": 1.0, "input_offset": False}
+    return {**legacy, **config}
 
 
 def load_checkpoint(

@@ -74,6 +74,14 @@ class ModelConfig:
         node_output_scale: output unit of the neural ODEs' MLP fields, f = s * g (``None``: the motion
             model's ``default_output_scale``, 10 m/s for NODE1's velocities, 1 for NODE2); checkpoints
             written before the field existed read as 1 (their fields output raw units).
+        input_offset: the decoder predicts the inputs relative to those the t0 state implies,
+            u = HardTanh_b(u0 + b * z) (``u0 + z`` without ``scale_inputs``), for the motion models
+            whose inputs are themselves kinematic quantities (``MotionModel.offset_kinematics``: 1XI's
+            velocity, 2XI's acceleration; u0 = 0 for the others). The same function class (the network
+            sees the t0 kinematics), but z = 0 is the model's "keep what you are doing" instead of
+            "stop": a velocity-input model on a highway otherwise has to output 30 m/s to 0.1 %. A
+            deviation from the paper's parametrisation; checkpoints written before the field existed
+            read as ``False`` (:func:`mtpgo.models.build.with_legacy_defaults`).
     """
 
     dataset: str = "round"
@@ -96,6 +104,7 @@ class ModelConfig:
     gnn: str = "pyg"
     scale_inputs: bool = True
     node_output_scale: float | None = None
+    input_offset: bool = True
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)

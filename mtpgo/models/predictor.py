@@ -321,6 +321,7 @@ class MTPGO(nn.Module):
                     return dec.step(kin, h, enc, keys, hist_mask, dec_edges, edge_sq_dist(dec_edges, pos))
 
             h = enc[:, -1]
+            offset = motion.input_offset(kin0) if cfg.input_offset else None  # (N, 2) or None
             kin_in = kin0[:, None, :].expand(n, m, _NUM_KIN)
             weights = pi.detach()[:, :, None]
             for k in range(cfg.horizon):
@@ -328,6 +329,8 @@ class MTPGO(nn.Module):
                 h, u, sigma, rho = step(kin_in / scale[:_NUM_KIN], h, pos)
                 if cfg.scale_inputs:
                     u = u * motion.bounds.to(u.dtype)
+                if offset is not None:
+                    u = u + offset[:, None, :]
                 state, cov, kin = advance(state, cov, motion.clamp(u), process_noise(sigma, rho))
                 kin_in = kin.detach()
                 if y is not None and fut_mask is not None and teacher_forcing > 0:

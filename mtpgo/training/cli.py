@@ -50,6 +50,7 @@ def _train(args: argparse.Namespace) -> int:
         tensorboard=args.tensorboard,
         gnn=args.gnn,
         scale_inputs=args.scale_inputs,
+        input_offset=args.input_offset,
     )
     result = train(cfg, resume=args.resume)
     if int(__import__("os").environ.get("RANK", "0")) == 0:
@@ -168,6 +169,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="network outputs in units of the input bounds (ModelConfig.scale_inputs)",
+    )
+    p.add_argument(
+        "--input-offset",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="1XI/2XI inputs relative to the t0 velocity/acceleration (ModelConfig.input_offset)",
     )
     p.set_defaults(func=_train)
 

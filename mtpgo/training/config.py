@@ -58,6 +58,7 @@ class TrainConfig:
         gnn: how the GAT+ layers run (``ModelConfig.gnn``): ``dense`` (default here, the faster one to
             train on a CPU) or ``pyg``; the checkpoint runs with either.
         scale_inputs: ``ModelConfig.scale_inputs`` (network outputs in units of the input bounds).
+        input_offset: ``ModelConfig.input_offset`` (inputs relative to those the t0 state implies).
     """
 
     dataset: str
@@ -86,6 +87,7 @@ class TrainConfig:
     tensorboard: bool = False
     gnn: str = "dense"
     scale_inputs: bool = True
+    input_offset: bool = True
 
     def __post_init__(self) -> None:
         _check("dataset", self.dataset, DATASETS)

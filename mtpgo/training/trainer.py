@@ -141,6 +141,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
             input_bounds=bounds,
             gnn=cfg.gnn,
             scale_inputs=cfg.scale_inputs,
+            input_offset=cfg.input_offset,
         )
     torch.manual_seed(cfg.seed)
     model = build_model(model_config)

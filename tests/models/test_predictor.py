@@ -105,6 +105,44 @@ def test_scaled_inputs_are_a_reparametrisation(motion: str) -> None:
     assert build_model({"motion": motion, **TINY}).config.scale_inputs  # the default
 
 
+@pytest.mark.parametrize(("motion", "baseline"), [("1xi", "cv"), ("2xi", "ca")])
+def test_input_offset_makes_a_zero_output_keep_the_t0_velocity_or_acceleration(
+    motion: str, baseline: str
+) -> None:
+    """``input_offset``: u = u0 + b z, so z = 0 is CV for 1XI (u0 = v0) and CA for 2XI (u0 = a0)."""
+    model = _tiny(motion, input_bounds=(1e3, 1e3)).double().eval()  # no clamping
+    assert model.config.input_offset and model.decoder is not None
+    m = model.config.components
+    with torch.no_grad():
+        model.decoder.head.weight[: 2 * m] = 0.0
+        model.decoder.head.bias[: 2 * m] = 0.0
+    ref = build_model({"motion": baseline, "history_steps": HIST}).double().eval()
+    batch = random_batch(3)
+    batch.x = batch.x.double()
+    with torch.no_grad():
+        got, want = model(batch).mean, ref(batch).mean
+    assert got.abs().amax() > 1.0  # the agents move
+    torch.testing.assert_close(got, want.expand_as(got), rtol=0, atol=1e-9)
+    plain = _tiny(motion, input_bounds=(1e3, 1e3), input_offset=False).double().eval()
+    plain.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        assert (plain(batch).mean - want).abs().amax() > 0.1  # without the offset z = 0 is u = 0
+
+
+def test_input_offset_is_on_for_new_configs_and_off_for_old_checkpoints() -> None:
+    from mtpgo.models.build import with_legacy_defaults
+    from mtpgo.models.config import ModelConfig
+
+    new = ModelConfig(motion="1xi")
+    assert new.input_offset
+    old = new.to_dict()
+    del old["input_offset"]
+    assert ModelConfig.from_dict(with_legacy_defaults(old)).input_offset is False
+    assert ModelConfig.from_dict(with_legacy_defaults(new.to_dict())).input_offset is True
+    assert MOTION_MODELS["st"]().input_offset(torch.zeros(3, 7)) is None
+    assert MOTION_MODELS["cv"]().input_offset(torch.zeros(3, 7)) is None
+
+
 def test_scenes_do_not_influence_each_other() -> None:
     model = _tiny("st").eval()
     batch = random_batch(2, agents=(3, 4, 2))

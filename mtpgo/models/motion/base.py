@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from mtpgo.models.ekf import process_noise_term, reference_jacobian, time_update
 from mtpgo.models.solvers import Solver
+from mtpgo.scene import KINEMATICS
 
 __all__ = ["JACOBIANS", "MotionModel"]
 
@@ -39,6 +40,8 @@ class MotionModel(nn.Module):
         learnable: False for the baselines, whose inputs are ignored (no network needed).
         linear: True when :math:`f` is affine in the state, so its Jacobian is a constant (S, S) matrix
             and so is :math:`F` (no per-sample Jacobian work).
+        offset_kinematics: for models whose inputs are kinematic quantities, their names in
+            ``mtpgo.scene.KINEMATICS`` (1XI: ``vx, vy``); :meth:`input_offset` reads them at t0.
 
     Args:
         bounds: input bounds ``(b1, b2)`` overriding ``default_bounds``; both must be >= 0.
@@ -52,6 +55,7 @@ class MotionModel(nn.Module):
     static_names: ClassVar[tuple[str, ...]] = ()
     learnable: ClassVar[bool] = True
     linear: ClassVar[bool] = False
+    offset_kinematics: ClassVar[tuple[str, str] | None] = None
 
     bounds: Tensor
     noise_selector: Tensor
@@ -87,6 +91,16 @@ class MotionModel(nn.Module):
         """HardTanh per input: :math:`u_i \\mapsto \\min(\\max(u_i, -b_i), b_i)`; u (..., 2) -> (..., 2)."""
         bounds = self.bounds.to(u.dtype)
         return torch.minimum(torch.maximum(u, -bounds), bounds)
+
+    def input_offset(self, kin: Tensor) -> Tensor | None:
+        """The inputs the kinematics ``kin`` (..., 7) imply (..., 2), or ``None`` (no such inputs).
+
+        ``ModelConfig.input_offset`` adds them to the network's inputs, u = HardTanh(u0 + b * z).
+        """
+        if self.offset_kinematics is None:
+            return None
+        i, j = (KINEMATICS.index(name) for name in self.offset_kinematics)
+        return torch.stack([kin[..., i], kin[..., j]], dim=-1)
 
     def static_params(self, length: Tensor, width: Tensor) -> Tensor:
         """Static parameters from the vehicle's size.

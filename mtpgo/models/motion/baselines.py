@@ -22,6 +22,7 @@ class ConstantVelocity(DoubleIntegrator):
     name = "cv"
     learnable = False
     default_bounds = (0.0, 0.0)
+    offset_kinematics = None
 
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)

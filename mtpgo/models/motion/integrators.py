@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -114,6 +116,7 @@ class SingleIntegrator(IntegratorModel):
     input_names = ("vx", "vy")
     input_states = ("x", "y")
     default_bounds = (12.0, 60.0)
+    offset_kinematics: ClassVar[tuple[str, str] | None] = ("vx", "vy")
 
 
 class DoubleIntegrator(IntegratorModel):
@@ -131,6 +134,7 @@ class DoubleIntegrator(IntegratorModel):
     input_names = ("ax", "ay")
     input_states = ("vx", "vy")
     default_bounds = (8.0, 10.0)
+    offset_kinematics: ClassVar[tuple[str, str] | None] = ("ax", "ay")
 
 
 class TripleIntegrator(IntegratorModel):
