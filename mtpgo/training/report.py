@@ -1,7 +1,8 @@
 """``docs/results.md``: the paper's Tables II and III beside ours, generated from the model store.
 
-Every number in the file comes from the store's metadata (``models/store/*/*.json``), the standard
-data sets' ``standard.json`` and :mod:`mtpgo.training.paper`; nothing is typed by hand.
+Every number in the file comes from the store's metadata (``models/store/*/*.json``; the model config
+from the checkpoint for sidecars written before they held it), the standard data sets'
+``standard.json`` and :mod:`mtpgo.training.paper`; nothing is typed by hand.
 """
 
 from __future__ import annotations
@@ -11,8 +12,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
-from mtpgo.models.motion import LEARNED_MOTION_MODELS
+from mtpgo.models.motion import LEARNED_MOTION_MODELS, MOTION_MODELS
 from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3, Row
 from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.standard import STANDARD, standard_facts
@@ -115,7 +119,23 @@ def _data_section(root: Path) -> list[str]:
     ]
 
 
-def _training_section(entries: dict[str, dict[str, Any]]) -> list[str]:
+def _offset(entry: dict[str, Any], store: Path) -> str:
+    """``ModelConfig.input_offset`` of an entry whose motion model has one: "on"/"off", else "—".
+
+    From the sidecar's ``model_config``, or the checkpoint's config for sidecars written before it.
+    """
+    if MOTION_MODELS[entry["motion"]].offset_kinematics is None:
+        return "—"
+    config = entry.get("model_config")
+    if config is None:
+        pt = store / entry["checkpoint"]
+        config = torch.load(pt, map_location="cpu", weights_only=True)["config"] if pt.is_file() else None
+    if config is None:
+        return "?"
+    return "on" if with_legacy_defaults(config)["input_offset"] else "off"
+
+
+def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[str]:
     rows = []
     for mid in sorted(entries):
         e = entries[mid]
@@ -126,10 +146,15 @@ def _training_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         ms = f"{inf['mean_ms']:.1f} ± {inf['mean_ms'] - inf['ci95_ms'][0]:.1f}" if inf else "—"
         cells = [mid, t.get("epochs", "—"), t.get("steps", "—"), rc.get("batch_size", "—"), rc.get("lr", "—")]
         cells += [f"{(t.get('seconds') or 0.0) / 60.0:.1f}", t.get("best_epoch", "—"), e.get("parameters", 0)]
-        rows.append([str(c) for c in [*cells, bounds, ms]])
+        rows.append([str(c) for c in [*cells, bounds, _offset(e, store), ms]])
     header = ["model", "epochs", "steps", "batch", "lr", "train [min]", "best epoch", "parameters"]
-    header += ["input bounds", "inference [ms, 95% CI]"]
-    return ["## Training runs", "", *_table(header, rows), ""]
+    header += ["input bounds", "input offset", "inference [ms, 95% CI]"]
+    note = (
+        "Input offset: 1XI/2XI predict their inputs relative to the t0 velocity / acceleration "
+        "(`ModelConfig.input_offset`, a deviation from the paper, on for models trained since it "
+        "exists); off: the paper's parametrisation."
+    )
+    return ["## Training runs", "", *_table(header, rows), "", note, ""]
 
 
 def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
@@ -169,7 +194,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
         for s in TABLE3_SOLVERS:
             lines.append(_row(f"{m.upper()} {s}", entries.get(f"round/{m}-{s}"), PAPER_TABLE3.get((m, s))))
     lines.append("")
-    lines += _training_section(entries)
+    lines += _training_section(entries, Path(store))
     lines += ["## Figures", ""] + [f"![{f}](img/{f})" for f in figures] + [""]
     lines += ["## Missing", ""]
     lines += [f"- {', '.join(missing)}" if missing else "- nothing: the whole grid is in the store", ""]

@@ -67,8 +67,9 @@ def _plain(value: Any) -> Any:
 def write_entry(store: Path, model: MTPGO, meta: Mapping[str, Any]) -> tuple[Path, Path]:
     """Write ``model`` and its metadata into the store (checkpoint first, then the sidecar).
 
-    The id, dataset, motion, solver, checkpoint path, parameter count and input bounds are filled in
-    from the model; ``meta`` supplies the rest (training, metrics, inference, history).
+    The id, dataset, motion, solver, checkpoint path, parameter count, input bounds and the whole
+    ``model_config`` are filled in from the model; ``meta`` supplies the rest (training, metrics,
+    inference, history).
 
     Returns:
         The checkpoint and sidecar paths.
@@ -84,6 +85,7 @@ def write_entry(store: Path, model: MTPGO, meta: Mapping[str, Any]) -> tuple[Pat
         "checkpoint": pt.relative_to(store).as_posix(),
         "parameters": sum(p.numel() for p in model.parameters() if p.requires_grad),
         "input_bounds": dict(zip(model.motion.input_names, bounds, strict=True)),
+        "model_config": _plain(cfg.to_dict()),
         **_plain(dict(meta)),
     }
     save_checkpoint(pt, model, full)

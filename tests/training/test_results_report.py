@@ -78,3 +78,25 @@ def test_results_markdown_from_an_empty_store(tmp_path: Path) -> None:
     assert "| 2XI | not trained (0.28) |" in text  # highD row beside the paper's ADE
     assert "| ST ef | not trained (1.82) |" in text
     assert "round/2xi-rk4" in text.split("## Missing")[1]
+
+
+def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path: Path) -> None:
+    from mtpgo.models.build import build_model, save_checkpoint
+    from mtpgo.training.report import _offset
+
+    store = tmp_path / "store"
+    old = build_model({"motion": "1xi", "hidden": 8, "components": 2, "input_offset": False})
+    save_checkpoint(store / "round" / "1xi-rk4.pt", old)
+    sidecar_only = {"motion": "1xi", "checkpoint": "round/1xi-rk4.pt"}  # written before model_config
+    assert _offset(sidecar_only, store) == "off"
+    new = {
+        "motion": "2xi",
+        "checkpoint": "x.pt",
+        "model_config": build_model({"motion": "2xi"}).config.to_dict(),
+    }
+    assert _offset(new, store) == "on"
+    legacy = {"motion": "2xi", "checkpoint": "x.pt", "model_config": {"motion": "2xi"}}  # no field: off
+    assert _offset(legacy, store) == "off"
+    assert _offset({"motion": "st", "checkpoint": "x.pt"}, store) == "—"  # no such inputs
+    assert _offset({"motion": "cv", "checkpoint": "x.pt"}, store) == "—"
+    assert _offset({"motion": "1xi", "checkpoint": "missing.pt"}, store) == "?"

@@ -45,6 +45,7 @@ def test_metadata_matches_mtpgo_evaluate(
     meta = read_entry(store, "round/2xi-rk4")
     assert meta is not None and list(read_entries(store)) == ["round/2xi-rk4"]
     assert meta["checkpoint"] == "round/2xi-rk4.pt" and set(meta["input_bounds"]) == {"ax", "ay"}
+    assert ModelConfig.from_dict(meta["model_config"]) == model.config
     assert (
         meta["inference"]["scenes"] == 3 and meta["inference"]["ci95_ms"][0] <= meta["inference"]["mean_ms"]
     )
