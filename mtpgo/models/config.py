@@ -77,9 +77,10 @@ class ModelConfig:
         input_offset: the decoder predicts the inputs relative to those the t0 state implies,
             u = HardTanh_b(u0 + b * z) (``u0 + z`` without ``scale_inputs``), for the motion models
             whose inputs are themselves kinematic quantities (``MotionModel.offset_kinematics``: 1XI's
-            velocity, 2XI's acceleration; u0 = 0 for the others). The same function class (the network
-            sees the t0 kinematics), but z = 0 is the model's "keep what you are doing" instead of
-            "stop": a velocity-input model on a highway otherwise has to output 30 m/s to 0.1 %. A
+            velocity, 2XI's acceleration; u0 = 0 for the others), and NODE1's velocity fields relative
+            to the t0 velocity, dx/dt = v0 + f(x, u). z = 0 (zero fields) is the model's "keep what
+            you are doing" instead of "stop": a velocity model on a highway otherwise has to output
+            30 m/s to 0.1 %. A
             deviation from the paper's parametrisation; checkpoints written before the field existed
             read as ``False`` (:func:`mtpgo.models.build.with_legacy_defaults`).
     """

@@ -206,7 +206,9 @@ class MTPGO(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.motion = build_motion_model(config.motion, config.input_bounds, config.node_output_scale)
+        self.motion = build_motion_model(
+            config.motion, config.input_bounds, config.node_output_scale, config.input_offset
+        )
         self.solver = get_solver(config.solver, **config.solver_options)
         self.register_buffer("feature_scale", torch.tensor(config.scale, dtype=torch.float32))
         self.encoder: Encoder | None = Encoder(config) if config.learnable else None
@@ -278,7 +280,7 @@ class MTPGO(nn.Module):
         cfg, motion = self.config, self.motion
         n, m, s = x.shape[0], cfg.components, motion.num_states
         kin0 = x[:, -1, :_NUM_KIN]  # (N, 7)
-        static = motion.static_params(length, width)[:, None, :]  # (N, 1, P)
+        static = motion.static_params(length, width, kin0)[:, None, :]  # (N, 1, P)
         state = motion.initial_state(kin0, static[:, 0])[:, None, :].expand(n, m, s)
         cov = (INITIAL_COVARIANCE * torch.eye(s, dtype=x.dtype, device=x.device)).expand(n, m, s, s)
         means, covs, kins = [], [], []

@@ -19,6 +19,7 @@ Conventions on the wire:
 
 from __future__ import annotations
 
+import itertools
 from typing import Annotated, Any, Final, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
@@ -134,6 +135,11 @@ class AgentInput(_Wire):
     model_config = ConfigDict(populate_by_name=True)
 
 
+# Narrowest lane a highway road context may describe [m]: narrower gaps are typing errors, and
+# near-equal markings make the lane-centre feature divide by almost zero.
+MIN_LANE_WIDTH: Final = 0.5
+
+
 class HighwayRoad(_Wire):
     """Road context of a highway scene (the highD layout)."""
 
@@ -141,7 +147,8 @@ class HighwayRoad(_Wire):
     lane_markings: list[float] = Field(
         min_length=2,
         description="y coordinates [m] of every lane marking of the carriageway the target drives on, "
-        "in the client's frame, both road edges included (k + 1 markings for k lanes, any order).",
+        "in the client's frame, both road edges included (k + 1 markings for k lanes, any order, at least "
+        "0.5 m apart).",
     )
     driving_direction: Literal[1, 2] = Field(
         description="highD driving direction of the target: 1 = travelling toward -x (the upper road of a "
@@ -149,9 +156,14 @@ class HighwayRoad(_Wire):
     )
 
     @model_validator(mode="after")
-    def _distinct_markings(self) -> HighwayRoad:
-        if len(set(self.lane_markings)) != len(self.lane_markings):
-            raise ValueError(f"lane_markings must be distinct, got {self.lane_markings}")
+    def _separated_markings(self) -> HighwayRoad:
+        ys = sorted(self.lane_markings)
+        gap = min(b - a for a, b in itertools.pairwise(ys))
+        if not gap >= MIN_LANE_WIDTH:  # also rejects repeated markings
+            raise ValueError(
+                f"lane_markings must be at least {MIN_LANE_WIDTH:g} m apart (lanes are the gaps between "
+                f"them), got {self.lane_markings}"
+            )
         return self
 
 

@@ -200,3 +200,15 @@ def test_predict_body_wraps_one_scene_and_validates_options() -> None:
         "model": "round/2xi-rk4",
         "options": {"agents": [7], "components": 2, "covariances": False, "decimals": 6},
     }
+
+
+def test_sdk_refuses_lane_markings_closer_than_the_server_accepts() -> None:
+    from mtpgo_client.types.scene import MIN_LANE_WIDTH, HighwayRoad
+    from pydantic import ValidationError
+
+    from mtpgo.service.schemas import MIN_LANE_WIDTH as SERVER_MIN
+
+    assert MIN_LANE_WIDTH == SERVER_MIN
+    with pytest.raises(ValidationError, match=r"at least 0\.5 m apart"):
+        HighwayRoad(type="highway", lane_markings=[0.0, 0.2, 3.7], driving_direction=2)
+    assert HighwayRoad(type="highway", lane_markings=[0.0, 3.7], driving_direction=2).lane_markings

@@ -23,7 +23,7 @@ from mtpgo.scene import DT, KINEMATICS
 
 torch.set_num_threads(1)
 DTYPE = torch.float64
-PAIRS = [(m, s) for m in MOTION_MODELS for s in SOLVERS]
+PAIRS = [(m, s) for m in [*MOTION_MODELS, "node1-rel"] for s in SOLVERS]
 TIGHT = {"rtol": 1e-10, "atol": 1e-12}
 # sampling ranges per state name: positions [m], velocities [m/s], accelerations [m/s^2], yaw [rad], speed
 RANGES: dict[str, tuple[float, float]] = {
@@ -38,8 +38,13 @@ RANGES |= {"psi": (-math.pi, math.pi), "v": (2, 25)}
 
 
 def make(name: str) -> MotionModel:
+    """A registry model; ``<name>-rel`` is its relative form (``input_offset``, NODE1)."""
     torch.manual_seed(0)
-    return build_motion_model(name).to(DTYPE)
+    base, _, rel = name.partition("-")
+    return build_motion_model(base, input_offset=bool(rel)).to(DTYPE)
+
+
+RELATIVE = ["node1-rel"]  # the relative forms, beside every registry model in the Jacobian tests
 
 
 def sample(model: MotionModel, lead: tuple[int, ...], seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
@@ -52,7 +57,8 @@ def sample(model: MotionModel, lead: tuple[int, ...], seed: int = 0) -> tuple[Te
     u = (2 * torch.rand(*lead, 2, generator=gen, dtype=DTYPE) - 1) * bounds
     length_shape = (*lead[:1], *([1] * (len(lead) - 1)))  # (N, 1, ...): one length per agent
     length = 3 + 3 * torch.rand(length_shape, generator=gen, dtype=DTYPE)
-    return state, u, model.static_params(length, torch.full_like(length, 1.8))
+    kin = 20 * torch.rand(*length_shape, 7, generator=gen, dtype=DTYPE) - 10  # t0 kinematics
+    return state, u, model.static_params(length, torch.full_like(length, 1.8), kin)
 
 
 def solver_for(name: str) -> Solver:
@@ -210,7 +216,7 @@ def test_single_track_axle_distances_from_length() -> None:
 
 
 # --- Jacobians ------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", MOTION_MODELS)
+@pytest.mark.parametrize("name", [*MOTION_MODELS, *RELATIVE])
 def test_state_jacobian_matches_finite_differences_and_autodiff(name: str) -> None:
     model = make(name)
     state, u, static = sample(model, (3, 2))
@@ -414,3 +420,21 @@ def test_neural_ode_output_scale_multiplies_the_fields_and_old_checkpoints_read_
     )
     with pytest.raises(ValueError, match="node_output_scale"):
         ModelConfig(motion="node1", node_output_scale=0.0)
+
+
+def test_relative_node1_adds_the_t0_velocity_to_its_fields() -> None:
+    plain, rel = make("node1"), make("node1-rel")
+    rel.load_state_dict(plain.state_dict())
+    kin = torch.tensor([[1.0, 2.0, 31.0, -0.5, 0.3, 0.0, 0.1]], dtype=DTYPE)
+    static = rel.static_params(torch.tensor([4.5], dtype=DTYPE), torch.tensor([1.8], dtype=DTYPE), kin)
+    torch.testing.assert_close(static, kin[:, 2:4])
+    state, u = torch.tensor([[3.0, -4.0]], dtype=DTYPE), torch.tensor([[0.2, 0.1]], dtype=DTYPE)
+    f_rel, j_rel = rel.derivative_and_jacobian(state, u, static)
+    f, j = plain.derivative_and_jacobian(state, u, torch.zeros(1, 0, dtype=DTYPE))
+    torch.testing.assert_close(f_rel, f + kin[:, 2:4])
+    torch.testing.assert_close(j_rel, j)  # a constant offset
+    with pytest.raises(ValueError, match="needs the t0 kinematics"):
+        rel.static_params(torch.ones(1), torch.ones(1))
+    with pytest.raises(ValueError, match="node2 has no relative form"):
+        MOTION_MODELS["node2"](relative=True)  # type: ignore[call-arg]
+    assert not build_motion_model("node2", input_offset=True).relative  # type: ignore[attr-defined]

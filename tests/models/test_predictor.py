@@ -105,17 +105,21 @@ def test_scaled_inputs_are_a_reparametrisation(motion: str) -> None:
     assert build_model({"motion": motion, **TINY}).config.scale_inputs  # the default
 
 
-@pytest.mark.parametrize(("motion", "baseline"), [("1xi", "cv"), ("2xi", "ca")])
+@pytest.mark.parametrize(("motion", "baseline"), [("1xi", "cv"), ("2xi", "ca"), ("node1", "cv")])
 def test_input_offset_makes_a_zero_output_keep_the_t0_velocity_or_acceleration(
     motion: str, baseline: str
 ) -> None:
-    """``input_offset``: u = u0 + b z, so z = 0 is CV for 1XI (u0 = v0) and CA for 2XI (u0 = a0)."""
+    """``input_offset``: u = u0 + b z, so z = 0 is CV for 1XI (u0 = v0) and CA for 2XI (u0 = a0);
+    NODE1's fields are relative to v0, so zero fields are CV."""
     model = _tiny(motion, input_bounds=(1e3, 1e3)).double().eval()  # no clamping
     assert model.config.input_offset and model.decoder is not None
     m = model.config.components
     with torch.no_grad():
         model.decoder.head.weight[: 2 * m] = 0.0
         model.decoder.head.bias[: 2 * m] = 0.0
+        for name, p in model.motion.named_parameters():  # NODE1: zero fields
+            if ".out." in f".{name}":
+                p.zero_()
     ref = build_model({"motion": baseline, "history_steps": HIST}).double().eval()
     batch = random_batch(3)
     batch.x = batch.x.double()

@@ -201,3 +201,15 @@ def test_queue_full_is_503_with_retry_after(make_service: Any, roundabout_body: 
     assert codes == [200, 200, 503, 503]
     full = next(r for r in responses if r.status_code == 503)
     assert full.headers["retry-after"] == "3" and full.json()["code"] == "queue_full"
+
+
+@pytest.mark.parametrize("markings", [[0.0, 3.5, 3.5], [0.0, 5e-324, 3.5], [7.0, 3.5, 3.2]])
+def test_lane_markings_closer_than_a_lane_are_refused(markings: list[float]) -> None:
+    """Repeated or nearly equal markings (the fuzz test found 5e-324) would divide by ~0 in d_y."""
+    from pydantic import ValidationError
+
+    from mtpgo.service.schemas import MIN_LANE_WIDTH, HighwayRoad
+
+    with pytest.raises(ValidationError, match=f"at least {MIN_LANE_WIDTH:g} m apart"):
+        HighwayRoad(type="highway", lane_markings=markings, driving_direction=2)
+    assert HighwayRoad(type="highway", lane_markings=[3.5, 0.0, 7.0], driving_direction=1).lane_markings

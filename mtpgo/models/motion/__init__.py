@@ -60,7 +60,10 @@ LEARNED_MOTION_MODELS: dict[str, type[MotionModel]] = {
 
 
 def build_motion_model(
-    name: str, bounds: tuple[float, float] | None = None, output_scale: float | None = None
+    name: str,
+    bounds: tuple[float, float] | None = None,
+    output_scale: float | None = None,
+    input_offset: bool = False,
 ) -> MotionModel:
     """Build a motion model by registry name.
 
@@ -69,6 +72,8 @@ def build_motion_model(
         bounds: symmetric input bounds ``(b1, b2)``; ``None`` takes the model's ``default_bounds``.
         output_scale: output unit of the neural ODEs' fields (``None``: the model's
             ``default_output_scale``); ignored by the other models.
+        input_offset: ``ModelConfig.input_offset``; builds the relative form of a neural ODE that has
+            one (NODE1). The input offsets of 1XI/2XI are applied by the predictor.
 
     Raises:
         ValueError: for an unknown name (the message lists the valid ones) or invalid bounds.
@@ -80,5 +85,6 @@ def build_motion_model(
             f"unknown motion model {name!r}; valid motion models: {', '.join(MOTION_MODELS)}"
         ) from None
     if issubclass(cls, NeuralODEModel):
-        return cls(bounds, output_scale=output_scale)
+        relative = input_offset and cls.relative_kinematics is not None
+        return cls(bounds, output_scale=output_scale, relative=relative)
     return cls(bounds)

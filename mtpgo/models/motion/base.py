@@ -102,12 +102,14 @@ class MotionModel(nn.Module):
         i, j = (KINEMATICS.index(name) for name in self.offset_kinematics)
         return torch.stack([kin[..., i], kin[..., j]], dim=-1)
 
-    def static_params(self, length: Tensor, width: Tensor) -> Tensor:
-        """Static parameters from the vehicle's size.
+    def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
+        """Static parameters from the vehicle's size (and, for some models, its t0 kinematics).
 
         Args:
             length: vehicle length [m], shape (...,).
             width: vehicle width [m], shape (...,).
+            kin: (..., 7) kinematics at prediction time, for models whose parameters need them (the
+                relative NODE1 of ``ModelConfig.input_offset``); ignored by the others.
 
         Returns:
             (..., len(static_names)); empty last dimension for models without static parameters.

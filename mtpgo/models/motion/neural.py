@@ -75,6 +75,9 @@ class NeuralODEModel(MotionModel):
         bounds: input bounds, default 10 and 10 (network units).
         hidden: MLP width (default 16).
         layers: hidden layers per MLP (default 2).
+        output_scale: output unit of the fields (``None``: ``default_output_scale``).
+        relative: the fields drive the states relative to their t0 derivatives (only models that
+            set ``relative_kinematics``; ``ModelConfig.input_offset``).
     """
 
     input_names = ("u1", "u2")
@@ -86,6 +89,9 @@ class NeuralODEModel(MotionModel):
     # Units of what the fields output: f = output_scale * g, so that an MLP with O(1) outputs at
     # initialisation reaches the state derivatives the data need (NODE1: velocities of 10-40 m/s).
     default_output_scale: ClassVar[float] = 1.0
+    # Kinematics (indices into mtpgo.scene.KINEMATICS) that a relative model adds to its fields:
+    # f = k0 + output_scale * g, with k0 read at t0 and carried as the static parameters.
+    relative_kinematics: ClassVar[tuple[int, int] | None] = None
 
     def __init__(
         self,
@@ -93,8 +99,12 @@ class NeuralODEModel(MotionModel):
         hidden: int = 16,
         layers: int = 2,
         output_scale: float | None = None,
+        relative: bool = False,
     ) -> None:
         super().__init__(bounds)
+        if relative and self.relative_kinematics is None:
+            raise ValueError(f"{self.name} has no relative form")
+        self.relative = relative
         self.f1 = ScalarMLP(3, hidden, layers)
         self.f2 = ScalarMLP(3, hidden, layers)
         self.output_scale = float(self.default_output_scale if output_scale is None else output_scale)
@@ -119,6 +129,21 @@ class NeuralODEModel(MotionModel):
             v1, v2, g1, g2 = out * v1, out * v2, out * g1, out * g2
         return v1, v2, g1, g2
 
+    def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
+        """Empty, or for a relative model the t0 kinematics its fields are relative to (..., 2)."""
+        if not self.relative:
+            return super().static_params(length, width, kin)
+        if kin is None or self.relative_kinematics is None:
+            raise ValueError(f"relative {self.name} needs the t0 kinematics")
+        i, j = self.relative_kinematics
+        return torch.stack([kin[..., i], kin[..., j]], dim=-1)
+
+    def _offset_fields(self, v1: Tensor, v2: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
+        """The fields plus the relative model's t0 values (a constant: the Jacobian is unchanged)."""
+        if not self.relative:
+            return v1, v2
+        return v1 + static[..., 0], v2 + static[..., 1]
+
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         return self.derivative_and_jacobian(state, u, static)[0]
 
@@ -134,6 +159,10 @@ class FirstOrderNODE(NeuralODEModel):
     MLPs far outside their trained range and the first trained NODE1 models diverged) and output
     velocities in units of 10 m/s (``default_output_scale``: with O(1) outputs the trained highD NODE1
     never reached highway speeds, every component stuck at the same too slow path, ADE 14 m).
+
+    Relative (``ModelConfig.input_offset``): :math:`\\dot x = v_{x,0} + f_1, \\ \\dot y = v_{y,0} + f_2`
+    with the t0 velocity as static parameters, so zero fields are constant velocity (a field of
+    absolute highway speeds from positions and one input is the ill-conditioned problem of 1XI).
     """
 
     name = "node1"
@@ -142,9 +171,11 @@ class FirstOrderNODE(NeuralODEModel):
     field_states = (0, 1)
     field_scale = 50.0
     default_output_scale = 10.0
+    relative_kinematics = (2, 3)  # vx, vy
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         v1, v2, g1, g2 = self.fields(state, u)
+        v1, v2 = self._offset_fields(v1, v2, static)
         return torch.stack([v1, v2], dim=-1), torch.stack([g1, g2], dim=-2)
 
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:

@@ -151,7 +151,7 @@ class SingleTrack(OrientationModel):
     wheelbase_ratio: ClassVar[float] = 0.6
     min_length: ClassVar[float] = 1.0
 
-    def static_params(self, length: Tensor, width: Tensor) -> Tensor:
+    def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
         half = 0.5 * self.wheelbase_ratio * torch.clamp(length, min=self.min_length)
         return torch.stack([half, half], dim=-1)
 

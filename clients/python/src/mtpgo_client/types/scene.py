@@ -8,6 +8,7 @@ scene is the last time stamp of its histories, and future step ``k`` (0-based) i
 
 from __future__ import annotations
 
+import itertools
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -66,6 +67,9 @@ class AgentInput(_Request):
     )
 
 
+MIN_LANE_WIDTH = 0.5  # narrowest lane the server accepts [m]
+
+
 class HighwayRoad(_Request):
     """Road context of a highway scene (the highD layout); x runs along the road."""
 
@@ -73,16 +77,20 @@ class HighwayRoad(_Request):
     lane_markings: list[float] = Field(
         min_length=2,
         description="y coordinates [m] of every lane marking of the target's carriageway, both edges "
-        "included (k + 1 markings for k lanes, any order, distinct).",
+        "included (k + 1 markings for k lanes, any order, at least 0.5 m apart).",
     )
     driving_direction: Literal[1, 2] = Field(
         description="highD driving direction of the target: 1 = toward -x, 2 = toward +x."
     )
 
     @model_validator(mode="after")
-    def _distinct_markings(self) -> HighwayRoad:
-        if len(set(self.lane_markings)) != len(self.lane_markings):
-            raise ValueError(f"lane_markings must be distinct, got {self.lane_markings}")
+    def _separated_markings(self) -> HighwayRoad:
+        ys = sorted(self.lane_markings)
+        if not min(b - a for a, b in itertools.pairwise(ys)) >= MIN_LANE_WIDTH:  # the server's check
+            raise ValueError(
+                f"lane_markings must be at least {MIN_LANE_WIDTH:g} m apart (lanes are the gaps between "
+                f"them), got {self.lane_markings}"
+            )
         return self
 
 
