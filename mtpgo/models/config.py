@@ -77,8 +77,9 @@ class ModelConfig:
         input_offset: the decoder predicts the inputs relative to those the t0 state implies,
             u = HardTanh_b(u0 + b * z) (``u0 + z`` without ``scale_inputs``), for the motion models
             whose inputs are themselves kinematic quantities (``MotionModel.offset_kinematics``: 1XI's
-            velocity, 2XI's acceleration; u0 = 0 for the others), and NODE1's velocity fields relative
-            to the t0 velocity, dx/dt = v0 + f(x, u). z = 0 (zero fields) is the model's "keep what
+            velocity, 2XI's acceleration; u0 = 0 for the others), and the neural ODEs' fields relative
+            to the t0 derivative they drive (NODE1 dx/dt = v0 + f(x, u), NODE2 dv/dt = a0 + f(v, u)).
+            z = 0 (zero fields) is the model's "keep what
             you are doing" instead of "stop": a velocity model on a highway otherwise has to output
             30 m/s to 0.1 %. A
             deviation from the paper's parametrisation; checkpoints written before the field existed

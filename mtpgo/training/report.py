@@ -120,11 +120,12 @@ def _data_section(root: Path) -> list[str]:
 
 
 def _offset(entry: dict[str, Any], store: Path) -> str:
-    """``ModelConfig.input_offset`` of an entry whose motion model has one: "on"/"off", else "—".
+    """``ModelConfig.input_offset`` of an entry whose motion model it changes: "on"/"off", else "—".
 
     From the sidecar's ``model_config``, or the checkpoint's config for sidecars written before it.
     """
-    if MOTION_MODELS[entry["motion"]].offset_kinematics is None:
+    cls = MOTION_MODELS[entry["motion"]]
+    if cls.offset_kinematics is None and getattr(cls, "relative_kinematics", None) is None:
         return "—"
     config = entry.get("model_config")
     if config is None:
@@ -150,9 +151,9 @@ def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[s
     header = ["model", "epochs", "steps", "batch", "lr", "train [min]", "best epoch", "parameters"]
     header += ["input bounds", "input offset", "inference [ms, 95% CI]"]
     note = (
-        "Input offset: 1XI/2XI predict their inputs relative to the t0 velocity / acceleration "
-        "(`ModelConfig.input_offset`, a deviation from the paper, on for models trained since it "
-        "exists); off: the paper's parametrisation."
+        "Input offset: 1XI/2XI predict their inputs, NODE1/NODE2 their fields, relative to the t0 "
+        "velocity / acceleration (`ModelConfig.input_offset`, a deviation from the paper, on for models "
+        "trained since it exists); off: the paper's parametrisation."
     )
     return ["## Training runs", "", *_table(header, rows), "", note, ""]
 

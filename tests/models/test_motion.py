@@ -23,7 +23,7 @@ from mtpgo.scene import DT, KINEMATICS
 
 torch.set_num_threads(1)
 DTYPE = torch.float64
-PAIRS = [(m, s) for m in [*MOTION_MODELS, "node1-rel"] for s in SOLVERS]
+PAIRS = [(m, s) for m in [*MOTION_MODELS, "node1-rel", "node2-rel"] for s in SOLVERS]
 TIGHT = {"rtol": 1e-10, "atol": 1e-12}
 # sampling ranges per state name: positions [m], velocities [m/s], accelerations [m/s^2], yaw [rad], speed
 RANGES: dict[str, tuple[float, float]] = {
@@ -44,7 +44,7 @@ def make(name: str) -> MotionModel:
     return build_motion_model(base, input_offset=bool(rel)).to(DTYPE)
 
 
-RELATIVE = ["node1-rel"]  # the relative forms, beside every registry model in the Jacobian tests
+RELATIVE = ["node1-rel", "node2-rel"]  # the relative forms, beside every registry model in the Jacobian tests
 
 
 def sample(model: MotionModel, lead: tuple[int, ...], seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
@@ -435,6 +435,5 @@ def test_relative_node1_adds_the_t0_velocity_to_its_fields() -> None:
     torch.testing.assert_close(j_rel, j)  # a constant offset
     with pytest.raises(ValueError, match="needs the t0 kinematics"):
         rel.static_params(torch.ones(1), torch.ones(1))
-    with pytest.raises(ValueError, match="node2 has no relative form"):
-        MOTION_MODELS["node2"](relative=True)  # type: ignore[call-arg]
-    assert not build_motion_model("node2", input_offset=True).relative  # type: ignore[attr-defined]
+    assert build_motion_model("node2", input_offset=True).relative  # type: ignore[attr-defined]
+    assert not build_motion_model("node2").relative  # type: ignore[attr-defined]

@@ -105,12 +105,14 @@ def test_scaled_inputs_are_a_reparametrisation(motion: str) -> None:
     assert build_model({"motion": motion, **TINY}).config.scale_inputs  # the default
 
 
-@pytest.mark.parametrize(("motion", "baseline"), [("1xi", "cv"), ("2xi", "ca"), ("node1", "cv")])
+@pytest.mark.parametrize(
+    ("motion", "baseline"), [("1xi", "cv"), ("2xi", "ca"), ("node1", "cv"), ("node2", "ca")]
+)
 def test_input_offset_makes_a_zero_output_keep_the_t0_velocity_or_acceleration(
     motion: str, baseline: str
 ) -> None:
     """``input_offset``: u = u0 + b z, so z = 0 is CV for 1XI (u0 = v0) and CA for 2XI (u0 = a0);
-    NODE1's fields are relative to v0, so zero fields are CV."""
+    NODE1's fields are relative to v0 and NODE2's to a0, so zero fields are CV and CA."""
     model = _tiny(motion, input_bounds=(1e3, 1e3)).double().eval()  # no clamping
     assert model.config.input_offset and model.decoder is not None
     m = model.config.components

@@ -99,4 +99,10 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
     assert _offset(legacy, store) == "off"
     assert _offset({"motion": "st", "checkpoint": "x.pt"}, store) == "—"  # no such inputs
     assert _offset({"motion": "cv", "checkpoint": "x.pt"}, store) == "—"
+    node2 = {
+        "motion": "node2",
+        "checkpoint": "x.pt",
+        "model_config": {"motion": "node2", "input_offset": True},
+    }
+    assert _offset(node2, store) == "on"
     assert _offset({"motion": "1xi", "checkpoint": "missing.pt"}, store) == "?"

@@ -194,15 +194,20 @@ class SecondOrderNODE(NeuralODEModel):
         \\dot v_x = f_1(v_x, v_y, u_1), \\quad \\dot v_y = f_2(v_x, v_y, u_2)
 
     States ``x, y`` [m], ``vx, vy`` [m/s]; :math:`f_1, f_2` are :class:`ScalarMLP` fields.
+    Relative (``ModelConfig.input_offset``): :math:`\\dot v_x = a_{x,0} + f_1`, :math:`\\dot v_y =
+    a_{y,0} + f_2` with the t0 acceleration as static parameters, so zero fields are constant
+    acceleration (on the synthetic highway CA's ADE is 0.28 m, CV's 0.66 m).
     """
 
     name = "node2"
     state_names = ("x", "y", "vx", "vy")
     input_states = ("vx", "vy")
     field_states = (2, 3)
+    relative_kinematics = (4, 5)  # ax, ay
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         v1, v2, g1, g2 = self.fields(state, u)
+        v1, v2 = self._offset_fields(v1, v2, static)
         vel = state[..., 2:4].expand(*v1.shape, 2)
         f = torch.cat([vel, torch.stack([v1, v2], dim=-1)], dim=-1)
         top = torch.eye(4, dtype=state.dtype, device=state.device)[2:].expand(*v1.shape, 2, 4)  # dx=vx, dy=vy
