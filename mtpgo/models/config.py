@@ -76,8 +76,9 @@ class ModelConfig:
             written before the field existed read as 1 (their fields output raw units).
         input_offset: the decoder predicts the inputs relative to those the t0 state implies,
             u = HardTanh_b(u0 + b * z) (``u0 + z`` without ``scale_inputs``), for the motion models
-            whose inputs are themselves kinematic quantities (``MotionModel.offset_kinematics``: 1XI's
-            velocity, 2XI's acceleration; u0 = 0 for the others), and the neural ODEs' fields relative
+            whose inputs are themselves kinematic quantities (``MotionModel.input_offset``: 1XI's
+            velocity, 2XI's acceleration, the orientation models' acceleration along the heading and
+            CL's across it; u0 = 0 for 3XI's jerk), and the neural ODEs' fields relative
             to the t0 derivative they drive (NODE1 dx/dt = v0 + f(x, u), NODE2 dv/dt = a0 + f(v, u)).
             z = 0 (zero fields) is the model's "keep what
             you are doing" instead of "stop": a velocity model on a highway otherwise has to output

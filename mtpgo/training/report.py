@@ -16,7 +16,7 @@ import torch
 
 from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
-from mtpgo.models.motion import LEARNED_MOTION_MODELS, MOTION_MODELS
+from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
 from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3, Row
 from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.standard import STANDARD, standard_facts
@@ -124,8 +124,9 @@ def _offset(entry: dict[str, Any], store: Path) -> str:
 
     From the sidecar's ``model_config``, or the checkpoint's config for sidecars written before it.
     """
-    cls = MOTION_MODELS[entry["motion"]]
-    if cls.offset_kinematics is None and getattr(cls, "relative_kinematics", None) is None:
+    motion = build_motion_model(entry["motion"])
+    changed = motion.input_offset(torch.zeros(1, 7)) is not None
+    if not changed and getattr(motion, "relative_kinematics", None) is None:
         return "—"
     config = entry.get("model_config")
     if config is None:
@@ -151,9 +152,10 @@ def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[s
     header = ["model", "epochs", "steps", "batch", "lr", "train [min]", "best epoch", "parameters"]
     header += ["input bounds", "input offset", "inference [ms, 95% CI]"]
     note = (
-        "Input offset: 1XI/2XI predict their inputs, NODE1/NODE2 their fields, relative to the t0 "
-        "velocity / acceleration (`ModelConfig.input_offset`, a deviation from the paper, on for models "
-        "trained since it exists); off: the paper's parametrisation."
+        "Input offset: the inputs (1XI, 2XI, CL, CT, UC, ST) or fields (NODE1, NODE2) are predicted "
+        "relative to the ones the t0 velocity / acceleration imply (`ModelConfig.input_offset`, a "
+        "deviation from the paper, on for models trained since it exists); off: the paper's "
+        "parametrisation."
     )
     return ["## Training runs", "", *_table(header, rows), "", note, ""]
 

@@ -3,6 +3,7 @@ graph isolation between scenes, no use of the ground-truth future, baselines, tr
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any
 
@@ -145,8 +146,19 @@ def test_input_offset_is_on_for_new_configs_and_off_for_old_checkpoints() -> Non
     del old["input_offset"]
     assert ModelConfig.from_dict(with_legacy_defaults(old)).input_offset is False
     assert ModelConfig.from_dict(with_legacy_defaults(new.to_dict())).input_offset is True
-    assert MOTION_MODELS["st"]().input_offset(torch.zeros(3, 7)) is None
-    assert MOTION_MODELS["cv"]().input_offset(torch.zeros(3, 7)) is None
+    for name in ("3xi", "cv", "ca"):  # jerk, and the baselines' ignored inputs
+        assert MOTION_MODELS[name]().input_offset(torch.zeros(3, 7)) is None
+
+
+@pytest.mark.parametrize("motion", ["cl", "ct", "uc", "st"])
+def test_orientation_models_offset_by_the_acceleration_along_and_across_the_heading(motion: str) -> None:
+    psi, a_long, a_lat = 0.7, 1.5, -0.4
+    c, s = math.cos(psi), math.sin(psi)
+    kin = torch.tensor([[5.0, 6.0, 10 * c, 10 * s, a_long * c - a_lat * s, a_long * s + a_lat * c, psi]])
+    u0 = MOTION_MODELS[motion]().input_offset(kin)
+    assert u0 is not None
+    want = torch.tensor([[a_lat if motion == "cl" else 0.0, a_long]])  # only CL's u1 is an acceleration
+    torch.testing.assert_close(u0, want)
 
 
 def test_scenes_do_not_influence_each_other() -> None:

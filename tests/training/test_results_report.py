@@ -97,7 +97,7 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
     assert _offset(new, store) == "on"
     legacy = {"motion": "2xi", "checkpoint": "x.pt", "model_config": {"motion": "2xi"}}  # no field: off
     assert _offset(legacy, store) == "off"
-    assert _offset({"motion": "st", "checkpoint": "x.pt"}, store) == "—"  # no such inputs
+    assert _offset({"motion": "3xi", "checkpoint": "x.pt"}, store) == "—"  # no such inputs
     assert _offset({"motion": "cv", "checkpoint": "x.pt"}, store) == "—"
     node2 = {
         "motion": "node2",

@@ -41,7 +41,8 @@ class MotionModel(nn.Module):
         linear: True when :math:`f` is affine in the state, so its Jacobian is a constant (S, S) matrix
             and so is :math:`F` (no per-sample Jacobian work).
         offset_kinematics: for models whose inputs are kinematic quantities, their names in
-            ``mtpgo.scene.KINEMATICS`` (1XI: ``vx, vy``); :meth:`input_offset` reads them at t0.
+            ``mtpgo.scene.KINEMATICS`` (1XI: ``vx, vy``); :meth:`input_offset` reads them at t0
+            (the orientation models override it: acceleration along and across the heading).
 
     Args:
         bounds: input bounds ``(b1, b2)`` overriding ``default_bounds``; both must be >= 0.

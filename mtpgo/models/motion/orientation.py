@@ -54,6 +54,18 @@ class OrientationModel(MotionModel):
         )
         return f, jac
 
+    def input_offset(self, kin: Tensor) -> Tensor | None:
+        """``(u1_0, a_0)``: the t0 acceleration along the heading ``psi`` for ``u2``, and
+        :meth:`turn_offset` of the acceleration across it for ``u1``."""
+        cos, sin = torch.cos(kin[..., 6]), torch.sin(kin[..., 6])
+        ax, ay = kin[..., 4], kin[..., 5]
+        return torch.stack([self.turn_offset(ay * cos - ax * sin), ax * cos + ay * sin], dim=-1)
+
+    def turn_offset(self, a_lat: Tensor) -> Tensor:
+        """``u1`` implied by the t0 lateral acceleration: 0 (straight on; CL overrides), since the
+        others would divide by the speed (yaw rate a/v, curvature a/v^2) and blow up near standstill."""
+        return torch.zeros_like(a_lat)
+
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         """``[x, y, psi, |(vx, vy)|]``: heading from ``kin``'s ``psi``, speed from the velocity (>= 0)."""
         speed = safe_hypot(kin[..., 2], kin[..., 3])
@@ -83,6 +95,10 @@ class Curvilinear(OrientationModel):
     input_names = ("a_lat", "a")
     default_bounds = (10.0, 8.0)
     speed_floor: ClassVar[float] = 1.0
+
+    def turn_offset(self, a_lat: Tensor) -> Tensor:
+        """CL's ``u1`` is the lateral acceleration itself."""
+        return a_lat
 
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
         eps2 = self.speed_floor**2
