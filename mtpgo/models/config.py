@@ -80,11 +80,10 @@ class ModelConfig:
             velocity, 2XI's acceleration, the orientation models' acceleration along the heading and
             CL's across it; u0 = 0 for 3XI's jerk), and the neural ODEs' fields relative
             to the t0 derivative they drive (NODE1 dx/dt = v0 + f(x, u), NODE2 dv/dt = a0 + f(v, u)).
-            z = 0 (zero fields) is the model's "keep what
-            you are doing" instead of "stop": a velocity model on a highway otherwise has to output
-            30 m/s to 0.1 %. A
-            deviation from the paper's parametrisation; checkpoints written before the field existed
-            read as ``False`` (:func:`mtpgo.models.build.with_legacy_defaults`).
+            z = 0 (zero fields) is the model's "keep what you are doing" instead of "stop": a velocity
+            model on a highway otherwise has to output 30 m/s to 0.1 %. A deviation from the paper's
+            parametrisation; checkpoints written before the field existed read as ``False``
+            (:func:`mtpgo.models.build.with_legacy_defaults`).
     """
 
     dataset: str = "round"

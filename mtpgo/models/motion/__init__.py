@@ -73,7 +73,8 @@ def build_motion_model(
         output_scale: output unit of the neural ODEs' fields (``None``: the model's
             ``default_output_scale``); ignored by the other models.
         input_offset: ``ModelConfig.input_offset``; builds the relative form of a neural ODE that has
-            one (NODE1, NODE2). The input offsets of 1XI/2XI are applied by the predictor.
+            one (NODE1, NODE2). The other models' offsets (``MotionModel.input_offset``) are added to
+            the inputs by the predictor.
 
     Raises:
         ValueError: for an unknown name (the message lists the valid ones) or invalid bounds.

@@ -110,7 +110,7 @@ class MotionModel(nn.Module):
             length: vehicle length [m], shape (...,).
             width: vehicle width [m], shape (...,).
             kin: (..., 7) kinematics at prediction time, for models whose parameters need them (the
-                relative NODE1 of ``ModelConfig.input_offset``); ignored by the others.
+                relative NODE1/NODE2 of ``ModelConfig.input_offset``); ignored by the others.
 
         Returns:
             (..., len(static_names)); empty last dimension for models without static parameters.
