@@ -2,7 +2,8 @@
 
 Every number in the file comes from the store's metadata (``models/store/*/*.json``; the model config
 from the checkpoint for sidecars written before they held it), the standard data sets'
-``standard.json`` and :mod:`mtpgo.training.paper`; nothing is typed by hand.
+``standard.json`` and :mod:`mtpgo.training.paper`, and the rounD error by phase is computed from the
+store's checkpoints on the standard test split (:mod:`mtpgo.training.phases`); nothing is typed by hand.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
 from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3, Row
+from mtpgo.training.phases import phase_section
 from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.standard import STANDARD, standard_facts
 from mtpgo.training.store import read_entries, store_size
@@ -197,6 +199,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
         for s in TABLE3_SOLVERS:
             lines.append(_row(f"{m.upper()} {s}", entries.get(f"round/{m}-{s}"), PAPER_TABLE3.get((m, s))))
     lines.append("")
+    lines += phase_section(entries, Path(store), Path(root))
     lines += _training_section(entries, Path(store))
     lines += ["## Figures", ""] + [f"![{f}](img/{f})" for f in figures] + [""]
     lines += ["## Missing", ""]

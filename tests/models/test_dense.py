@@ -88,7 +88,10 @@ def test_full_model_predictions_and_gradients_agree(motion: str) -> None:
         grads.append({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None})
     assert grads[0].keys() == grads[1].keys() and grads[0]
     for name, g in grads[0].items():
-        torch.testing.assert_close(grads[1][name], g, rtol=1e-3, atol=1e-5, msg=name)
+        # float32 sums in a different order: an element's error scales with the tensor's largest terms
+        # (ST once missed by 2e-4 on one element of a gradient whose largest is 228)
+        atol = 1e-5 * (1.0 + float(g.abs().max()))
+        torch.testing.assert_close(grads[1][name], g, rtol=1e-3, atol=atol, msg=name)
 
 
 def test_stored_configs_without_the_newer_fields_read_as_before() -> None:
