@@ -126,6 +126,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         report_only=args.report_only,
         entries=tuple(args.entry or ()),
         docs=Path(args.docs),
+        input_offset=args.input_offset,
     )
     return reproduce(options)
 
@@ -215,6 +216,12 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report-only", action="store_true", help="only rewrite docs/results.md and plots")
     p.add_argument("--entry", action="append", help="only this model id (repeatable)")
     p.add_argument("--docs", default=str(Path(__file__).resolve().parents[2] / "docs"), help="report folder")
+    p.add_argument(
+        "--input-offset",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="train with ModelConfig.input_offset (inputs relative to those the t0 state implies)",
+    )
     p.set_defaults(func=_reproduce)
 
 

@@ -103,6 +103,7 @@ class ReproduceOptions:
     val_scenes: int = 256
     max_steps: int | None = None  # for tests: cap each training run
     gnn: str = "dense"  # GAT+ implementation of the trainings (same model either way)
+    input_offset: bool = True  # ModelConfig.input_offset of the trainings
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -136,6 +137,8 @@ def _train_command(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: P
         str(opts.epoch_scenes),
     ]
     cmd += ["--gnn", opts.gnn]
+    if not opts.input_offset:
+        cmd.append("--no-input-offset")
     if opts.max_steps is not None:
         cmd += ["--max-steps", str(opts.max_steps)]
     if opts.resume:

@@ -106,3 +106,17 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
     }
     assert _offset(node2, store) == "on"
     assert _offset({"motion": "1xi", "checkpoint": "missing.pt"}, store) == "?"
+
+
+@pytest.mark.parametrize("offset", [True, False])
+def test_reproduce_passes_input_offset_to_its_trainings(offset: bool, tmp_path: Path) -> None:
+    from mtpgo.cli import build_parser
+    from mtpgo.training.reproduce import ReproduceOptions, _train_command
+
+    args = build_parser(["reproduce"]).parse_args(["reproduce", *([] if offset else ["--no-input-offset"])])
+    assert args.input_offset is offset
+    entry = next(e for e in grid() if e.id == "round/2xi-heun")
+    cmd = _train_command(entry, ReproduceOptions(input_offset=offset), tmp_path / "cache", tmp_path / "run")
+    assert cmd[1:4] == ["-m", "mtpgo.cli", "train"]
+    train = build_parser(cmd[3:]).parse_args(cmd[3:])
+    assert train.input_offset is offset and train.motion == "2xi" and train.solver == "heun"
