@@ -38,9 +38,9 @@ class TrainConfig:
         lr_final: learning-rate factor reached at the last planned epoch (cosine annealing).
         grad_clip: gradient-norm clip.
         seed: seeds the initial weights, the shuffling and the teacher-forcing draws.
-        max_minutes: wall-clock budget; after the first epoch the planned epochs are cut to
-            ``ceil(budget / first epoch time)``, and training stops (resumably, after validating its last
-            weights) when the budget is spent.
+        max_minutes: wall-clock budget; after every epoch the planned epochs are cut to what the
+            budget affords at the mean epoch time so far (:meth:`fit_plan`), and training stops
+            (resumably, after validating its last weights) when the budget is spent.
         max_steps: stop (resumably) after this many optimizer steps in all (for tests and interruption).
         workers: data-loader worker processes.
         teacher_forcing: initial teacher-forcing probability (decays linearly to 0 over the first
@@ -129,6 +129,20 @@ class TrainConfig:
             teacher_forcing_epochs=max(1, epochs // 4),
             kinematics_weight=self.kinematics_weight,
         )
+
+    def fit_plan(self, planned: int, epochs_done: int, elapsed_s: float) -> int:
+        """The planned epochs once ``epochs_done`` epochs have taken ``elapsed_s`` seconds.
+
+        Without ``max_minutes`` the plan stands. With it, after every epoch, the plan becomes the
+        epochs the budget affords at the mean epoch time so far, never more than the current plan (or
+        ``epochs``) and never fewer than the epochs done. Refitting only after the first epoch let a
+        run that slowed down later (a shared machine) stop at the budget part-way through its
+        learning-rate and loss schedule (highD 1XI: 49 of 76 planned epochs).
+        """
+        if self.max_minutes is None or epochs_done < 1:
+            return planned
+        fits = math.floor(self.max_minutes * 60.0 * epochs_done / max(elapsed_s, 1e-6))
+        return max(epochs_done, min(planned, self.epochs, fits))
 
     def lr_at(self, epoch: int, epochs: int) -> float:
         """Cosine annealing from ``lr`` (epoch 0) to ``lr * lr_final`` (last planned epoch)."""

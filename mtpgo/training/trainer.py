@@ -259,10 +259,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
                         save_checkpoint(best_path, model, {"training": {"epoch": row["epoch"], "val": val}})
                     log.info("epoch %d/%d: loss %.3f, val ADE %.3f, ANLL %.3f (%.0f s)", epoch + 1, planned,
                              row["train_loss"], row["val_ade"], row["val_anll"], row["wall_s"])  # fmt: skip
-                    if (
-                        epoch == 0 and epoch_done and cfg.max_minutes is not None
-                    ):  # fit the plan to the budget
-                        planned = max(1, min(cfg.epochs, math.ceil(budget / max(row["wall_s"], 1e-6))))
+                    if epoch_done:  # fit the plan to the budget
+                        planned = cfg.fit_plan(planned, epoch + 1, row["wall_s"])
                 progress["planned_epochs"] = world.broadcast_int(planned)
                 if epoch_done:
                     progress["epoch"] = epoch + 1

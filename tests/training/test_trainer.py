@@ -55,3 +55,13 @@ def test_budget_stop_still_keeps_a_validated_best(tiny_config: TrainConfig) -> N
     result = train(dataclasses.replace(tiny_config, epochs=50, max_minutes=1e-4))
     assert not result.finished and result.summary["stopped"] == "budget"
     assert result.best is not None and result.summary["steps"] == 1
+
+
+def test_the_plan_is_refitted_to_the_budget_after_every_epoch(tiny_config: TrainConfig) -> None:
+    cfg = dataclasses.replace(tiny_config, epochs=100, max_minutes=10.0)  # 600 s
+    assert cfg.fit_plan(100, 1, 6.0) == 100  # 6 s per epoch: 100 fit, capped by epochs
+    assert cfg.fit_plan(100, 1, 10.0) == 60
+    assert cfg.fit_plan(60, 20, 300.0) == 40  # slowed down to 15 s per epoch: 40 fit in 600 s
+    assert cfg.fit_plan(40, 20, 100.0) == 40  # sped up: the plan never grows back
+    assert cfg.fit_plan(40, 30, 900.0) == 30  # over budget: never fewer than the epochs done
+    assert dataclasses.replace(cfg, max_minutes=None).fit_plan(100, 1, 1e6) == 100
