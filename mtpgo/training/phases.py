@@ -10,9 +10,10 @@ observed future (``y``) and at t0 (the ``r`` feature), with the ring taken to en
 - ``on ring``: on the ring at t0 and at the end (it may pass exits without taking them);
 - ``leaves ring``: on the ring at some future step, off it at the end (it took an exit).
 
-The ADE is the paper's (the component with the largest weight), per agent over its observed future
-steps, then averaged over the agents of a phase; a phase's *contribution* is its ADE times its share
-of the agents, so the contributions add up to the overall ADE.
+The ADE is the paper's (:func:`mtpgo.models.metrics.agent_metrics`: the component with the largest
+weight), per agent over its observed future steps, then averaged over the agents of a phase; a
+phase's *contribution* is its ADE times its share of the agents, so the contributions add up to the
+overall ADE.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from torch.utils.data import Dataset
 from torch_geometric.data import Data
 
 from mtpgo.data.dataset import make_loader
+from mtpgo.models.metrics import agent_metrics
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURES
 
@@ -76,16 +78,15 @@ def phase_ade(
     counts = torch.zeros(len(PHASES), dtype=torch.float64)
     for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):  # type: ignore[arg-type]
         pred = model(batch)
-        top = pred.mean[torch.arange(pred.pi.shape[0]), pred.pi.argmax(dim=-1)]  # (N, H, 2)
-        last = batch.x[:, -1]
-        r0, theta0 = last[:, _R].double(), last[:, _THETA].double()
-        centre = last[:, :2].double() - torch.stack([r0 * torch.cos(theta0), r0 * torch.sin(theta0)], dim=-1)
-        fut, mask = batch.y[..., :2].double(), batch.fut_mask
-        phase = classify_phases(r0, (fut - centre[:, None]).norm(dim=-1), mask, ring_edge)
-        err = ((top.double() - fut).norm(dim=-1) * mask).sum(dim=1) / mask.sum(dim=1).clamp(min=1)
+        fut, mask = batch.y[..., :2], batch.fut_mask
+        agent_ade = agent_metrics(pred.pi, pred.mean, pred.cov, fut, mask).ade.double()
+        last = batch.x[:, -1].double()
+        r0, theta0 = last[:, _R], last[:, _THETA]
+        centre = last[:, :2] - torch.stack([r0 * torch.cos(theta0), r0 * torch.sin(theta0)], dim=-1)
+        phase = classify_phases(r0, (fut.double() - centre[:, None]).norm(dim=-1), mask, ring_edge)
         seen = phase >= 0
-        sums.index_add_(0, phase[seen], err[seen])
-        counts.index_add_(0, phase[seen], torch.ones_like(err[seen]))
+        sums.index_add_(0, phase[seen], agent_ade[seen])
+        counts.index_add_(0, phase[seen], torch.ones_like(agent_ade[seen]))
     total = float(counts.sum())
     out: dict[str, dict[str, float]] = {}
     for i, name in enumerate(PHASES):
@@ -114,13 +115,13 @@ def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -
     ids.append(best)
     try:
         data = load_split(cache_dir(root), "round", "test")
-    except (FileNotFoundError, OSError, ValueError) as exc:
+    except (OSError, ValueError) as exc:
         return [*head, f"Not available: the standard rounD test split could not be read ({exc}).", ""]
     scenario = get_scenario(STANDARD["round"].scenario)
     assert isinstance(scenario, RoundaboutScenario)
     edge = scenario.diameter / 2.0 + RING_MARGIN
     results = {i: phase_ade(load_checkpoint(store / f"{i}.pt")[0], data, edge) for i in ids}
-    names = [i.split("/")[1].removesuffix("-rk4").upper() if i in ids[:2] else i for i in ids]
+    names = [*(b.upper() for b in BASELINES), best]
     rows = ["| phase | agents | " + " | ".join(f"{n} ADE (contribution)" for n in names) + " |"]
     rows.append("|---" * (2 + len(ids)) + "|")
     first = results[ids[0]]
