@@ -127,6 +127,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         entries=tuple(args.entry or ()),
         docs=Path(args.docs),
         input_offset=args.input_offset,
+        epochs=args.epochs,
     )
     return reproduce(options)
 
@@ -205,6 +206,9 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "reproduce", help="train/evaluate the paper's grid into the store; write docs/results.md"
     )
     p.add_argument("--budget", type=float, default=10.0, help="training minutes per model")
+    p.add_argument(
+        "--epochs", type=int, default=100, help="epochs each training plans at most (the budget may cut it)"
+    )
     p.add_argument("--only", choices=("table2", "table3"), default=None)
     p.add_argument("--resume", action="store_true", help="resume partial runs in --runs")
     p.add_argument("--store", default=str(DEFAULT_STORE))

@@ -104,11 +104,12 @@ class ReproduceOptions:
     max_steps: int | None = None  # for tests: cap each training run
     gnn: str = "dense"  # GAT+ implementation of the trainings (same model either way)
     input_offset: bool = True  # ModelConfig.input_offset of the trainings
+    epochs: int = 100  # epochs of epoch_scenes scenes each training plans at most (the budget may cut it)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
 def _recipe(opts: ReproduceOptions) -> dict[str, Any]:
-    keys = ("budget_minutes", "batch_size", "lr", "epoch_scenes", "val_scenes")
+    keys = ("budget_minutes", "epochs", "batch_size", "lr", "epoch_scenes", "val_scenes")
     return {k: getattr(opts, k) for k in keys}
 
 
@@ -127,7 +128,8 @@ def _add_baseline(entry: GridEntry, opts: ReproduceOptions, cache: Path, standar
 def _train_command(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Path) -> list[str]:
     cmd = [sys.executable, "-m", "mtpgo.cli", "train", "--dataset", entry.dataset, "--motion", entry.motion]
     cmd += ["--solver", entry.solver, "--data", str(cache), "--out", str(run), "--threads", "1"]
-    cmd += ["--max-minutes", str(opts.budget_minutes), "--batch-size", str(opts.batch_size)]
+    cmd += ["--max-minutes", str(opts.budget_minutes), "--epochs", str(opts.epochs)]
+    cmd += ["--batch-size", str(opts.batch_size)]
     cmd += [
         "--lr",
         str(opts.lr),

@@ -120,3 +120,19 @@ def test_reproduce_passes_input_offset_to_its_trainings(offset: bool, tmp_path: 
     assert cmd[1:4] == ["-m", "mtpgo.cli", "train"]
     train = build_parser(cmd[3:]).parse_args(cmd[3:])
     assert train.input_offset is offset and train.motion == "2xi" and train.solver == "heun"
+
+
+def test_reproduce_passes_its_epoch_cap_to_its_trainings(tmp_path: Path) -> None:
+    from mtpgo.cli import build_parser
+    from mtpgo.training.reproduce import ReproduceOptions, _recipe, _train_command
+
+    args = build_parser(["reproduce"]).parse_args(["reproduce", "--epochs", "240", "--budget", "90"])
+    assert (args.epochs, args.budget) == (240, 90.0)
+    entry = next(e for e in grid() if e.id == "round/2xi-rk4")
+    opts = ReproduceOptions(epochs=240, budget_minutes=90.0)
+    cmd = _train_command(entry, opts, tmp_path / "cache", tmp_path / "run")
+    train = build_parser(cmd[3:]).parse_args(cmd[3:])
+    assert (train.epochs, train.max_minutes) == (240, 90.0)
+    assert _recipe(opts)["epochs"] == 240
+    plain = _train_command(entry, ReproduceOptions(), tmp_path, tmp_path)[3:]
+    assert build_parser(plain).parse_args(plain).epochs == 100
