@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Final
 
 from mtpgo.models.dense import GNN_BACKENDS
-from mtpgo.models.motion import JACOBIANS, MOTION_MODELS
+from mtpgo.models.motion import JACOBIANS, MOTION_MODELS, NODE_ORIGINS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS
 
@@ -84,6 +84,10 @@ class ModelConfig:
             model on a highway otherwise has to output 30 m/s to 0.1 %. A deviation from the paper's
             parametrisation; checkpoints written before the field existed read as ``False``
             (:func:`mtpgo.models.build.with_legacy_defaults`).
+        node_origin: where NODE1's fields measure the positions they read from: ``"start"``, the
+            agent's own t0 position, f(x - x0, y - y0, u); ``"frame"``, the scene frame's origin (the
+            target's t0 position), the paper's f(x, y, u), as checkpoints written before the field
+            existed read. Only NODE1 reads positions; the other models ignore it.
     """
 
     dataset: str = "round"
@@ -107,6 +111,7 @@ class ModelConfig:
     scale_inputs: bool = True
     node_output_scale: float | None = None
     input_offset: bool = True
+    node_origin: str = "start"
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)
@@ -114,6 +119,7 @@ class ModelConfig:
         _check_choice("solver", self.solver, SOLVERS)
         _check_choice("jacobian", self.jacobian, JACOBIANS)
         _check_choice("gnn", self.gnn, GNN_BACKENDS)
+        _check_choice("node_origin", self.node_origin, NODE_ORIGINS)
         for name in ("hidden", "gnn_layers", "heads", "components", "horizon"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:

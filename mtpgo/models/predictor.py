@@ -207,7 +207,11 @@ class MTPGO(nn.Module):
         super().__init__()
         self.config = config
         self.motion = build_motion_model(
-            config.motion, config.input_bounds, config.node_output_scale, config.input_offset
+            config.motion,
+            config.input_bounds,
+            config.node_output_scale,
+            config.input_offset,
+            config.node_origin,
         )
         self.solver = get_solver(config.solver, **config.solver_options)
         self.register_buffer("feature_scale", torch.tensor(config.scale, dtype=torch.float32))

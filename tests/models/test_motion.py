@@ -16,6 +16,7 @@ from mtpgo.models.motion import (
     MOTION_MODELS,
     MotionModel,
     NeuralODEModel,
+    SecondOrderNODE,
     build_motion_model,
 )
 from mtpgo.models.solvers import SOLVERS, TABLEAUS, Solver, get_solver
@@ -38,13 +39,16 @@ RANGES |= {"psi": (-math.pi, math.pi), "v": (2, 25)}
 
 
 def make(name: str) -> MotionModel:
-    """A registry model; ``<name>-rel`` is its relative form (``input_offset``, NODE1)."""
+    """A registry model; suffix ``-rel``: its relative form (``input_offset``), ``-start``: its fields
+    read positions from the t0 position (``node_origin="start"``, NODE1)."""
     torch.manual_seed(0)
-    base, _, rel = name.partition("-")
-    return build_motion_model(base, input_offset=bool(rel)).to(DTYPE)
+    base, *flags = name.split("-")
+    origin = "start" if "start" in flags else "frame"
+    return build_motion_model(base, input_offset="rel" in flags, node_origin=origin).to(DTYPE)
 
 
-RELATIVE = ["node1-rel", "node2-rel"]  # the relative forms, beside every registry model in the Jacobian tests
+# the neural ODEs' other forms, beside every registry model in the Jacobian tests
+RELATIVE = ["node1-rel", "node2-rel", "node1-start", "node1-rel-start"]
 
 
 def sample(model: MotionModel, lead: tuple[int, ...], seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
@@ -437,3 +441,41 @@ def test_relative_node1_adds_the_t0_velocity_to_its_fields() -> None:
         rel.static_params(torch.ones(1), torch.ones(1))
     assert build_motion_model("node2", input_offset=True).relative  # type: ignore[attr-defined]
     assert not build_motion_model("node2").relative  # type: ignore[attr-defined]
+
+
+def test_node1_from_the_start_is_the_same_field_wherever_the_agent_starts() -> None:
+    start, frame = make("node1-rel-start"), make("node1-rel")
+    frame.load_state_dict(start.state_dict())
+    kin = torch.tensor([[1.0, 2.0, 31.0, -0.5, 0.3, 0.0, 0.1]], dtype=DTYPE)
+    size = torch.tensor([4.5], dtype=DTYPE), torch.tensor([1.8], dtype=DTYPE)
+    static = start.static_params(*size, kin)
+    torch.testing.assert_close(static, torch.cat([kin[:, 2:4], kin[:, :2]], dim=-1))  # v0 then x0
+    state, u = torch.tensor([[3.0, -4.0]], dtype=DTYPE), torch.tensor([[0.2, 0.1]], dtype=DTYPE)
+    shift = torch.tensor([[120.0, -7.0]], dtype=DTYPE)  # the same agent 120 m further along the road
+    moved = kin.clone()
+    moved[:, :2] += shift
+    f, j = start.derivative_and_jacobian(state, u, static)
+    f_moved, j_moved = start.derivative_and_jacobian(state + shift, u, start.static_params(*size, moved))
+    torch.testing.assert_close(f_moved, f)
+    torch.testing.assert_close(j_moved, j)
+    # it reads the displacement since t0: the frame model's field at (state - x0)
+    f_frame, _ = frame.derivative_and_jacobian(state - kin[:, :2], u, frame.static_params(*size, kin))
+    torch.testing.assert_close(f, f_frame)
+    f_frame_moved, _ = frame.derivative_and_jacobian(state + shift, u, frame.static_params(*size, moved))
+    assert not torch.allclose(f_frame_moved, f)  # the paper's field is not translation-invariant
+    assert make("node1-start").static_params(*size, kin).shape == (1, 2)  # x0 only
+    with pytest.raises(ValueError, match="no start origin"):
+        SecondOrderNODE(from_start=True)
+    assert not build_motion_model("node2", node_origin="start").from_start  # type: ignore[attr-defined]
+
+
+def test_node_origin_is_checked_and_old_checkpoints_read_as_frame() -> None:
+    from mtpgo.models.build import with_legacy_defaults
+    from mtpgo.models.config import ModelConfig
+
+    with pytest.raises(ValueError, match=r"node_origin .target.; valid: start, frame"):
+        ModelConfig(motion="node1", node_origin="target")
+    old = ModelConfig(motion="node1").to_dict()
+    assert old["node_origin"] == "start"
+    del old["node_origin"]
+    assert ModelConfig.from_dict(with_legacy_defaults(old)).node_origin == "frame"

@@ -106,6 +106,18 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
     }
     assert _offset(node2, store) == "on"
     assert _offset({"motion": "1xi", "checkpoint": "missing.pt"}, store) == "?"
+    node1 = {
+        "motion": "node1",
+        "checkpoint": "x.pt",
+        "model_config": build_model({"motion": "node1"}).config.to_dict(),
+    }
+    assert _offset(node1, store) == "on, from t0"
+    old_node1 = {
+        "motion": "node1",
+        "checkpoint": "x.pt",
+        "model_config": {"motion": "node1", "input_offset": True},
+    }
+    assert _offset(old_node1, store) == "on"  # written before node_origin: the scene frame
 
 
 @pytest.mark.parametrize("offset", [True, False])

@@ -21,6 +21,7 @@ __all__ = [
     "JACOBIANS",
     "LEARNED_MOTION_MODELS",
     "MOTION_MODELS",
+    "NODE_ORIGINS",
     "ConstantAcceleration",
     "ConstantVelocity",
     "Curvature",
@@ -54,6 +55,10 @@ MOTION_MODELS: dict[str, type[MotionModel]] = {
     "ca": ConstantAcceleration,
 }
 
+# Where NODE1's fields measure positions from (ModelConfig.node_origin): the agent's t0 position or the
+# scene frame's origin (the paper's).
+NODE_ORIGINS: tuple[str, ...] = ("start", "frame")
+
 LEARNED_MOTION_MODELS: dict[str, type[MotionModel]] = {
     name: cls for name, cls in MOTION_MODELS.items() if cls.learnable
 }
@@ -64,6 +69,7 @@ def build_motion_model(
     bounds: tuple[float, float] | None = None,
     output_scale: float | None = None,
     input_offset: bool = False,
+    node_origin: str = "frame",
 ) -> MotionModel:
     """Build a motion model by registry name.
 
@@ -75,6 +81,8 @@ def build_motion_model(
         input_offset: ``ModelConfig.input_offset``; builds the relative form of a neural ODE that has
             one (NODE1, NODE2). The other models' offsets (``MotionModel.input_offset``) are added to
             the inputs by the predictor.
+        node_origin: ``ModelConfig.node_origin``; ``"start"`` builds a neural ODE whose fields read
+            positions (NODE1) with them measured from the t0 position; ignored by the others.
 
     Raises:
         ValueError: for an unknown name (the message lists the valid ones) or invalid bounds.
@@ -87,5 +95,6 @@ def build_motion_model(
         ) from None
     if issubclass(cls, NeuralODEModel):
         relative = input_offset and cls.relative_kinematics is not None
-        return cls(bounds, output_scale=output_scale, relative=relative)
+        from_start = node_origin == "start" and cls.start_origin
+        return cls(bounds, output_scale=output_scale, relative=relative, from_start=from_start)
     return cls(bounds)

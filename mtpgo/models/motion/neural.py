@@ -78,6 +78,8 @@ class NeuralODEModel(MotionModel):
         output_scale: output unit of the fields (``None``: ``default_output_scale``).
         relative: the fields drive the states relative to their t0 derivatives (only models that
             set ``relative_kinematics``; ``ModelConfig.input_offset``).
+        from_start: the fields read the field states relative to their t0 values (only models that
+            set ``start_origin``; ``ModelConfig.node_origin`` ``"start"``).
     """
 
     input_names = ("u1", "u2")
@@ -92,6 +94,9 @@ class NeuralODEModel(MotionModel):
     # Kinematics (indices into mtpgo.scene.KINEMATICS) that a relative model adds to its fields:
     # f = k0 + output_scale * g, with k0 read at t0 and carried as the static parameters.
     relative_kinematics: ClassVar[tuple[int, int] | None] = None
+    # Whether the fields can read the field states relative to their t0 values (NODE1's positions:
+    # f(x - x0, y - y0, u) is the same field for every agent wherever it is in the scene frame).
+    start_origin: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -100,11 +105,15 @@ class NeuralODEModel(MotionModel):
         layers: int = 2,
         output_scale: float | None = None,
         relative: bool = False,
+        from_start: bool = False,
     ) -> None:
         super().__init__(bounds)
         if relative and self.relative_kinematics is None:
             raise ValueError(f"{self.name} has no relative form")
+        if from_start and not self.start_origin:
+            raise ValueError(f"{self.name}'s fields do not read positions; it has no start origin")
         self.relative = relative
+        self.from_start = from_start
         self.f1 = ScalarMLP(3, hidden, layers)
         self.f2 = ScalarMLP(3, hidden, layers)
         self.output_scale = float(self.default_output_scale if output_scale is None else output_scale)
@@ -130,13 +139,31 @@ class NeuralODEModel(MotionModel):
         return v1, v2, g1, g2
 
     def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
-        """Empty, or for a relative model the t0 kinematics its fields are relative to (..., 2)."""
-        if not self.relative:
+        """The t0 values the fields are relative to: (..., 0), (..., 2) or (..., 4).
+
+        A relative model's t0 derivatives (``relative_kinematics``) first, then, with ``from_start``,
+        the t0 field states (``field_states``: NODE1's ``x0, y0``).
+        """
+        if not (self.relative or self.from_start):
             return super().static_params(length, width, kin)
-        if kin is None or self.relative_kinematics is None:
-            raise ValueError(f"relative {self.name} needs the t0 kinematics")
-        i, j = self.relative_kinematics
-        return torch.stack([kin[..., i], kin[..., j]], dim=-1)
+        if kin is None:
+            raise ValueError(f"{self.name} with t0-relative fields needs the t0 kinematics")
+        picks: list[int] = []
+        if self.relative and self.relative_kinematics is not None:
+            picks += self.relative_kinematics
+        if self.from_start:
+            picks += [self.field_states[0], self.field_states[0] + 1]
+        return torch.stack([kin[..., i] for i in picks], dim=-1)
+
+    def _field_input(self, state: Tensor, static: Tensor) -> Tensor:
+        """``state`` with the field states measured from their t0 values (``from_start``), else as is."""
+        if not self.from_start:
+            return state
+        i, k = self.field_states[0], 2 if self.relative else 0
+        read = state[..., i : i + 2] - static[..., k : k + 2]
+        lead = read.shape[:-1]
+        before, after = state[..., :i], state[..., i + 2 :]
+        return torch.cat([before.expand(*lead, i), read, after.expand(*lead, after.shape[-1])], dim=-1)
 
     def _offset_fields(self, v1: Tensor, v2: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         """The fields plus the relative model's t0 values (a constant: the Jacobian is unchanged)."""
@@ -163,6 +190,10 @@ class FirstOrderNODE(NeuralODEModel):
     Relative (``ModelConfig.input_offset``): :math:`\\dot x = v_{x,0} + f_1, \\ \\dot y = v_{y,0} + f_2`
     with the t0 velocity as static parameters, so zero fields are constant velocity (a field of
     absolute highway speeds from positions and one input is the ill-conditioned problem of 1XI).
+
+    From the start (``ModelConfig.node_origin`` ``"start"``): the fields read :math:`x - x_0, y - y_0`,
+    the displacement since t0, instead of the scene-frame position (where a highway neighbour starts up
+    to 300 m from the target and every agent's field is evaluated in a different region of its input).
     """
 
     name = "node1"
@@ -172,9 +203,10 @@ class FirstOrderNODE(NeuralODEModel):
     field_scale = 50.0
     default_output_scale = 10.0
     relative_kinematics = (2, 3)  # vx, vy
+    start_origin = True
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        v1, v2, g1, g2 = self.fields(state, u)
+        v1, v2, g1, g2 = self.fields(self._field_input(state, static), u)  # a shift: same Jacobian
         v1, v2 = self._offset_fields(v1, v2, static)
         return torch.stack([v1, v2], dim=-1), torch.stack([g1, g2], dim=-2)
 
