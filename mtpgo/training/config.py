@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.losses import LossSchedule
@@ -13,6 +14,8 @@ from mtpgo.models.motion import MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS
 from mtpgo.training.bounds import DEFAULT_PERCENTILE
+
+PLAN_WINDOW: Final = 3  # epochs whose mean time TrainConfig.fit_plan projects the rest of the budget with
 
 __all__ = ["TrainConfig"]
 
@@ -38,8 +41,8 @@ class TrainConfig:
         lr_final: learning-rate factor reached at the last planned epoch (cosine annealing).
         grad_clip: gradient-norm clip.
         seed: seeds the initial weights, the shuffling and the teacher-forcing draws.
-        max_minutes: wall-clock budget; after every epoch the planned epochs are cut to what the
-            budget affords at the mean epoch time so far (:meth:`fit_plan`), and training stops
+        max_minutes: wall-clock budget; after every epoch the planned epochs are refitted to what the
+            budget affords at the recent epoch time (:meth:`fit_plan`), and training stops
             (resumably, after validating its last weights) when the budget is spent.
         max_steps: stop (resumably) after this many optimizer steps in all (for tests and interruption).
         workers: data-loader worker processes.
@@ -130,19 +133,25 @@ class TrainConfig:
             kinematics_weight=self.kinematics_weight,
         )
 
-    def fit_plan(self, planned: int, epochs_done: int, elapsed_s: float) -> int:
-        """The planned epochs once ``epochs_done`` epochs have taken ``elapsed_s`` seconds.
+    def fit_plan(self, planned: int, epoch_ends_s: Sequence[float]) -> int:
+        """The planned epochs once epochs ended at the cumulative wall times ``epoch_ends_s`` [s].
 
         Without ``max_minutes`` the plan stands. With it, after every epoch, the plan becomes the
-        epochs the budget affords at the mean epoch time so far, never more than the current plan (or
-        ``epochs``) and never fewer than the epochs done. Refitting only after the first epoch let a
-        run that slowed down later (a shared machine) stop at the budget part-way through its
-        learning-rate and loss schedule (highD 1XI: 49 of 76 planned epochs).
+        epochs done plus those the rest of the budget affords at the mean time of the last
+        ``PLAN_WINDOW`` epochs, at most ``epochs``, never fewer than the epochs done. It may grow
+        again: with the mean over all epochs and a plan that only shrank, one slow first epoch (a
+        test suite run beside it) cut highD 1XI's plan to 48 epochs that then took 23 of its 30
+        minutes; refitting only after the first epoch let a run that slowed down later stop at the
+        budget part-way through its learning-rate and loss schedule (49 of 76 planned epochs).
         """
-        if self.max_minutes is None or epochs_done < 1:
+        done = len(epoch_ends_s)
+        if self.max_minutes is None or done < 1:
             return planned
-        fits = math.floor(self.max_minutes * 60.0 * epochs_done / max(elapsed_s, 1e-6))
-        return max(epochs_done, min(planned, self.epochs, fits))
+        k = min(PLAN_WINDOW, done)
+        start = epoch_ends_s[-1 - k] if done > k else 0.0
+        per_epoch = max((epoch_ends_s[-1] - start) / k, 1e-6)
+        left = self.max_minutes * 60.0 - epoch_ends_s[-1]
+        return max(done, min(self.epochs, done + math.floor(left / per_epoch)))
 
     def lr_at(self, epoch: int, epochs: int) -> float:
         """Cosine annealing from ``lr`` (epoch 0) to ``lr * lr_final`` (last planned epoch)."""

@@ -260,7 +260,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
                     log.info("epoch %d/%d: loss %.3f, val ADE %.3f, ANLL %.3f (%.0f s)", epoch + 1, planned,
                              row["train_loss"], row["val_ade"], row["val_anll"], row["wall_s"])  # fmt: skip
                     if epoch_done:  # fit the plan to the budget
-                        planned = cfg.fit_plan(planned, epoch + 1, row["wall_s"])
+                        ends = [r["wall_s"] for r in progress["history"] if r["epoch"] == int(r["epoch"])]
+                        planned = cfg.fit_plan(planned, ends)
                 progress["planned_epochs"] = world.broadcast_int(planned)
                 if epoch_done:
                     progress["epoch"] = epoch + 1

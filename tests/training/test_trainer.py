@@ -59,9 +59,12 @@ def test_budget_stop_still_keeps_a_validated_best(tiny_config: TrainConfig) -> N
 
 def test_the_plan_is_refitted_to_the_budget_after_every_epoch(tiny_config: TrainConfig) -> None:
     cfg = dataclasses.replace(tiny_config, epochs=100, max_minutes=10.0)  # 600 s
-    assert cfg.fit_plan(100, 1, 6.0) == 100  # 6 s per epoch: 100 fit, capped by epochs
-    assert cfg.fit_plan(100, 1, 10.0) == 60
-    assert cfg.fit_plan(60, 20, 300.0) == 40  # slowed down to 15 s per epoch: 40 fit in 600 s
-    assert cfg.fit_plan(40, 20, 100.0) == 40  # sped up: the plan never grows back
-    assert cfg.fit_plan(40, 30, 900.0) == 30  # over budget: never fewer than the epochs done
-    assert dataclasses.replace(cfg, max_minutes=None).fit_plan(100, 1, 1e6) == 100
+    assert cfg.fit_plan(100, [6.0]) == 100  # 6 s per epoch: 100 fit, capped by epochs
+    assert cfg.fit_plan(100, [10.0]) == 60
+    ends = [10.0 * (i + 1) for i in range(17)] + [215.0, 260.0, 305.0]  # slowed to 45 s per epoch
+    assert cfg.fit_plan(60, ends) == 20 + 6  # at the last 3 epochs' 45 s, the 295 s left fit 6 more
+    quick = [50.0, 55.0, 60.0, 65.0]  # a slow first epoch (another process), then 5 s per epoch
+    assert cfg.fit_plan(12, quick) == 100  # grows back: the 535 s left fit 107 more, capped by epochs
+    assert cfg.fit_plan(40, [30.0 * (i + 1) for i in range(30)]) == 30  # over budget: never below done
+    assert dataclasses.replace(cfg, max_minutes=None).fit_plan(100, [1e6]) == 100
+    assert cfg.fit_plan(7, []) == 7
