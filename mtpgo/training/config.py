@@ -139,7 +139,8 @@ class TrainConfig:
         Without ``max_minutes`` the plan stands. With it, after every epoch, the plan becomes the
         epochs done plus those the rest of the budget affords at the mean time of the last
         ``PLAN_WINDOW`` epochs, at most ``epochs``, never fewer than the epochs done. It may grow
-        again: with the mean over all epochs and a plan that only shrank, one slow first epoch (a
+        again, as far as the loss schedule's phases (EWTA, blend, teacher forcing) that have ended
+        stay ended. With the mean over all epochs and a plan that only shrank, one slow first epoch (a
         test suite run beside it) cut highD 1XI's plan to 48 epochs that then took 23 of its 30
         minutes; refitting only after the first epoch let a run that slowed down later stop at the
         budget part-way through its learning-rate and loss schedule (49 of 76 planned epochs).
@@ -151,7 +152,14 @@ class TrainConfig:
         start = epoch_ends_s[-1 - k] if done > k else 0.0
         per_epoch = max((epoch_ends_s[-1] - start) / k, 1e-6)
         left = self.max_minutes * 60.0 - epoch_ends_s[-1]
-        return max(done, min(self.epochs, done + math.floor(left / per_epoch)))
+        fit = max(done, min(self.epochs, done + math.floor(left / per_epoch)))
+        # growing moves the schedule's phase ends later: keep those the run has passed behind it
+        # (a grown plan must not send a run in its NLL phase back to EWTA or teacher forcing)
+        ends = ("ewta_end", "blend_end", "teacher_forcing_epochs")
+        passed = [e for e in ends if getattr(self.schedule(planned), e) <= done]
+        while fit > planned and any(getattr(self.schedule(fit), e) > done for e in passed):
+            fit -= 1
+        return fit
 
     def lr_at(self, epoch: int, epochs: int) -> float:
         """Cosine annealing from ``lr`` (epoch 0) to ``lr * lr_final`` (last planned epoch)."""

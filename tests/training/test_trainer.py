@@ -63,8 +63,12 @@ def test_the_plan_is_refitted_to_the_budget_after_every_epoch(tiny_config: Train
     assert cfg.fit_plan(100, [10.0]) == 60
     ends = [10.0 * (i + 1) for i in range(17)] + [215.0, 260.0, 305.0]  # slowed to 45 s per epoch
     assert cfg.fit_plan(60, ends) == 20 + 6  # at the last 3 epochs' 45 s, the 295 s left fit 6 more
-    quick = [50.0, 55.0, 60.0, 65.0]  # a slow first epoch (another process), then 5 s per epoch
-    assert cfg.fit_plan(12, quick) == 100  # grows back: the 535 s left fit 107 more, capped by epochs
+    quick = [50.0, 55.0, 60.0, 65.0, 70.0]  # a slow first epoch (another process), then 5 s per epoch
+    assert cfg.fit_plan(60, quick) == 100  # grows back: the 530 s left fit 106 more, capped by epochs
+    # but only as far as the loss-schedule phases that have ended stay ended: a plan of 12 ended its
+    # blend (and teacher forcing) at 12 // 4 = 3 epochs; after 4, a plan of 20 would restart them
+    assert cfg.schedule(12).blend_end == 3 and cfg.schedule(19).blend_end == 4 < cfg.schedule(20).blend_end
+    assert cfg.fit_plan(12, quick[:4]) == 19
     assert cfg.fit_plan(40, [30.0 * (i + 1) for i in range(30)]) == 30  # over budget: never below done
     assert dataclasses.replace(cfg, max_minutes=None).fit_plan(100, [1e6]) == 100
     assert cfg.fit_plan(7, []) == 7
