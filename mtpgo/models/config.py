@@ -84,10 +84,12 @@ class ModelConfig:
             model on a highway otherwise has to output 30 m/s to 0.1 %. A deviation from the paper's
             parametrisation; checkpoints written before the field existed read as ``False``
             (:func:`mtpgo.models.build.with_legacy_defaults`).
-        node_origin: where NODE1's fields measure the positions they read from: ``"start"``, the
-            agent's own t0 position, f(x - x0, y - y0, u); ``"frame"``, the scene frame's origin (the
-            target's t0 position), the paper's f(x, y, u), as checkpoints written before the field
-            existed read. Only NODE1 reads positions; the other models ignore it.
+        node_origin: where NODE1's fields measure the positions they read from: ``"frame"``, the
+            scene frame's origin (the target's t0 position), the paper's f(x, y, u), also what
+            checkpoints written before the field existed read as; ``"start"``, the agent's own t0
+            position, f(x - x0, y - y0, u), the same field wherever an agent starts (a variant: on the
+            synthetic highway it validated no better, 0.224 against 0.220 m after 30 minutes). Only
+            NODE1 reads positions; the other models ignore it.
     """
 
     dataset: str = "round"
@@ -111,7 +113,7 @@ class ModelConfig:
     scale_inputs: bool = True
     node_output_scale: float | None = None
     input_offset: bool = True
-    node_origin: str = "start"
+    node_origin: str = "frame"
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)

@@ -205,10 +205,12 @@ def reproduce(opts: ReproduceOptions) -> int:
     if opts.entries:
         todo = [e for e in todo if e.id in opts.entries]
     log.info("reproduce: %d entries to do: %s", len(todo), ", ".join(e.id for e in todo))
-    for entry in [e for e in todo if not e.learned]:
+    baselines = [e for e in todo if not e.learned]
+    for entry in baselines:
         _add_baseline(entry, opts, cache, standard)
-    write_report(opts.store, opts.docs, opts.data_root)
     queue = [e for e in todo if e.learned]
+    if baselines or not queue:  # else written after each training (it evaluates checkpoints: ~1 min)
+        write_report(opts.store, opts.docs, opts.data_root)
     running: list[tuple[GridEntry, subprocess.Popen[bytes], Path]] = []
     failed = 0
     while queue or running:

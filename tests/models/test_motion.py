@@ -473,9 +473,10 @@ def test_node_origin_is_checked_and_old_checkpoints_read_as_frame() -> None:
     from mtpgo.models.build import with_legacy_defaults
     from mtpgo.models.config import ModelConfig
 
-    with pytest.raises(ValueError, match=r"node_origin .target.; valid: start, frame"):
+    with pytest.raises(ValueError, match=r"node_origin .target.; valid: frame, start"):
         ModelConfig(motion="node1", node_origin="target")
     old = ModelConfig(motion="node1").to_dict()
-    assert old["node_origin"] == "start"
+    assert old["node_origin"] == "frame"  # the paper's
+    assert ModelConfig.from_dict({**old, "node_origin": "start"}).node_origin == "start"
     del old["node_origin"]
     assert ModelConfig.from_dict(with_legacy_defaults(old)).node_origin == "frame"

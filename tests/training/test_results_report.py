@@ -109,7 +109,7 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
     node1 = {
         "motion": "node1",
         "checkpoint": "x.pt",
-        "model_config": build_model({"motion": "node1"}).config.to_dict(),
+        "model_config": build_model({"motion": "node1", "node_origin": "start"}).config.to_dict(),
     }
     assert _offset(node1, store) == "on, from t0"
     old_node1 = {
@@ -118,6 +118,12 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
         "model_config": {"motion": "node1", "input_offset": True},
     }
     assert _offset(old_node1, store) == "on"  # written before node_origin: the scene frame
+    frame = {
+        "motion": "node1",
+        "checkpoint": "x.pt",
+        "model_config": build_model({"motion": "node1"}).config.to_dict(),
+    }
+    assert _offset(frame, store) == "on"
 
 
 @pytest.mark.parametrize("offset", [True, False])

@@ -55,9 +55,9 @@ MOTION_MODELS: dict[str, type[MotionModel]] = {
     "ca": ConstantAcceleration,
 }
 
-# Where NODE1's fields measure positions from (ModelConfig.node_origin): the agent's t0 position or the
-# scene frame's origin (the paper's).
-NODE_ORIGINS: tuple[str, ...] = ("start", "frame")
+# Where NODE1's fields measure positions from (ModelConfig.node_origin): the scene frame's origin (the
+# paper's) or the agent's own t0 position.
+NODE_ORIGINS: tuple[str, ...] = ("frame", "start")
 
 LEARNED_MOTION_MODELS: dict[str, type[MotionModel]] = {
     name: cls for name, cls in MOTION_MODELS.items() if cls.learnable

@@ -1,0 +1,43 @@
+"""``mtpgo reproduce`` end to end: standard data, a baseline and a training subprocess, store, report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mtpgo.training.reproduce import ReproduceOptions, reproduce
+
+
+@pytest.mark.slow
+def test_reproduce_trains_evaluates_stores_and_reports(tmp_path: Path) -> None:
+    store, runs, docs = tmp_path / "store", tmp_path / "runs", tmp_path / "docs"
+    opts = ReproduceOptions(
+        entries=("round/cv-rk4", "round/2xi-rk4"),
+        store=store,
+        data_root=tmp_path / "standard",
+        runs=runs,
+        docs=docs,
+        budget_minutes=5.0,
+        epochs=2,
+        max_steps=3,
+        timing_scenes=3,
+        input_offset=False,
+    )
+    assert reproduce(opts) == 0
+    learned = json.loads((store / "round" / "2xi-rk4.json").read_text())
+    assert learned["training"]["steps"] == 3 and learned["training"]["recipe"]["epochs"] == 2
+    assert learned["training"]["train_config"]["input_offset"] is False
+    assert learned["metrics"]["ade"] > 0 and learned["inference"]["scenes"] == 3
+    assert (store / "round" / "cv-rk4.json").is_file() and (store / "round" / "2xi-rk4.pt").is_file()
+    report = (docs / "results.md").read_text()
+    assert "round/2xi-rk4" in report and "where the error lies" in report
+    assert (tmp_path / "standard" / "standard.json").is_file()
+
+    # a second run finds both in the store: it trains nothing and rewrites the report
+    stamp = (runs / "round" / "2xi-rk4" / "train.log").stat().st_mtime_ns
+    (docs / "results.md").unlink()
+    assert reproduce(opts) == 0
+    assert (docs / "results.md").is_file()
+    assert (runs / "round" / "2xi-rk4" / "train.log").stat().st_mtime_ns == stamp
