@@ -141,7 +141,7 @@ class TrainConfig:
         ``PLAN_WINDOW`` epochs, at most ``epochs``, never fewer than the epochs done. It may grow
         again, as far as the loss schedule's phases (EWTA, blend, teacher forcing) that have ended
         stay ended. With the mean over all epochs and a plan that only shrank, one slow first epoch (a
-        test suite run beside it) cut highD 1XI's plan to 48 epochs that then took 23 of its 30
+        test suite run beside it) cut highD 1XI's plan to 48 epochs that then took 22 of its 30
         minutes; refitting only after the first epoch let a run that slowed down later stop at the
         budget part-way through its learning-rate and loss schedule (49 of 76 planned epochs).
         """

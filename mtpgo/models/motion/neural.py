@@ -78,7 +78,7 @@ class NeuralODEModel(MotionModel):
         output_scale: output unit of the fields (``None``: ``default_output_scale``).
         relative: the fields drive the states relative to their t0 derivatives (only models that
             set ``relative_kinematics``; ``ModelConfig.input_offset``).
-        from_start: the fields read the field states relative to their t0 values (only models that
+        from_start: the fields read positions measured from the t0 position (only models that
             set ``start_origin``; ``ModelConfig.node_origin`` ``"start"``).
     """
 
@@ -94,7 +94,7 @@ class NeuralODEModel(MotionModel):
     # Kinematics (indices into mtpgo.scene.KINEMATICS) that a relative model adds to its fields:
     # f = k0 + output_scale * g, with k0 read at t0 and carried as the static parameters.
     relative_kinematics: ClassVar[tuple[int, int] | None] = None
-    # Whether the fields can read the field states relative to their t0 values (NODE1's positions:
+    # Whether the fields read positions, which they can measure from the t0 position instead (NODE1:
     # f(x - x0, y - y0, u) is the same field for every agent wherever it is in the scene frame).
     start_origin: ClassVar[bool] = False
 
@@ -142,7 +142,7 @@ class NeuralODEModel(MotionModel):
         """The t0 values the fields are relative to: (..., 0), (..., 2) or (..., 4).
 
         A relative model's t0 derivatives (``relative_kinematics``) first, then, with ``from_start``,
-        the t0 field states (``field_states``: NODE1's ``x0, y0``).
+        the t0 position ``x0, y0`` (the last two).
         """
         if not (self.relative or self.from_start):
             return super().static_params(length, width, kin)
@@ -152,18 +152,8 @@ class NeuralODEModel(MotionModel):
         if self.relative and self.relative_kinematics is not None:
             picks += self.relative_kinematics
         if self.from_start:
-            picks += [self.field_states[0], self.field_states[0] + 1]
+            picks += [0, 1]  # x, y in mtpgo.scene.KINEMATICS
         return torch.stack([kin[..., i] for i in picks], dim=-1)
-
-    def _field_input(self, state: Tensor, static: Tensor) -> Tensor:
-        """``state`` with the field states measured from their t0 values (``from_start``), else as is."""
-        if not self.from_start:
-            return state
-        i, k = self.field_states[0], 2 if self.relative else 0
-        read = state[..., i : i + 2] - static[..., k : k + 2]
-        lead = read.shape[:-1]
-        before, after = state[..., :i], state[..., i + 2 :]
-        return torch.cat([before.expand(*lead, i), read, after.expand(*lead, after.shape[-1])], dim=-1)
 
     def _offset_fields(self, v1: Tensor, v2: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         """The fields plus the relative model's t0 values (a constant: the Jacobian is unchanged)."""
@@ -206,7 +196,8 @@ class FirstOrderNODE(NeuralODEModel):
     start_origin = True
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        v1, v2, g1, g2 = self.fields(self._field_input(state, static), u)  # a shift: same Jacobian
+        read = state - static[..., -2:] if self.from_start else state  # displacement: same Jacobian
+        v1, v2, g1, g2 = self.fields(read, u)
         v1, v2 = self._offset_fields(v1, v2, static)
         return torch.stack([v1, v2], dim=-1), torch.stack([g1, g2], dim=-2)
 
