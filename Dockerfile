@@ -1,6 +1,6 @@
 # The mtpgo prediction service on CPU: `docker build -t mtpgo . && docker run -p 8000:8000 mtpgo`.
 # Installs the way the Makefile does (torch pinned first, then the project) and serves the shipped model
-# store with the README's entry point. Build on a machine whose pip index carries the CPU wheel of torch,
+# store with the entry point of `make serve`. Build on a machine whose pip index carries the CPU wheel of torch,
 # or name an index that does: --build-arg PIP_EXTRA_INDEX_URL=<url> (pip reads it from the environment).
 FROM python:3.11-slim
 

@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install serve test lint bench clean
+.PHONY: install serve test test-slow docs lint bench clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,14 @@ lint: $(STAMP)
 
 test: lint
 	$(VENV)/bin/pytest -q
+
+# the heavy checks kept out of `make test` (ONNX parity over the grid, reproduce end to end, the store)
+test-slow: $(STAMP)
+	$(VENV)/bin/pytest -q -m slow
+
+# regenerate the generated parts of docs/ (the settings table of docs/service.md)
+docs: $(STAMP)
+	$(PY) -m mtpgo.service.settings_doc
 
 bench: $(STAMP)
 	$(PY) -m bench.models

@@ -1,8 +1,9 @@
-"""The Dockerfile: hadolint-clean, and its commands match the README, the Makefile, the CLI and the service.
+"""The Dockerfile: hadolint-clean, and its commands match its docs, the Makefile, the CLI and the service.
 
-No Docker engine runs here, so the file is parsed: its entry point must be the README's ``mtpgo serve``
-command and parse with the real CLI, its port and health check must be the service's, its ``MTPGO_*``
-variables real settings documented in the README, and ``.dockerignore`` must keep what it copies.
+No Docker engine runs here, so the file is parsed: its entry point must be the ``mtpgo serve`` command
+of docs/docker.md and parse with the real CLI, its port and health check must be the service's, its
+``MTPGO_*`` variables real settings documented in docs/service.md, and ``.dockerignore`` must keep what
+it copies.
 """
 
 from __future__ import annotations
@@ -99,9 +100,7 @@ def test_entry_point_is_the_readmes_serve_command() -> None:
     (entry,), (cmd,) = args_of("ENTRYPOINT"), args_of("CMD")
     argv = exec_form(entry) + exec_form(cmd)
     assert argv == SERVE
-    assert " ".join(SERVE) in (ROOT / "README.md").read_text(), (
-        "the README's Docker section names the command"
-    )
+    assert " ".join(SERVE) in (ROOT / "docs" / "docker.md").read_text(), "docs/docker.md names the command"
     assert "$(VENV)/bin/mtpgo serve" in (ROOT / "Makefile").read_text()
     parsed = build_parser().parse_args(argv[1:])
     assert (parsed.command, parsed.host, int(parsed.port)) == ("serve", "0.0.0.0", 8000)
@@ -123,14 +122,14 @@ def test_port_and_health_check_are_the_services() -> None:
     assert "/health/ready" in paths
 
 
-def test_mtpgo_variables_are_settings_documented_in_the_readme() -> None:
-    readme = (ROOT / "README.md").read_text()
+def test_mtpgo_variables_are_documented_settings() -> None:
+    readme = (ROOT / "docs" / "service.md").read_text()
     variables = {k: v for k, v in env().items() if k.startswith("MTPGO_")}
     assert "MTPGO_MODEL_STORE" in variables
     for key, value in variables.items():
         field = key.removeprefix("MTPGO_").lower()
         assert field in Settings.model_fields, f"{key} is no setting"
-        assert key in readme, f"{key} is not in the README"
+        assert key in readme, f"{key} is not in docs/service.md"
         assert Settings(**{field: value}) is not None
     store = variables["MTPGO_MODEL_STORE"]
     assert (
