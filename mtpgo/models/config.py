@@ -67,10 +67,9 @@ class ModelConfig:
             :func:`mtpgo.models.build.with_legacy_defaults`).
         scale_inputs: the decoder's input units are in multiples of the bounds: u = HardTanh_b(b * z)
             for the network output z, so every motion model starts from the same output scale (1XI's
-            inputs are velocities of ~10 m/s, ST's steering angles of ~0.1 rad). The same function class,
-            but far quicker to train (1XI on rounD: validation ADE 1.9 m against 4.2 m after the same
-            288 steps). ``False`` feeds z itself, as checkpoints written before the field existed do
-            (:func:`mtpgo.models.build.with_legacy_defaults`).
+            inputs are velocities of ~10 m/s, ST's steering angles of ~0.1 rad): the same function
+            class, better conditioned (measured in docs/library.md). ``False`` feeds z itself, as
+            checkpoints written before the field existed do (:func:`mtpgo.models.build.with_legacy_defaults`).
         node_output_scale: output unit of the neural ODEs' MLP fields, f = s * g (``None``: the motion
             model's ``default_output_scale``, 10 m/s for NODE1's velocities, 1 for NODE2); checkpoints
             written before the field existed read as 1 (their fields output raw units).
@@ -87,10 +86,8 @@ class ModelConfig:
         node_origin: where NODE1's fields measure the positions they read from: ``"frame"``, the
             scene frame's origin (the target's t0 position), the paper's f(x, y, u), also what
             checkpoints written before the field existed read as; ``"start"``, the agent's own t0
-            position, f(x - x0, y - y0, u), the same field wherever an agent starts (a variant,
-            measured once on the synthetic highway: 0.224 m val ADE after 30 minutes against the
-            frame origin's 0.220 after 20 and 0.094 after 60). Only NODE1 reads positions; the other
-            models ignore it.
+            position, f(x - x0, y - y0, u), the same field wherever an agent starts (a variant; its
+            measurement is in docs/library.md). Only NODE1 reads positions; the other models ignore it.
     """
 
     dataset: str = "round"

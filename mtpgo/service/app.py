@@ -46,8 +46,7 @@ async def _load(app: FastAPI) -> None:
         registry.finalize()
     # Everything loaded so far (torch, the models, ONNX sessions: ~400k objects) lives as long as the
     # process: keep it out of the collector's scans, or each full collection, triggered by the objects
-    # requests allocate, walks all of it (measured when answers were still built as nested lists: a
-    # 9-agent answer took 6 ms, 1 ms with the heap frozen).
+    # requests allocate, walks all of it (docs/benchmarks.md).
     gc.collect()
     gc.freeze()
     registry.start()

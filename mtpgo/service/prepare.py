@@ -151,9 +151,8 @@ def agent_predictions(
 
     Each is an :class:`~mtpgo.service.schemas.AgentPrediction` as a plain dict whose ``means`` and
     ``covariances`` are float64 arrays rounded to ``options.decimals`` (float64 first: float32 values
-    would print as 30.000999450683594), for the route to encode with orjson. Building the
-    pydantic models' nested lists instead cost 11 000 Python floats per 9-agent scene, the largest
-    non-inference part of a request.
+    would print as 30.000999450683594), for the route to encode with orjson: no Python float per
+    value, which the pydantic models' nested lists would cost.
     """
     frame = prepared.frame
     mirror = np.array([1.0, prepared.y_sign])

@@ -140,10 +140,9 @@ class TrainConfig:
         epochs done plus those the rest of the budget affords at the mean time of the last
         ``PLAN_WINDOW`` epochs, at most ``epochs``, never fewer than the epochs done. It may grow
         again, as far as the loss schedule's phases (EWTA, blend, teacher forcing) that have ended
-        stay ended. With the mean over all epochs and a plan that only shrank, one slow first epoch (a
-        test suite run beside it) cut highD 1XI's plan to 48 epochs that then took 22 of its 30
-        minutes; refitting only after the first epoch let a run that slowed down later stop at the
-        budget part-way through its learning-rate and loss schedule (49 of 76 planned epochs).
+        stay ended. The recent window, and refitting after every epoch, keep one slow epoch from
+        cutting the plan for good and let a run that slows down still end its schedule (the runs that
+        showed both: docs/training.md).
         """
         done = len(epoch_ends_s)
         if self.max_minutes is None or done < 1:
