@@ -5,15 +5,15 @@ ahead, weight 0.7, and a 1 m lateral offset, weight 0.3). Mapped back by the ser
 the constant-velocity extrapolation in the *client's* frame, which checks every frame transform
 (translation, highway rotation, y-down mirror) without a trained model.
 
-Scenes whose id starts with ``boom`` make the whole batch raise; ``sleep:<seconds>`` makes the batch
-sleep first (for deadline and queue tests).
+Scenes whose id starts with ``boom`` make the whole batch raise; ``hold`` makes the batch wait until
+the test sets the runner's ``release`` event (for deadline and queue tests); ``started`` tells the test
+that a batch left the queue.
 """
 
 from __future__ import annotations
 
 import asyncio
 import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,14 +43,16 @@ class FakeRunner:
         self.batches: list[int] = []  # scenes per batch run
         self.ran: list[str | None] = []  # scene ids run
         self.lock = threading.Lock()
+        self.started = threading.Event()  # set when the first batch starts (the queue gave it up)
+        self.release = threading.Event()  # lets ``hold`` batches finish
 
     def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
         with self.lock:
             self.batches.append(len(scenes))
             self.ran.extend(s.scene_id for s in scenes)
-        for s in scenes:
-            if s.scene_id and s.scene_id.startswith("sleep:"):
-                time.sleep(float(s.scene_id.split(":")[1]))
+        self.started.set()
+        if any(s.scene_id and s.scene_id.startswith("hold") for s in scenes):
+            self.release.wait(10.0)
         if any(s.scene_id and s.scene_id.startswith("boom") for s in scenes):
             raise RuntimeError("scripted failure")
         return [self._one(s) for s in scenes]

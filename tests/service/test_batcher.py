@@ -14,17 +14,33 @@ from mtpgo.service.metrics import ServiceMetrics
 
 
 class Recorder:
-    """``scenes -> 10 * scene``, recording the scenes of each batch; optionally blocks on a gate."""
+    """``scenes -> 10 * scene``, recording the scenes of each batch; optionally blocks on a gate.
+
+    ``entered`` is set once a batch has left the queue and reached the runner.
+    """
 
     def __init__(self, gate: threading.Event | None = None) -> None:
         self.batches: list[list[int]] = []
         self.gate = gate
+        self.entered = threading.Event()
 
     def __call__(self, scenes: list[int]) -> list[int]:
+        self.entered.set()
         if self.gate is not None:
             self.gate.wait(5.0)
         self.batches.append(list(scenes))
         return [10 * s for s in scenes]
+
+
+async def _held(run: Recorder) -> None:
+    """Wait until the runner thread holds its first batch at the gate."""
+    assert await asyncio.to_thread(run.entered.wait, 5.0), "the first batch never reached the runner"
+
+
+async def _queued(batcher: Batcher[int, int], depth: int) -> None:
+    """Let the submitted tasks run up to their first await (where they have queued), then check it."""
+    await asyncio.sleep(0)  # one loop turn, not a delay: every ready task steps once
+    assert batcher.depth == depth
 
 
 def _batcher(run: Recorder, **kw: float) -> Batcher[int, int]:
@@ -67,11 +83,11 @@ def test_agent_limit_splits_batches_in_arrival_order() -> None:
 
     async def main() -> list[BatchResult[int]]:
         first = asyncio.ensure_future(batcher.submit([0], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)  # the thread holds item 0 at the gate; the rest queue up
+        await _held(run)  # the thread holds item 0 at the gate; the rest queue up
         rest = asyncio.gather(
             *(batcher.submit([k], a, time.perf_counter() + 10) for k, a in [(1, 2), (2, 2), (3, 9), (4, 1)])
         )
-        await asyncio.sleep(0.05)
+        await _queued(batcher, 4)
         gate.set()
         return [await first, *await rest]
 
@@ -91,11 +107,12 @@ def test_cancelled_item_is_not_computed() -> None:
 
     async def main() -> None:
         first = asyncio.ensure_future(batcher.submit([0], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)
+        await _held(run)
         gone = asyncio.ensure_future(batcher.submit([1], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)
+        await _queued(batcher, 1)
         gone.cancel()  # the client left while queued
-        await asyncio.sleep(0.01)
+        with pytest.raises(asyncio.CancelledError):
+            await gone  # its work item's future is cancelled with it
         gate.set()
         await first
         assert (await batcher.submit([2], 1, time.perf_counter() + 10)).outputs == [20]
@@ -109,19 +126,22 @@ def test_cancelled_item_is_not_computed() -> None:
 
 def test_stop_fails_waiting_items_and_refuses_new_ones() -> None:
     gate = threading.Event()
-    batcher = _batcher(Recorder(gate), max_delay_s=0.0)
+    run = Recorder(gate)
+    batcher = _batcher(run, max_delay_s=0.0)
     batcher.start()
 
     async def main() -> None:
         running = asyncio.ensure_future(batcher.submit([0], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)
+        await _held(run)
         waiting = asyncio.ensure_future(batcher.submit([1], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)
-        threading.Timer(0.1, gate.set).start()
-        await asyncio.to_thread(batcher.stop)
-        assert (await running).outputs == [0]
+        await _queued(batcher, 1)
+        stopping = asyncio.ensure_future(asyncio.to_thread(batcher.stop))
         with pytest.raises(ModelUnavailable):
-            await waiting
+            await waiting  # failed by stop() while item 0 still runs
+        assert not running.done() and not stopping.done()  # stop() waits for the running batch
+        gate.set()
+        await stopping
+        assert (await running).outputs == [0]
         with pytest.raises(ModelUnavailable):
             await batcher.submit([2], 1, time.perf_counter() + 10)
 

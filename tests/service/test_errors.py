@@ -166,34 +166,43 @@ def test_failing_batch_is_500_and_runner_goes_on(
 
 def test_deadline_is_504(make_service: Any, roundabout_body: dict[str, Any]) -> None:
     service = make_service(request_timeout_s=0.2)
-    slow = copy.deepcopy(roundabout_body)
-    slow["scenes"][0]["id"] = "sleep:0.6"
-
-    async def both() -> list[httpx.Response]:
-        first = asyncio.ensure_future(service.arequest("POST", "/predict", json=slow))
-        await asyncio.sleep(0.05)
-        second = await service.arequest("POST", "/predict", json=roundabout_body)  # waits behind `first`
-        return [await first, second]
-
-    first, second = asyncio.run(both())
-    assert first.status_code == 504 and first.json()["code"] == "deadline_exceeded"
-    assert second.status_code == 504
     runner = service.runners["round/2xi-rk4"]
-    assert runner.ran == ["sleep:0.6"]  # the expired request was answered, not computed
+    held, late, fine = (copy.deepcopy(roundabout_body) for _ in range(3))
+    held["scenes"][0]["id"], late["scenes"][0]["id"], fine["scenes"][0]["id"] = "hold", "late", "fine"
+
+    async def run() -> list[httpx.Response]:
+        first = asyncio.ensure_future(service.arequest("POST", "/predict", json=held))
+        assert await asyncio.to_thread(runner.started.wait, 5.0), "the held request never ran"
+        second = await service.arequest("POST", "/predict", json=late)  # expires behind `first`
+        answered = await first
+        runner.release.set()
+        # FIFO: once `fine` is answered, the batcher has dealt with the expired `late` too
+        return [answered, second, await service.arequest("POST", "/predict", json=fine)]
+
+    first, second, third = asyncio.run(run())
+    assert first.status_code == 504 and first.json()["code"] == "deadline_exceeded"
+    assert second.status_code == 504 and third.status_code == 200
+    assert runner.ran == ["hold", "fine"]  # the expired request was answered, not computed
 
 
 def test_queue_full_is_503_with_retry_after(make_service: Any, roundabout_body: dict[str, Any]) -> None:
     service = make_service(queue_size=1, retry_after_s=3)
-    slow = copy.deepcopy(roundabout_body)
-    slow["scenes"][0]["id"] = "sleep:0.5"
+    runner = service.runners["round/2xi-rk4"]
+    held = copy.deepcopy(roundabout_body)
+    held["scenes"][0]["id"] = "hold"
 
     async def burst() -> list[httpx.Response]:
-        first = asyncio.ensure_future(service.arequest("POST", "/predict", json=slow))
-        await asyncio.sleep(0.1)  # `first` is running: the queue is empty again
+        first = asyncio.ensure_future(service.arequest("POST", "/predict", json=held))
+        # `first` is running: the queue is empty again
+        assert await asyncio.to_thread(runner.started.wait, 5.0), "the held request never ran"
         rest = [
             asyncio.ensure_future(service.arequest("POST", "/predict", json=roundabout_body))
             for _ in range(3)
         ]
+        while sum(r.done() for r in rest) < 2:  # one waits in the queue, two are turned away
+            await asyncio.wait([r for r in rest if not r.done()], return_when=asyncio.FIRST_COMPLETED)
+        assert not first.done() and sum(r.done() for r in rest) == 2
+        runner.release.set()
         return [await first, *[await r for r in rest]]
 
     responses = asyncio.run(burst())
