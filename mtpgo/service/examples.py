@@ -1,8 +1,8 @@
 """Worked examples of the wire format: the request and response shown in the OpenAPI docs.
 
 The request is a two-agent roundabout scene (one agent with positions only, one with full states); the
-response has the shape of a real answer to it with two components (values illustrative: the README shows
-one captured from a running server).
+response has the shape of a real answer to it with two components (values illustrative: docs/service.md
+shows one captured from a running server).
 """
 
 from __future__ import annotations

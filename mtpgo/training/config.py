@@ -27,7 +27,7 @@ def _check(kind: str, value: str, valid: tuple[str, ...] | list[str]) -> None:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training run (defaults: the paper's procedure, see ``docs`` and the README).
+    """One training run (defaults: the paper's procedure, see docs/training.md).
 
     Args:
         dataset: ``highd`` or ``round``.

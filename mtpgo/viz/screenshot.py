@@ -1,8 +1,8 @@
 """Drive the viewer page in headless Chromium: open it, load an example, predict, take a screenshot.
 
 Uses Debian's ``chromium`` (``/usr/bin/chromium``) through the Python ``playwright`` package (a dev
-dependency; its bundled driver is used, ``playwright install`` is never needed). The README's
-screenshot is made with a running service::
+dependency; its bundled driver is used, ``playwright install`` is never needed). The screenshot
+of docs/viewer.md is made with a running service::
 
     mtpgo serve --port 8000 &
     python -m mtpgo.viz.screenshot --server http://127.0.0.1:8000 --example roundabout \\

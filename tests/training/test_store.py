@@ -18,7 +18,7 @@ from mtpgo.models.config import ModelConfig
 from mtpgo.models.metrics import METRICS, MetricAccumulator
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
-from mtpgo.training.standard import DEFAULT_ROOT, cache_dir
+from mtpgo.training.standard import DEFAULT_ROOT, cache_dir, ensure_standard
 from mtpgo.training.store import DEFAULT_STORE, entry_paths, read_entries, read_entry, store_size, write_entry
 from mtpgo.training.trainer import train
 
@@ -83,14 +83,22 @@ def test_baseline_noise_fit_minimises_the_training_anll(tiny_cache: Path) -> Non
 
 @pytest.mark.slow
 def test_a_shipped_entry_reproduces_its_metadata(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """``mtpgo evaluate`` on one shipped checkpoint gives the test metrics of its metadata."""
+    """``mtpgo evaluate`` on one shipped checkpoint gives the test metrics of its metadata.
+
+    Without the standard data of ``mtpgo reproduce`` (a clean clone, CI) the test generates that
+    entry's data set under ``tmp_path`` from the same seeds.
+    """
     entries = read_entries(DEFAULT_STORE)
-    if not entries or not (cache_dir(DEFAULT_ROOT) / "round" / "test.pt").is_file():
-        pytest.skip("needs the shipped store and the standard data (mtpgo reproduce generates it)")
+    assert entries, f"no shipped entries in {DEFAULT_STORE}"
     model_id = sorted(entries)[0]
+    dataset = entries[model_id]["dataset"]
+    root = DEFAULT_ROOT
+    if not (cache_dir(root) / dataset / "test.pt").is_file():
+        root = tmp_path / "standard"
+        ensure_standard((dataset,), root)
     pt, _ = entry_paths(DEFAULT_STORE, model_id)
     torch.set_num_threads(1)
-    again = _cli_metrics(pt, cache_dir(DEFAULT_ROOT), tmp_path / "eval.json", capsys)
+    again = _cli_metrics(pt, cache_dir(root), tmp_path / "eval.json", capsys)
     for key in METRICS:
         want = entries[model_id]["metrics"][key]
         assert math.isclose(again["metrics"][key], want, rel_tol=1e-5, abs_tol=1e-9), (model_id, key)
