@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -42,3 +43,28 @@ def test_relative_link_resolves(page: Path, target: str) -> None:
     assert file.exists(), f"{page.relative_to(ROOT)} links {target!r}, which does not exist"
     if anchor and file.suffix == ".md":
         assert anchor in _anchors(file), f"{page.relative_to(ROOT)} links {target!r}: no such heading"
+
+
+def _fenced(page: Path, after: str, lang: str) -> str:
+    """The first ``lang`` code block of ``page`` after the heading ``after``."""
+    text = page.read_text()
+    match = re.search(rf"^```{lang}\n(.*?)^```", text[text.index(after) :], re.M | re.S)
+    assert match, f"no {lang} block after {after!r} in {page.name}"
+    return match.group(1)
+
+
+def test_readme_library_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    monkeypatch.chdir(tmp_path)  # it writes its checkpoint to the working directory
+    exec(compile(_fenced(ROOT / "README.md", "## Library example", "python"), "README.md", "exec"), {})
+    assert (tmp_path / "round-st-rk4.pt").is_file()
+
+
+def test_readme_curl_example_is_the_openapi_example() -> None:
+    from mtpgo.service.examples import EXAMPLE_REQUEST
+
+    command = _fenced(ROOT / "README.md", "## curl example", "bash")
+    body = command[command.index("-d '") + 4 : command.rindex("'")]
+    assert json.loads(body) == EXAMPLE_REQUEST
