@@ -86,8 +86,10 @@ class ModelConfig:
         node_origin: where NODE1's fields measure the positions they read from: ``"frame"``, the
             scene frame's origin (the target's t0 position), the paper's f(x, y, u), also what
             checkpoints written before the field existed read as; ``"start"``, the agent's own t0
-            position, f(x - x0, y - y0, u), the same field wherever an agent starts (a variant; its
-            measurement is in docs/library.md). Only NODE1 reads positions; the other models ignore it.
+            position, f(x - x0, y - y0, u), the same field wherever an agent starts (a variant,
+            measured once on the synthetic highway: 0.224 m val ADE after 30 minutes against the
+            frame origin's 0.220 after 20 and 0.094 after 60). Only NODE1 reads positions; the other
+            models ignore it.
     """
 
     dataset: str = "round"

@@ -6,14 +6,15 @@ the constant-velocity extrapolation in the *client's* frame, which checks every 
 (translation, highway rotation, y-down mirror) without a trained model.
 
 Scenes whose id starts with ``boom`` make the whole batch raise; ``hold`` makes the batch wait until
-the test sets the runner's ``release`` event (for deadline and queue tests); ``started`` tells the test
-that a batch left the queue.
+the test sets the runner's ``release`` event (for deadline and queue tests; ``started`` tells the test
+that a batch left the queue); ``sleep:<seconds>`` makes it sleep first (slow inference).
 """
 
 from __future__ import annotations
 
 import asyncio
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +54,9 @@ class FakeRunner:
         self.started.set()
         if any(s.scene_id and s.scene_id.startswith("hold") for s in scenes):
             self.release.wait(10.0)
+        for s in scenes:
+            if s.scene_id and s.scene_id.startswith("sleep:"):
+                time.sleep(float(s.scene_id.split(":")[1]))
         if any(s.scene_id and s.scene_id.startswith("boom") for s in scenes):
             raise RuntimeError("scripted failure")
         return [self._one(s) for s in scenes]
