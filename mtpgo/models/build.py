@@ -122,16 +122,14 @@ def save_checkpoint(
 def with_legacy_defaults(config: Mapping[str, Any]) -> dict[str, Any]:
     """A stored config with the fields added since it was written set to what they meant then.
 
-    ``gnn`` (added later) was PyG's layer, ``scale_inputs`` and ``input_offset`` were off, the neural
-    ODEs' fields output raw units (``node_output_scale`` 1) and NODE1's read scene-frame positions
-    (``node_origin`` ``"frame"``); a config written now names all five.
+    ``gnn`` (added later) was PyG's layer, ``scale_inputs`` and ``input_offset`` were off and the
+    neural ODEs' fields output raw units (``node_output_scale`` 1); a config written now names all four.
     """
     legacy = {
         "gnn": "pyg",
         "scale_inputs": False,
         "node_output_scale": 1.0,
         "input_offset": False,
-        "node_origin": "frame",
     }
     return {**legacy, **config}
 

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Final
 
 from mtpgo.models.dense import GNN_BACKENDS
-from mtpgo.models.motion import JACOBIANS, MOTION_MODELS, NODE_ORIGINS
+from mtpgo.models.motion import JACOBIANS, MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS
 
@@ -27,6 +27,8 @@ DEFAULT_FEATURE_SCALE: Final[dict[str, tuple[float, ...]]] = {
 }
 
 _SolverOption = float | int | str | bool
+# a removed field that configs written while it existed name; only its "frame" value is readable
+_REMOVED_ORIGIN: Final = "node_origin"
 
 
 def _check_choice(kind: str, value: str, valid: tuple[str, ...] | list[str]) -> None:
@@ -84,13 +86,9 @@ class ModelConfig:
             model on a highway otherwise has to output 30 m/s to 0.1 %. A deviation from the paper's
             parametrisation; checkpoints written before the field existed read as ``False``
             (:func:`mtpgo.models.build.with_legacy_defaults`).
-        node_origin: where NODE1's fields measure the positions they read from: ``"frame"``, the
-            scene frame's origin (the target's t0 position), the paper's f(x, y, u), also what
-            checkpoints written before the field existed read as; ``"start"``, the agent's own t0
-            position, f(x - x0, y - y0, u), the same field wherever an agent starts (a variant,
-            measured once on the synthetic highway: 0.224 m val ADE after 30 minutes against the
-            frame origin's 0.220 after 20 and 0.094 after 60). Only NODE1 reads positions; the other
-            models ignore it.
+
+    Stored configs may name ``node_origin`` (a removed field): ``"frame"``, what every model does, is
+    accepted and dropped by :meth:`from_dict`; any other value is an error.
     """
 
     dataset: str = "round"
@@ -114,7 +112,6 @@ class ModelConfig:
     scale_inputs: bool = True
     node_output_scale: float | None = None
     input_offset: bool = True
-    node_origin: str = "frame"
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)
@@ -122,7 +119,6 @@ class ModelConfig:
         _check_choice("solver", self.solver, SOLVERS)
         _check_choice("jacobian", self.jacobian, JACOBIANS)
         _check_choice("gnn", self.gnn, GNN_BACKENDS)
-        _check_choice("node_origin", self.node_origin, NODE_ORIGINS)
         for name in ("hidden", "gnn_layers", "heads", "components", "horizon"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -187,11 +183,17 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` listing the valid ones."""
+        kwargs = dict(data)
+        origin = kwargs.pop(_REMOVED_ORIGIN, "frame")
+        if origin != "frame":
+            raise ValueError(
+                f"{_REMOVED_ORIGIN} {origin!r} is no longer supported; NODE1's fields read "
+                "scene-frame positions (node_origin 'frame', the only value accepted)"
+            )
         valid = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(valid))
+        unknown = sorted(set(kwargs) - set(valid))
         if unknown:
             raise ValueError(f"unknown ModelConfig keys {unknown}; valid: {', '.join(valid)}")
-        kwargs = dict(data)
         for key in ("input_bounds", "baseline_noise", "feature_scale"):
             if kwargs.get(key) is not None:
                 kwargs[key] = tuple(kwargs[key])

@@ -35,7 +35,7 @@ from torch_geometric.data import Batch
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.ekf import process_noise
-from mtpgo.models.motion import build_motion_model
+from mtpgo.models.motion import motion_model_class
 from mtpgo.models.network import GraphGRUCell, edge_sq_dist, present_edges, scene_edges
 from mtpgo.models.solvers import get_solver
 from mtpgo.scene import FEATURE_DIM, KINEMATICS
@@ -206,13 +206,7 @@ class MTPGO(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.motion = build_motion_model(
-            config.motion,
-            config.input_bounds,
-            config.node_output_scale,
-            config.input_offset,
-            config.node_origin,
-        )
+        self.motion = motion_model_class(config.motion).from_config(config)
         self.solver = get_solver(config.solver, **config.solver_options)
         self.register_buffer("feature_scale", torch.tensor(config.scale, dtype=torch.float32))
         self.encoder: Encoder | None = Encoder(config) if config.learnable else None

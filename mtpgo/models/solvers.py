@@ -11,7 +11,7 @@ the state-transition matrix of the extended Kalman filter's time update.
 
 Which step each Jacobian differentiates:
 
-- **Explicit Runge-Kutta** (``ef mp heun rk3 ssprk3 rk4``, one Butcher tableau each, one generic step).
+- **Explicit Runge-Kutta** (the keys of ``TABLEAUS``, one Butcher tableau each, one generic step).
   :math:`F` is the exact Jacobian of the discrete step actually taken, obtained by pushing the closed-form
   model Jacobian :math:`J_f` through the stages:
 

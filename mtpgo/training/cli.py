@@ -13,15 +13,13 @@ import sys
 from pathlib import Path
 
 from mtpgo.models.dense import GNN_BACKENDS
+from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS
 
 __all__ = ["register"]
 
 log = logging.getLogger(__name__)
-
-_LEARNED = ("1xi", "2xi", "3xi", "cl", "ct", "uc", "st", "node1", "node2")
-_BASELINES = ("cv", "ca")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -137,7 +135,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("train", help="train one model (the paper's procedure; resumable; torchrun-ready)")
     p.add_argument("--dataset", required=True, choices=DATASETS)
-    p.add_argument("--motion", required=True, choices=_LEARNED)
+    p.add_argument("--motion", required=True, choices=list(LEARNED_MOTION_MODELS))
     p.add_argument("--solver", default="rk4", choices=SOLVERS)
     p.add_argument(
         "--data", type=Path, default=cache_dir(), help="scene-cache root (mtpgo data prepare --out)"
@@ -186,7 +184,9 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("evaluate", help="test metrics and inference time of a checkpoint or a baseline")
     p.add_argument("checkpoint", nargs="?", type=Path, default=None, help="checkpoint file (.pt)")
-    p.add_argument("--baseline", choices=_BASELINES, default=None, help="evaluate CV or CA instead")
+    p.add_argument(
+        "--baseline", choices=list(BASELINE_MOTION_MODELS), default=None, help="evaluate a baseline instead"
+    )
     p.add_argument("--dataset", choices=DATASETS, default=None, help="data set of --baseline")
     p.add_argument("--solver", choices=SOLVERS, default="rk4", help="solver of --baseline")
     p.add_argument("--split", choices=("train", "val", "test"), default="test")

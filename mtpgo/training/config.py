@@ -31,7 +31,7 @@ class TrainConfig:
 
     Args:
         dataset: ``highd`` or ``round``.
-        motion: a learned motion model (``1xi 2xi 3xi cl ct uc st node1 node2``).
+        motion: a learned motion model, a key of ``LEARNED_MOTION_MODELS``.
         solver: ODE solver name.
         data: scene-cache root written by ``mtpgo data prepare`` (holds ``<dataset>/train.pt`` ...).
         out: run folder: ``best.pt``, ``last.pt``, ``metrics.csv``, ``train.json``.

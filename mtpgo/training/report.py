@@ -122,8 +122,7 @@ def _data_section(root: Path) -> list[str]:
 
 
 def _offset(entry: dict[str, Any], store: Path) -> str:
-    """``ModelConfig.input_offset`` of an entry whose motion model it changes: "on"/"off", else "—";
-    NODE1 adds ", from t0" for ``ModelConfig.node_origin`` ``"start"``.
+    """``ModelConfig.input_offset`` of an entry whose motion model it changes: "on"/"off", else "—".
 
     From the sidecar's ``model_config``, or the checkpoint's config for sidecars written before it.
     """
@@ -137,11 +136,7 @@ def _offset(entry: dict[str, Any], store: Path) -> str:
         config = torch.load(pt, map_location="cpu", weights_only=True)["config"] if pt.is_file() else None
     if config is None:
         return "?"
-    config = with_legacy_defaults(config)
-    value = "on" if config["input_offset"] else "off"
-    if getattr(motion, "start_origin", False) and config["node_origin"] == "start":
-        value += ", from t0"
-    return value
+    return "on" if with_legacy_defaults(config)["input_offset"] else "off"
 
 
 def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[str]:
@@ -162,8 +157,7 @@ def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[s
         "Input offset: the inputs (1XI, 2XI, CL, CT, UC, ST) or fields (NODE1, NODE2) are predicted "
         "relative to the ones the t0 velocity / acceleration imply (`ModelConfig.input_offset`, a "
         "deviation from the paper, on for models trained since it exists); off: the paper's "
-        'parametrisation. "From t0": NODE1\'s fields read the displacement since t0 instead of the '
-        "scene-frame position (`ModelConfig.node_origin`, also a deviation)."
+        "parametrisation."
     )
     return ["## Training runs", "", *_table(header, rows), "", note, ""]
 

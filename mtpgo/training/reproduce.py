@@ -26,7 +26,7 @@ import torch
 from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
-from mtpgo.models.motion import LEARNED_MOTION_MODELS
+from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.standard import cache_dir, ensure_standard
 from mtpgo.training.store import read_entry, write_entry
@@ -37,7 +37,7 @@ log = logging.getLogger(__name__)
 
 TABLE3_MOTIONS: Final[tuple[str, ...]] = ("st", "2xi", "node2")
 TABLE3_SOLVERS: Final[tuple[str, ...]] = ("ef", "heun", "rk3", "rk4", "dopri5", "adams")
-BASELINES: Final[tuple[str, ...]] = ("cv", "ca")
+BASELINES: Final[tuple[str, ...]] = tuple(BASELINE_MOTION_MODELS)
 _FIRST: Final[tuple[str, ...]] = ("2xi", "st", "node2", "1xi")  # most important learned models
 _SOLVER_ORDER: Final[tuple[str, ...]] = ("heun", "ef", "rk3", "adams", "dopri5")
 

@@ -67,10 +67,6 @@ class TrainResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
-def _uses_velocity(model: MTPGO) -> bool:
-    return bool({"v", "vx"} & set(model.motion.state_names))
-
-
 def _save_last(
     path: Path, model: MTPGO, opt: torch.optim.Optimizer, progress: dict[str, Any], rng: list[Any]
 ) -> None:
@@ -160,7 +156,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     net: torch.nn.Module = (
         DistributedDataParallel(model, find_unused_parameters=True) if world.distributed else model
     )
-    kin_weight = cfg.kinematics_weight if _uses_velocity(model) else 0.0
+    kin_weight = cfg.kinematics_weight if model.motion.has_velocity else 0.0
     cfg_eff = TrainConfig.from_dict(cfg.to_dict() | {"kinematics_weight": kin_weight})
     sampler: DistributedSampler[Any] = DistributedSampler(
         train_ds, num_replicas=world.size, rank=world.rank, shuffle=True, seed=cfg.seed

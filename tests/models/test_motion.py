@@ -12,11 +12,11 @@ from torch import Tensor
 
 from mtpgo.models.ekf import reference_jacobian
 from mtpgo.models.motion import (
+    BASELINE_MOTION_MODELS,
     LEARNED_MOTION_MODELS,
     MOTION_MODELS,
     MotionModel,
     NeuralODEModel,
-    SecondOrderNODE,
     build_motion_model,
 )
 from mtpgo.models.solvers import SOLVERS, TABLEAUS, Solver, get_solver
@@ -24,7 +24,13 @@ from mtpgo.scene import DT, KINEMATICS
 
 torch.set_num_threads(1)
 DTYPE = torch.float64
-PAIRS = [(m, s) for m in [*MOTION_MODELS, "node1-rel", "node2-rel"] for s in SOLVERS]
+# the neural ODEs' relative forms (ModelConfig.input_offset), beside every registry model
+RELATIVE = [
+    f"{name}-rel"
+    for name, cls in MOTION_MODELS.items()
+    if issubclass(cls, NeuralODEModel) and cls.relative_kinematics is not None
+]
+PAIRS = [(m, s) for m in [*MOTION_MODELS, *RELATIVE] for s in SOLVERS]
 TIGHT = {"rtol": 1e-10, "atol": 1e-12}
 # sampling ranges per state name: positions [m], velocities [m/s], accelerations [m/s^2], yaw [rad], speed
 RANGES: dict[str, tuple[float, float]] = {
@@ -39,16 +45,10 @@ RANGES |= {"psi": (-math.pi, math.pi), "v": (2, 25)}
 
 
 def make(name: str) -> MotionModel:
-    """A registry model; suffix ``-rel``: its relative form (``input_offset``), ``-start``: its fields
-    read positions from the t0 position (``node_origin="start"``, NODE1)."""
+    """A registry model; suffix ``-rel``: its relative form (``input_offset``)."""
     torch.manual_seed(0)
     base, *flags = name.split("-")
-    origin = "start" if "start" in flags else "frame"
-    return build_motion_model(base, input_offset="rel" in flags, node_origin=origin).to(DTYPE)
-
-
-# the neural ODEs' other forms, beside every registry model in the Jacobian tests
-RELATIVE = ["node1-rel", "node2-rel", "node1-start", "node1-rel-start"]
+    return build_motion_model(base, input_offset="rel" in flags).to(DTYPE)
 
 
 def sample(model: MotionModel, lead: tuple[int, ...], seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
@@ -78,12 +78,25 @@ def fd_jacobian(fn: Callable[[Tensor], Tensor], x: Tensor, eps: float = 1e-6) ->
 
 
 # --- registry -------------------------------------------------------------------------------------------
-def test_registry_table() -> None:
-    assert list(MOTION_MODELS) == ["1xi", "2xi", "3xi", "cl", "ct", "uc", "st", "node1", "node2", "cv", "ca"]
-    assert set(MOTION_MODELS) - set(LEARNED_MOTION_MODELS) == {"cv", "ca"}
+def test_registry_table_and_its_views() -> None:
     for name, cls in MOTION_MODELS.items():
         assert cls.name == name
-        assert LEARNED_MOTION_MODELS.get(name, cls) is cls
+        view = LEARNED_MOTION_MODELS if cls.learnable else BASELINE_MOTION_MODELS
+        assert view[name] is cls
+        assert name not in (BASELINE_MOTION_MODELS if cls.learnable else LEARNED_MOTION_MODELS)
+    assert len(LEARNED_MOTION_MODELS) + len(BASELINE_MOTION_MODELS) == len(MOTION_MODELS)
+    with pytest.raises(KeyError):
+        LEARNED_MOTION_MODELS[next(iter(BASELINE_MOTION_MODELS))]
+
+
+@pytest.mark.parametrize("name", MOTION_MODELS)
+def test_has_velocity_is_what_the_kinematics_report(name: str) -> None:
+    """The speed/yaw loss supervises exactly the models whose kinematics carry a velocity."""
+    model = make(name)
+    state, _, static = sample(model, (4,))
+    speed = torch.linalg.vector_norm(model.kinematics(state, static)[..., 2:4], dim=-1)
+    assert bool((speed > 0).all()) is model.has_velocity
+    assert bool((speed == 0).all()) is not model.has_velocity
 
 
 def test_unknown_model_lists_valid_names() -> None:
@@ -443,40 +456,14 @@ def test_relative_node1_adds_the_t0_velocity_to_its_fields() -> None:
     assert not build_motion_model("node2").relative  # type: ignore[attr-defined]
 
 
-def test_node1_from_the_start_is_the_same_field_wherever_the_agent_starts() -> None:
-    start, frame = make("node1-rel-start"), make("node1-rel")
-    frame.load_state_dict(start.state_dict())
-    kin = torch.tensor([[1.0, 2.0, 31.0, -0.5, 0.3, 0.0, 0.1]], dtype=DTYPE)
-    size = torch.tensor([4.5], dtype=DTYPE), torch.tensor([1.8], dtype=DTYPE)
-    static = start.static_params(*size, kin)
-    torch.testing.assert_close(static, torch.cat([kin[:, 2:4], kin[:, :2]], dim=-1))  # v0 then x0
-    state, u = torch.tensor([[3.0, -4.0]], dtype=DTYPE), torch.tensor([[0.2, 0.1]], dtype=DTYPE)
-    shift = torch.tensor([[120.0, -7.0]], dtype=DTYPE)  # the same agent 120 m further along the road
-    moved = kin.clone()
-    moved[:, :2] += shift
-    f, j = start.derivative_and_jacobian(state, u, static)
-    f_moved, j_moved = start.derivative_and_jacobian(state + shift, u, start.static_params(*size, moved))
-    torch.testing.assert_close(f_moved, f)
-    torch.testing.assert_close(j_moved, j)
-    # it reads the displacement since t0: the frame model's field at (state - x0)
-    f_frame, _ = frame.derivative_and_jacobian(state - kin[:, :2], u, frame.static_params(*size, kin))
-    torch.testing.assert_close(f, f_frame)
-    f_frame_moved, _ = frame.derivative_and_jacobian(state + shift, u, frame.static_params(*size, moved))
-    assert not torch.allclose(f_frame_moved, f)  # the paper's field is not translation-invariant
-    assert make("node1-start").static_params(*size, kin).shape == (1, 2)  # x0 only
-    with pytest.raises(ValueError, match="no start origin"):
-        SecondOrderNODE(from_start=True)
-    assert not build_motion_model("node2", node_origin="start").from_start  # type: ignore[attr-defined]
-
-
-def test_node_origin_is_checked_and_old_checkpoints_read_as_frame() -> None:
+def test_removed_node_origin_reads_frame_and_rejects_start() -> None:
     from mtpgo.models.build import with_legacy_defaults
     from mtpgo.models.config import ModelConfig
 
-    with pytest.raises(ValueError, match=r"node_origin .target.; valid: frame, start"):
-        ModelConfig(motion="node1", node_origin="target")
-    old = ModelConfig(motion="node1").to_dict()
-    assert old["node_origin"] == "frame"  # the paper's
-    assert ModelConfig.from_dict({**old, "node_origin": "start"}).node_origin == "start"
-    del old["node_origin"]
-    assert ModelConfig.from_dict(with_legacy_defaults(old)).node_origin == "frame"
+    stored = {**ModelConfig(motion="node1").to_dict(), "node_origin": "frame"}  # written while it existed
+    assert "node_origin" not in ModelConfig.from_dict(stored).to_dict()
+    assert ModelConfig.from_dict(with_legacy_defaults(stored)) == ModelConfig(motion="node1")
+    with pytest.raises(ValueError, match=r"node_origin 'start' is no longer supported"):
+        ModelConfig.from_dict({**stored, "node_origin": "start"})
+    with pytest.raises(TypeError, match="node_origin"):
+        ModelConfig(motion="node1", node_origin="frame")  # type: ignore[call-arg]

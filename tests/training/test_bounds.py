@@ -11,7 +11,7 @@ from torch_geometric.data import Data
 from mtpgo.data.dataset import SceneDataset
 from mtpgo.models.motion import MOTION_MODELS
 from mtpgo.scene import DT, HORIZON_STEPS
-from mtpgo.training.bounds import BOUND_ESTIMATORS, MARGIN, implied_inputs, input_bounds
+from mtpgo.training.bounds import MARGIN, implied_inputs, input_bounds
 
 SPEED, YAW_RATE, ACCEL = 10.0, 0.3, 0.5  # [m/s], [rad/s], [m/s^2] along the path
 
@@ -40,9 +40,8 @@ DATA = SceneDataset.from_scenes([_turning_scene()], "round")
 
 @pytest.mark.parametrize("motion", list(MOTION_MODELS))
 def test_every_motion_model_has_a_bound_rule(motion: str) -> None:
-    assert motion in BOUND_ESTIMATORS
     b1, b2 = input_bounds(DATA, motion)
-    if BOUND_ESTIMATORS[motion] is None:
+    if implied_inputs(DATA, motion) is None:
         assert (b1, b2) == tuple(MOTION_MODELS[motion].default_bounds)
     else:
         assert b1 > 0 and b2 > 0
@@ -91,5 +90,5 @@ def test_bounds_are_a_margin_over_the_percentile() -> None:
     assert b1 == pytest.approx(MARGIN * YAW_RATE, rel=2e-3)
     with pytest.raises(ValueError, match="percentile"):
         input_bounds(DATA, "uc", percentile=0.0)
-    with pytest.raises(ValueError, match="unknown motion model 'zz'; valid: 1xi"):
+    with pytest.raises(ValueError, match="unknown motion model 'zz'; valid motion models: 1xi"):
         implied_inputs(DATA, "zz")

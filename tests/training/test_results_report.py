@@ -106,18 +106,12 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
     }
     assert _offset(node2, store) == "on"
     assert _offset({"motion": "1xi", "checkpoint": "missing.pt"}, store) == "?"
-    node1 = {
+    stored_node1 = {  # a sidecar written while ModelConfig had node_origin
         "motion": "node1",
         "checkpoint": "x.pt",
-        "model_config": build_model({"motion": "node1", "node_origin": "start"}).config.to_dict(),
+        "model_config": {"motion": "node1", "input_offset": True, "node_origin": "frame"},
     }
-    assert _offset(node1, store) == "on, from t0"
-    old_node1 = {
-        "motion": "node1",
-        "checkpoint": "x.pt",
-        "model_config": {"motion": "node1", "input_offset": True},
-    }
-    assert _offset(old_node1, store) == "on"  # written before node_origin: the scene frame
+    assert _offset(stored_node1, store) == "on"
     frame = {
         "motion": "node1",
         "checkpoint": "x.pt",

@@ -1,10 +1,15 @@
 """Differentially constrained motion models and their registry.
 
-``MOTION_MODELS`` is the one table of models (names as in DESIGN.md section 5); tests and every
-construction path go through it or :func:`build_motion_model`.
+``MOTION_MODELS`` is the one table of models (names as in the paper); a new model is one subclass of
+:class:`MotionModel` (its facts, equations, :meth:`MotionModel.from_config` and
+:meth:`MotionModel.implied_inputs`) plus one row here. ``LEARNED_MOTION_MODELS`` and
+``BASELINE_MOTION_MODELS`` are live views of it, and every list of models (CLI choices, the reproduce
+grid, tests) derives from them.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Mapping
 
 from mtpgo.models.motion.base import JACOBIANS, MotionModel
 from mtpgo.models.motion.baselines import ConstantAcceleration, ConstantVelocity
@@ -18,10 +23,10 @@ from mtpgo.models.motion.neural import FirstOrderNODE, NeuralODEModel, ScalarMLP
 from mtpgo.models.motion.orientation import Curvature, Curvilinear, OrientationModel, SingleTrack, Unicycle
 
 __all__ = [
+    "BASELINE_MOTION_MODELS",
     "JACOBIANS",
     "LEARNED_MOTION_MODELS",
     "MOTION_MODELS",
-    "NODE_ORIGINS",
     "ConstantAcceleration",
     "ConstantVelocity",
     "Curvature",
@@ -39,6 +44,7 @@ __all__ = [
     "TripleIntegrator",
     "Unicycle",
     "build_motion_model",
+    "motion_model_class",
 ]
 
 MOTION_MODELS: dict[str, type[MotionModel]] = {
@@ -55,13 +61,46 @@ MOTION_MODELS: dict[str, type[MotionModel]] = {
     "ca": ConstantAcceleration,
 }
 
-# Where NODE1's fields measure positions from (ModelConfig.node_origin): the scene frame's origin (the
-# paper's) or the agent's own t0 position.
-NODE_ORIGINS: tuple[str, ...] = ("frame", "start")
 
-LEARNED_MOTION_MODELS: dict[str, type[MotionModel]] = {
-    name: cls for name, cls in MOTION_MODELS.items() if cls.learnable
-}
+class _RegistryView(Mapping[str, type[MotionModel]]):
+    """The rows of :data:`MOTION_MODELS` whose class passes ``keep``, read at every access (so a row
+    added to the table, such as a test's model, is in the view too)."""
+
+    def __init__(self, keep: Callable[[type[MotionModel]], bool]) -> None:
+        self._keep = keep
+
+    def __getitem__(self, name: str) -> type[MotionModel]:
+        cls = MOTION_MODELS[name]
+        if not self._keep(cls):
+            raise KeyError(name)
+        return cls
+
+    def __iter__(self) -> Iterator[str]:
+        return (name for name, cls in MOTION_MODELS.items() if self._keep(cls))
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({list(self)})"
+
+
+LEARNED_MOTION_MODELS: Mapping[str, type[MotionModel]] = _RegistryView(lambda cls: cls.learnable)
+BASELINE_MOTION_MODELS: Mapping[str, type[MotionModel]] = _RegistryView(lambda cls: not cls.learnable)
+
+
+def motion_model_class(name: str) -> type[MotionModel]:
+    """The registry row ``name``.
+
+    Raises:
+        ValueError: for an unknown name (the message lists the valid ones).
+    """
+    try:
+        return MOTION_MODELS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown motion model {name!r}; valid motion models: {', '.join(MOTION_MODELS)}"
+        ) from None
 
 
 def build_motion_model(
@@ -69,32 +108,25 @@ def build_motion_model(
     bounds: tuple[float, float] | None = None,
     output_scale: float | None = None,
     input_offset: bool = False,
-    node_origin: str = "frame",
 ) -> MotionModel:
-    """Build a motion model by registry name.
+    """Build a motion model by registry name, through its :meth:`MotionModel.from_config`.
 
     Args:
-        name: one of :data:`MOTION_MODELS` (``1xi 2xi 3xi cl ct uc st node1 node2 cv ca``).
-        bounds: symmetric input bounds ``(b1, b2)``; ``None`` takes the model's ``default_bounds``.
-        output_scale: output unit of the neural ODEs' fields (``None``: the model's
-            ``default_output_scale``); ignored by the other models.
+        name: one of :data:`MOTION_MODELS`.
+        bounds: symmetric input bounds ``(b1, b2)`` (``ModelConfig.input_bounds``); ``None`` takes the
+            model's ``default_bounds``.
+        output_scale: ``ModelConfig.node_output_scale``, the output unit of the neural ODEs' fields.
         input_offset: ``ModelConfig.input_offset``; builds the relative form of a neural ODE that has
-            one (NODE1, NODE2). The other models' offsets (``MotionModel.input_offset``) are added to
-            the inputs by the predictor.
-        node_origin: ``ModelConfig.node_origin``; ``"start"`` builds a neural ODE whose fields read
-            positions (NODE1) with them measured from the t0 position; ignored by the others.
+            one. The other models' offsets (``MotionModel.input_offset``) are added to the inputs by
+            the predictor.
 
     Raises:
         ValueError: for an unknown name (the message lists the valid ones) or invalid bounds.
     """
-    try:
-        cls = MOTION_MODELS[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown motion model {name!r}; valid motion models: {', '.join(MOTION_MODELS)}"
-        ) from None
-    if issubclass(cls, NeuralODEModel):
-        relative = input_offset and cls.relative_kinematics is not None
-        from_start = node_origin == "start" and cls.start_origin
-        return cls(bounds, output_scale=output_scale, relative=relative, from_start=from_start)
-    return cls(bounds)
+    from mtpgo.models.config import ModelConfig  # the config module imports this registry
+
+    cls = motion_model_class(name)
+    config = ModelConfig(
+        motion=name, input_bounds=bounds, node_output_scale=output_scale, input_offset=input_offset
+    )
+    return cls.from_config(config)

@@ -13,14 +13,18 @@ state (N, M, S) for N agents and M mixture components, static (N, 1, P)).
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 from torch import Tensor, nn
 
 from mtpgo.models.ekf import process_noise_term, reference_jacobian, time_update
+from mtpgo.models.motion.implied import Implied
 from mtpgo.models.solvers import Solver
 from mtpgo.scene import KINEMATICS
+
+if TYPE_CHECKING:
+    from mtpgo.models.config import ModelConfig
 
 __all__ = ["JACOBIANS", "MotionModel"]
 
@@ -43,6 +47,12 @@ class MotionModel(nn.Module):
         offset_kinematics: for models whose inputs are kinematic quantities, their names in
             ``mtpgo.scene.KINEMATICS`` (1XI: ``vx, vy``); :meth:`input_offset` reads them at t0
             (the orientation models override it: acceleration along and across the heading).
+        has_velocity: the state holds a velocity, so :meth:`kinematics` reports the speed and
+            heading that the training loss's speed/yaw term supervises.
+
+    Classmethods a subclass may override: :meth:`from_config` (its constructor arguments from a
+    ``ModelConfig``) and :meth:`implied_inputs` (the inputs recorded kinematics imply, which set the
+    input bounds; without it the model keeps ``default_bounds``).
 
     Args:
         bounds: input bounds ``(b1, b2)`` overriding ``default_bounds``; both must be >= 0.
@@ -57,6 +67,7 @@ class MotionModel(nn.Module):
     learnable: ClassVar[bool] = True
     linear: ClassVar[bool] = False
     offset_kinematics: ClassVar[tuple[str, str] | None] = None
+    has_velocity: ClassVar[bool] = False
 
     bounds: Tensor
     noise_selector: Tensor
@@ -77,6 +88,18 @@ class MotionModel(nn.Module):
         for col, state in enumerate(self.input_states):
             selector[self.state_names.index(state), col] = 1.0
         self.register_buffer("noise_selector", selector)
+
+    @classmethod
+    def from_config(cls, config: ModelConfig) -> MotionModel:
+        """The model a ``ModelConfig`` describes (its ``input_bounds``; subclasses read more fields)."""
+        return cls(config.input_bounds)
+
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """The inputs ``(u1, u2, valid)`` (P,) that drove this model between consecutive observed
+        kinematics ``a`` and ``b`` (P, 7), ``DT`` apart, of agents of ``length`` (P,) [m]
+        (:mod:`mtpgo.models.motion.implied`); ``None``: no physical meaning (keep ``default_bounds``)."""
+        return None
 
     @property
     def num_states(self) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from mtpgo.models.motion.implied import Implied
 from mtpgo.models.motion.integrators import DoubleIntegrator, TripleIntegrator
 
 __all__ = ["ConstantAcceleration", "ConstantVelocity"]
@@ -24,6 +25,11 @@ class ConstantVelocity(DoubleIntegrator):
     default_bounds = (0.0, 0.0)
     offset_kinematics = None
 
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """None: the inputs are ignored."""
+        return None
+
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)
 
@@ -41,6 +47,11 @@ class ConstantAcceleration(TripleIntegrator):
     name = "ca"
     learnable = False
     default_bounds = (0.0, 0.0)
+
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """None: the inputs are ignored."""
+        return None
 
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)

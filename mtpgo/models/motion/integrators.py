@@ -10,8 +10,9 @@ from torch import Tensor
 
 from mtpgo.models.motion._tensor import safe_atan2
 from mtpgo.models.motion.base import MotionModel
+from mtpgo.models.motion.implied import AX, AY, VX, VY, Implied, always
 from mtpgo.models.solvers import RungeKuttaSolver, Solver, Tableau
-from mtpgo.scene import KINEMATICS
+from mtpgo.scene import DT, KINEMATICS
 
 __all__ = ["DoubleIntegrator", "IntegratorModel", "SingleIntegrator", "TripleIntegrator"]
 
@@ -118,6 +119,11 @@ class SingleIntegrator(IntegratorModel):
     default_bounds = (12.0, 60.0)
     offset_kinematics: ClassVar[tuple[str, str] | None] = ("vx", "vy")
 
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """The recorded velocity ``vx, vy`` [m/s]."""
+        return b[:, VX], b[:, VY], always(length)
+
 
 class DoubleIntegrator(IntegratorModel):
     """2XI: the network sets the acceleration.
@@ -135,6 +141,12 @@ class DoubleIntegrator(IntegratorModel):
     input_states = ("vx", "vy")
     default_bounds = (8.0, 10.0)
     offset_kinematics: ClassVar[tuple[str, str] | None] = ("ax", "ay")
+    has_velocity = True
+
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """The recorded acceleration ``ax, ay`` [m/s^2]."""
+        return b[:, AX], b[:, AY], always(length)
 
 
 class TripleIntegrator(IntegratorModel):
@@ -153,3 +165,9 @@ class TripleIntegrator(IntegratorModel):
     input_names = ("jx", "jy")
     input_states = ("ax", "ay")
     default_bounds = (18.0, 22.0)
+    has_velocity = True
+
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """The jerk, acceleration differences over ``DT`` [m/s^3]."""
+        return (b[:, AX] - a[:, AX]) / DT, (b[:, AY] - a[:, AY]) / DT, always(length)

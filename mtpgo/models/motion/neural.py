@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import itertools
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -11,6 +11,9 @@ from torch import Tensor, nn
 
 from mtpgo.models.motion._tensor import safe_atan2
 from mtpgo.models.motion.base import MotionModel
+
+if TYPE_CHECKING:
+    from mtpgo.models.config import ModelConfig
 
 __all__ = ["FirstOrderNODE", "NeuralODEModel", "ScalarMLP", "SecondOrderNODE"]
 
@@ -78,8 +81,6 @@ class NeuralODEModel(MotionModel):
         output_scale: output unit of the fields (``None``: ``default_output_scale``).
         relative: the fields drive the states relative to their t0 derivatives (only models that
             set ``relative_kinematics``; ``ModelConfig.input_offset``).
-        from_start: the fields read positions measured from the t0 position (only models that
-            set ``start_origin``; ``ModelConfig.node_origin`` ``"start"``).
     """
 
     input_names = ("u1", "u2")
@@ -94,9 +95,6 @@ class NeuralODEModel(MotionModel):
     # Kinematics (indices into mtpgo.scene.KINEMATICS) that a relative model adds to its fields:
     # f = k0 + output_scale * g, with k0 read at t0 and carried as the static parameters.
     relative_kinematics: ClassVar[tuple[int, int] | None] = None
-    # Whether the fields read positions, which they can measure from the t0 position instead (NODE1:
-    # f(x - x0, y - y0, u) is the same field for every agent wherever it is in the scene frame).
-    start_origin: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -105,20 +103,22 @@ class NeuralODEModel(MotionModel):
         layers: int = 2,
         output_scale: float | None = None,
         relative: bool = False,
-        from_start: bool = False,
     ) -> None:
         super().__init__(bounds)
         if relative and self.relative_kinematics is None:
             raise ValueError(f"{self.name} has no relative form")
-        if from_start and not self.start_origin:
-            raise ValueError(f"{self.name}'s fields do not read positions; it has no start origin")
         self.relative = relative
-        self.from_start = from_start
         self.f1 = ScalarMLP(3, hidden, layers)
         self.f2 = ScalarMLP(3, hidden, layers)
         self.output_scale = float(self.default_output_scale if output_scale is None else output_scale)
         if not self.output_scale > 0:
             raise ValueError(f"output_scale must be positive, got {output_scale!r}")
+
+    @classmethod
+    def from_config(cls, config: ModelConfig) -> MotionModel:
+        """Bounds, ``node_output_scale`` and, with ``input_offset``, the relative form (if it has one)."""
+        relative = config.input_offset and cls.relative_kinematics is not None
+        return cls(config.input_bounds, output_scale=config.node_output_scale, relative=relative)
 
     def fields(self, state: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """:math:`f_1, f_2` (...,) and their gradients (..., 2) with respect to the field states."""
@@ -139,21 +139,13 @@ class NeuralODEModel(MotionModel):
         return v1, v2, g1, g2
 
     def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
-        """The t0 values the fields are relative to: (..., 0), (..., 2) or (..., 4).
-
-        A relative model's t0 derivatives (``relative_kinematics``) first, then, with ``from_start``,
-        the t0 position ``x0, y0`` (the last two).
-        """
-        if not (self.relative or self.from_start):
+        """The t0 values the fields are relative to: (..., 0), or (..., 2) for a relative model (its
+        t0 derivatives, ``relative_kinematics``)."""
+        if not self.relative or self.relative_kinematics is None:
             return super().static_params(length, width, kin)
         if kin is None:
             raise ValueError(f"{self.name} with t0-relative fields needs the t0 kinematics")
-        picks: list[int] = []
-        if self.relative and self.relative_kinematics is not None:
-            picks += self.relative_kinematics
-        if self.from_start:
-            picks += [0, 1]  # x, y in mtpgo.scene.KINEMATICS
-        return torch.stack([kin[..., i] for i in picks], dim=-1)
+        return torch.stack([kin[..., i] for i in self.relative_kinematics], dim=-1)
 
     def _offset_fields(self, v1: Tensor, v2: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         """The fields plus the relative model's t0 values (a constant: the Jacobian is unchanged)."""
@@ -180,10 +172,6 @@ class FirstOrderNODE(NeuralODEModel):
     Relative (``ModelConfig.input_offset``): :math:`\\dot x = v_{x,0} + f_1, \\ \\dot y = v_{y,0} + f_2`
     with the t0 velocity as static parameters, so zero fields are constant velocity (a field of
     absolute highway speeds from positions and one input is the ill-conditioned problem of 1XI).
-
-    From the start (``ModelConfig.node_origin`` ``"start"``): the fields read :math:`x - x_0, y - y_0`,
-    the displacement since t0, instead of the scene-frame position (where a highway neighbour starts up
-    to 300 m from the target and every agent's field is evaluated in a different region of its input).
     """
 
     name = "node1"
@@ -193,11 +181,9 @@ class FirstOrderNODE(NeuralODEModel):
     field_scale = 50.0
     default_output_scale = 10.0
     relative_kinematics = (2, 3)  # vx, vy
-    start_origin = True
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        read = state - static[..., -2:] if self.from_start else state  # displacement: same Jacobian
-        v1, v2, g1, g2 = self.fields(read, u)
+        v1, v2, g1, g2 = self.fields(state, u)
         v1, v2 = self._offset_fields(v1, v2, static)
         return torch.stack([v1, v2], dim=-1), torch.stack([g1, g2], dim=-2)
 
@@ -227,6 +213,7 @@ class SecondOrderNODE(NeuralODEModel):
     input_states = ("vx", "vy")
     field_states = (2, 3)
     relative_kinematics = (4, 5)  # ax, ay
+    has_velocity = True
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         v1, v2, g1, g2 = self.fields(state, u)

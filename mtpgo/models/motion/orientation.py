@@ -10,6 +10,7 @@ from torch import Tensor
 
 from mtpgo.models.motion._tensor import safe_hypot, stack_matrix, wrap_angle
 from mtpgo.models.motion.base import MotionModel
+from mtpgo.models.motion.implied import MIN_SPEED, Implied, always, mean_speed, moving, speed_rate, yaw_rate
 
 __all__ = ["Curvature", "Curvilinear", "OrientationModel", "SingleTrack", "Unicycle"]
 
@@ -28,6 +29,7 @@ class OrientationModel(MotionModel):
 
     state_names = ("x", "y", "psi", "v")
     input_states = ("psi", "v")
+    has_velocity = True
 
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
         """:math:`\\chi(v, u_1)` and :math:`\\partial\\chi/\\partial v`, shapes (...,)."""
@@ -96,6 +98,11 @@ class Curvilinear(OrientationModel):
     default_bounds = (10.0, 8.0)
     speed_floor: ClassVar[float] = 1.0
 
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """``v * yaw rate`` and the speed rate, where the vehicle moves (a heading is defined)."""
+        return mean_speed(a, b) * yaw_rate(a, b), speed_rate(a, b), moving(a, b)
+
     def turn_offset(self, a_lat: Tensor) -> Tensor:
         """CL's ``u1`` is the lateral acceleration itself."""
         return a_lat
@@ -119,6 +126,12 @@ class Curvature(OrientationModel):
     input_names = ("curvature", "a")
     default_bounds = (0.5, 10.0)
 
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """``yaw rate / v`` and the speed rate, where the vehicle moves."""
+        curvature = yaw_rate(a, b) / mean_speed(a, b).clamp_min(MIN_SPEED)
+        return curvature, speed_rate(a, b), moving(a, b)
+
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
         return u1 * v, torch.broadcast_to(u1, torch.broadcast_shapes(u1.shape, v.shape))
 
@@ -135,6 +148,11 @@ class Unicycle(OrientationModel):
     name = "uc"
     input_names = ("yaw_rate", "a")
     default_bounds = (math.pi, 10.0)
+
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """The yaw rate and the speed rate."""
+        return yaw_rate(a, b), speed_rate(a, b), always(length)
 
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
         shape = torch.broadcast_shapes(u1.shape, v.shape)
@@ -170,6 +188,17 @@ class SingleTrack(OrientationModel):
     def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
         half = 0.5 * self.wheelbase_ratio * torch.clamp(length, min=self.min_length)
         return torch.stack([half, half], dim=-1)
+
+    @classmethod
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+        """The steering angle from :math:`\\dot\\psi = v \\sin\\beta / l_r`,
+        :math:`\\delta = \\arctan(\\tan\\beta\\,(l_f + l_r)/l_r)`, and the speed rate, where the
+        vehicle moves."""
+        lf = lr = 0.5 * cls.wheelbase_ratio * length.clamp_min(cls.min_length)
+        v = mean_speed(a, b).clamp_min(MIN_SPEED)
+        sin_beta = (yaw_rate(a, b) * lr / v).clamp(-0.999, 0.999)
+        delta = torch.atan(torch.tan(torch.asin(sin_beta)) * (lf + lr) / lr)
+        return delta, speed_rate(a, b), moving(a, b)
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         psi, v = state[..., 2], state[..., 3]
