@@ -8,9 +8,9 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-__all__ = ["DEFAULT_MODEL_STORE", "Settings"]
+from mtpgo.paths import DEFAULT_STORE
 
-DEFAULT_MODEL_STORE = Path(__file__).resolve().parents[2] / "models" / "store"
+__all__ = ["Settings"]
 
 
 class Settings(BaseSettings):
@@ -22,7 +22,7 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="MTPGO_", extra="ignore", protected_namespaces=())
 
     model_store: Path = Field(
-        default=DEFAULT_MODEL_STORE,
+        default=DEFAULT_STORE,
         description="Directory of checkpoints (`*.pt` with a sidecar `*.json`), searched recursively.",
     )
     cache_dir: Path | None = Field(

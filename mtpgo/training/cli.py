@@ -199,8 +199,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    from mtpgo.paths import DEFAULT_STORE
     from mtpgo.training.standard import DEFAULT_ROOT
-    from mtpgo.training.store import DEFAULT_STORE
 
     p = sub.add_parser(
         "reproduce", help="train/evaluate the paper's grid into the store; write docs/results.md"

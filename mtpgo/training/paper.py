@@ -1,14 +1,31 @@
-"""The paper's published numbers (Westny et al., IV 2023, Tables II and III), to set beside ours.
+"""The paper's grid (Westny et al., IV 2023, Tables II and III) and its published numbers.
 
-Values are ``(ADE, FDE, MR, APDE, ANLL, FNLL)``; ``None`` where the paper has no value (the baselines'
-NLL).
+:func:`grid` is what ``mtpgo reproduce`` trains and ``docs/results.md`` reports: Table II (every
+motion model with RK4 on both data sets, plus the baselines) and Table III (ST, 2XI and NODE2 with EF,
+Heun, RK3, RK4, DOPRI5 and Adams on rounD), in priority order: the baselines (seconds each), rounD RK4
+for 2XI, ST, NODE2, 1XI, then the same on highD, then the other RK4 models, then the other solvers.
+
+Paper values are ``(ADE, FDE, MR, APDE, ANLL, FNLL)``; ``None`` where the paper has no value (the
+baselines' NLL).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Final
 
-__all__ = ["PAPER_TABLE2", "PAPER_TABLE3", "Row"]
+from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
+
+__all__ = [
+    "BASELINES",
+    "PAPER_TABLE2",
+    "PAPER_TABLE3",
+    "TABLE3_MOTIONS",
+    "TABLE3_SOLVERS",
+    "GridEntry",
+    "Row",
+    "grid",
+]
 
 Row = tuple[float, float, float, float, float | None, float | None]
 
@@ -59,3 +76,49 @@ PAPER_TABLE3: Final[dict[tuple[str, str], Row]] = {
     ("node2", "dopri5"): (1.10, 3.46, 0.44, 0.70, 0.24, 4.08),
     ("node2", "adams"): (0.98, 3.04, 0.35, 0.61, -0.19, 3.73),
 }
+
+TABLE3_MOTIONS: Final[tuple[str, ...]] = ("st", "2xi", "node2")
+TABLE3_SOLVERS: Final[tuple[str, ...]] = ("ef", "heun", "rk3", "rk4", "dopri5", "adams")
+BASELINES: Final[tuple[str, ...]] = tuple(BASELINE_MOTION_MODELS)
+_FIRST: Final[tuple[str, ...]] = ("2xi", "st", "node2", "1xi")  # most important learned models
+_SOLVER_ORDER: Final[tuple[str, ...]] = ("heun", "ef", "rk3", "adams", "dopri5")
+
+
+@dataclass(frozen=True)
+class GridEntry:
+    """One cell of the paper's grid."""
+
+    dataset: str
+    motion: str
+    solver: str
+
+    @property
+    def id(self) -> str:
+        """The model id ``<dataset>/<motion>-<solver>``."""
+        return f"{self.dataset}/{self.motion}-{self.solver}"
+
+    @property
+    def learned(self) -> bool:
+        """Whether it needs training."""
+        return self.motion not in BASELINES
+
+
+def grid(only: str | None = None) -> list[GridEntry]:
+    """The grid in priority order (``only``: ``table2``, ``table3`` or ``None`` for both).
+
+    Raises:
+        ValueError: unknown ``only``.
+    """
+    if only not in (None, "table2", "table3"):
+        raise ValueError(f"unknown table {only!r}; valid: table2, table3")
+    learned = list(LEARNED_MOTION_MODELS)
+    rest = [m for m in learned if m not in _FIRST]
+    t2 = [GridEntry(d, m, "rk4") for d in ("highd", "round") for m in BASELINES]
+    t2 += [GridEntry(d, m, "rk4") for d in ("round", "highd") for m in _FIRST]
+    t2 += [GridEntry(d, m, "rk4") for d in ("round", "highd") for m in rest]
+    t3 = [GridEntry("round", m, s) for s in _SOLVER_ORDER for m in TABLE3_MOTIONS]
+    if only == "table2":
+        return t2
+    if only == "table3":
+        return [GridEntry("round", m, "rk4") for m in TABLE3_MOTIONS] + t3
+    return t2 + t3

@@ -31,6 +31,7 @@ from mtpgo.data.dataset import make_loader
 from mtpgo.models.metrics import agent_metrics
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURES
+from mtpgo.training.paper import BASELINES
 
 __all__ = ["PHASES", "RING_MARGIN", "STILL", "classify_phases", "phase_ade", "phase_section"]
 
@@ -103,7 +104,6 @@ def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -
     from mtpgo.data.cache import load_split
     from mtpgo.data.synth.scenarios import RoundaboutScenario, get_scenario
     from mtpgo.models.build import load_checkpoint
-    from mtpgo.training.reproduce import BASELINES
     from mtpgo.training.standard import STANDARD, cache_dir
 
     head = ["## rounD (synthetic): where the error lies", ""]

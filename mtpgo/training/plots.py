@@ -28,7 +28,7 @@ from PIL import Image
 from torch_geometric.data import Batch
 
 from mtpgo.models.build import load_checkpoint
-from mtpgo.training.reproduce import TABLE3_MOTIONS, TABLE3_SOLVERS
+from mtpgo.training.paper import TABLE3_MOTIONS, TABLE3_SOLVERS
 
 __all__ = ["write_figures"]
 

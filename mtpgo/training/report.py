@@ -18,9 +18,16 @@ import torch
 from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
-from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3, Row
+from mtpgo.training.paper import (
+    BASELINES,
+    PAPER_TABLE2,
+    PAPER_TABLE3,
+    TABLE3_MOTIONS,
+    TABLE3_SOLVERS,
+    Row,
+    grid,
+)
 from mtpgo.training.phases import phase_section
-from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.standard import STANDARD, standard_facts
 from mtpgo.training.store import read_entries, store_size
 

@@ -1,12 +1,10 @@
 """``mtpgo reproduce``: train and evaluate the paper's grid into the model store, then write the report.
 
-The grid (:func:`grid`) is Table II (every motion model with RK4 on both data sets, plus CV and CA)
-and Table III (ST, 2XI and NODE2 with EF, Heun, RK3, RK4, DOPRI5 and Adams on rounD), in priority
-order: the baselines (seconds each), rounD RK4 for 2XI, ST, NODE2, 1XI, then the same on highD, then
-the other RK4 models, then the other solvers. Entries already in the store are skipped, so the store
-grows across sessions. Each learned entry is one ``mtpgo train`` subprocess (one thread) with the
-per-model wall-clock budget, run ``jobs`` at a time; when it ends, its best checkpoint is evaluated on
-the test split and written to the store, and ``docs/results.md`` and its figures are regenerated.
+The grid is :func:`mtpgo.training.paper.grid`, in priority order. Entries already in the store are
+skipped, so the store grows across sessions. Each learned entry is one ``mtpgo train`` subprocess
+(one thread) with the per-model wall-clock budget, run ``jobs`` at a time; when it ends, its best
+checkpoint is evaluated on the test split and written to the store, and ``docs/results.md`` and its
+figures are regenerated.
 """
 
 from __future__ import annotations
@@ -19,67 +17,23 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final
+from typing import Any
 
 import torch
 
 from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
-from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
+from mtpgo.paths import DEFAULT_STORE
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
+from mtpgo.training.paper import GridEntry, grid
+from mtpgo.training.report import write_report
 from mtpgo.training.standard import cache_dir, ensure_standard
 from mtpgo.training.store import read_entry, write_entry
 
-__all__ = ["GridEntry", "ReproduceOptions", "grid", "reproduce"]
+__all__ = ["ReproduceOptions", "reproduce"]
 
 log = logging.getLogger(__name__)
-
-TABLE3_MOTIONS: Final[tuple[str, ...]] = ("st", "2xi", "node2")
-TABLE3_SOLVERS: Final[tuple[str, ...]] = ("ef", "heun", "rk3", "rk4", "dopri5", "adams")
-BASELINES: Final[tuple[str, ...]] = tuple(BASELINE_MOTION_MODELS)
-_FIRST: Final[tuple[str, ...]] = ("2xi", "st", "node2", "1xi")  # most important learned models
-_SOLVER_ORDER: Final[tuple[str, ...]] = ("heun", "ef", "rk3", "adams", "dopri5")
-
-
-@dataclass(frozen=True)
-class GridEntry:
-    """One cell of the paper's grid."""
-
-    dataset: str
-    motion: str
-    solver: str
-
-    @property
-    def id(self) -> str:
-        """The model id ``<dataset>/<motion>-<solver>``."""
-        return f"{self.dataset}/{self.motion}-{self.solver}"
-
-    @property
-    def learned(self) -> bool:
-        """Whether it needs training."""
-        return self.motion not in BASELINES
-
-
-def grid(only: str | None = None) -> list[GridEntry]:
-    """The grid in priority order (``only``: ``table2``, ``table3`` or ``None`` for both).
-
-    Raises:
-        ValueError: unknown ``only``.
-    """
-    if only not in (None, "table2", "table3"):
-        raise ValueError(f"unknown table {only!r}; valid: table2, table3")
-    learned = list(LEARNED_MOTION_MODELS)
-    rest = [m for m in learned if m not in _FIRST]
-    t2 = [GridEntry(d, m, "rk4") for d in ("highd", "round") for m in BASELINES]
-    t2 += [GridEntry(d, m, "rk4") for d in ("round", "highd") for m in _FIRST]
-    t2 += [GridEntry(d, m, "rk4") for d in ("round", "highd") for m in rest]
-    t3 = [GridEntry("round", m, s) for s in _SOLVER_ORDER for m in TABLE3_MOTIONS]
-    if only == "table2":
-        return t2
-    if only == "table3":
-        return [GridEntry("round", m, "rk4") for m in TABLE3_MOTIONS] + t3
-    return t2 + t3
 
 
 @dataclass(frozen=True)
@@ -89,7 +43,7 @@ class ReproduceOptions:
     budget_minutes: float = 10.0
     only: str | None = None
     resume: bool = False
-    store: Path = Path("models/store")
+    store: Path = DEFAULT_STORE
     data_root: Path = Path("data_cache/standard")
     runs: Path = Path("runs/reproduce")
     jobs: int = 1
@@ -194,8 +148,6 @@ def _finish(
 
 def reproduce(opts: ReproduceOptions) -> int:
     """Run the grid (see the module docstring); returns 0 when every selected entry is in the store."""
-    from mtpgo.training.report import write_report
-
     cache = cache_dir(opts.data_root)
     if opts.report_only:
         write_report(opts.store, opts.docs, opts.data_root)

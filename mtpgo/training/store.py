@@ -30,14 +30,13 @@ import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Final
+from typing import Any
 
 from mtpgo.models.build import save_checkpoint
 from mtpgo.models.predictor import MTPGO
+from mtpgo.paths import DEFAULT_STORE
 
 __all__ = ["DEFAULT_STORE", "entry_paths", "read_entries", "read_entry", "store_size", "write_entry"]
-
-DEFAULT_STORE: Final[Path] = Path(__file__).resolve().parents[2] / "models" / "store"
 
 
 def entry_paths(store: Path, model_id: str) -> tuple[Path, Path]:

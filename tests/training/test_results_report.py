@@ -8,9 +8,8 @@ from typing import Any
 import pytest
 
 from mtpgo.models.motion import LEARNED_MOTION_MODELS
-from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3
+from mtpgo.training.paper import BASELINES, PAPER_TABLE2, PAPER_TABLE3, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.report import check_targets, results_markdown
-from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.timing import summarize_times
 
 
