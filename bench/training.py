@@ -91,7 +91,6 @@ def main() -> None:
     )
     for name in args.models.split(","):
         motion, solver = name.split("-")
-        cfg = TrainConfig(dataset="round", motion=motion, solver=solver)
         config = ModelConfig(
             dataset="round",
             motion=motion,
@@ -99,6 +98,7 @@ def main() -> None:
             input_bounds=input_bounds(train, motion),
             gnn=args.gnn,
         )
+        cfg = TrainConfig(model=config)
         times = {}
         for jac in ("closed", "autodiff"):
             times[jac] = _median(_step_fn(dataclasses.replace(config, jacobian=jac), batch, cfg), args.reps)

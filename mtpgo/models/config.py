@@ -62,11 +62,11 @@ class ModelConfig:
         feature_scale: divisors of the ``FEATURE_DIM`` node features; ``None`` takes
             :data:`DEFAULT_FEATURE_SCALE` of the dataset.
         solver_options: keyword options of :func:`mtpgo.models.solvers.get_solver` (e.g. ``rtol``).
-        gnn: how the GAT+ layers run, one of :data:`mtpgo.models.dense.GNN_BACKENDS`: ``"pyg"`` (PyG's
-            GATv2Conv over an edge list) or ``"dense"`` (the same layer over padded scenes, no
-            scatter). Both have the same parameters and state_dict and give the same predictions, so a
-            checkpoint runs with either (checkpoints written before the field existed read as ``"pyg"``,
-            :func:`mtpgo.models.build.with_legacy_defaults`).
+        gnn: how the GAT+ layers run, one of :data:`mtpgo.models.dense.GNN_BACKENDS`: ``"dense"``
+            (over padded scenes, no scatter; every shipped checkpoint) or ``"pyg"`` (PyG's GATv2Conv
+            over an edge list). Both have the same parameters and state_dict and give the same
+            predictions, so a checkpoint runs with either (checkpoints written before the field existed
+            read as ``"pyg"``, :func:`mtpgo.models.build.with_legacy_defaults`).
         scale_inputs: the decoder's input units are in multiples of the bounds: u = HardTanh_b(b * z)
             for the network output z, so every motion model starts from the same output scale (1XI's
             inputs are velocities of ~10 m/s, ST's steering angles of ~0.1 rad). The same function class,
@@ -108,7 +108,7 @@ class ModelConfig:
     dropout: float = 0.0
     feature_scale: tuple[float, ...] | None = None
     solver_options: Mapping[str, _SolverOption] = field(default_factory=dict)
-    gnn: str = "pyg"
+    gnn: str = "dense"
     scale_inputs: bool = True
     node_output_scale: float | None = None
     input_offset: bool = True

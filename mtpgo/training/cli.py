@@ -7,10 +7,13 @@ One module registers the three subcommands; :func:`register` is idempotent becau
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
+import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
@@ -21,37 +24,60 @@ __all__ = ["register"]
 
 log = logging.getLogger(__name__)
 
+# the ModelConfig fields `mtpgo train` sets; the others keep their defaults (the bounds: from the data)
+_MODEL_FLAGS = ("dataset", "motion", "solver", "hidden", "components", "gnn", "scale_inputs", "input_offset")
+
+
+def _train_flags() -> list[str]:
+    """Every TrainConfig field but the model: each is a flag of ``mtpgo train``."""
+    from mtpgo.training.config import TrainConfig
+
+    return [f.name for f in dataclasses.fields(TrainConfig) if f.name != "model"]
+
+
+def _train_config(args: argparse.Namespace) -> Any:
+    """The TrainConfig of ``mtpgo train``'s flags: ``--config``'s file with the given flags over it,
+    or the flags over the dataclass defaults.
+
+    Raises:
+        ValueError: a bad ``--config`` file or flag value, or neither ``--config`` nor
+            ``--dataset``/``--motion`` given.
+    """
+    from mtpgo.models.config import ModelConfig
+    from mtpgo.training.args import given
+    from mtpgo.training.config import TrainConfig
+    from mtpgo.training.standard import cache_dir
+
+    model_kw = given(args, _MODEL_FLAGS)
+    train_kw = given(args, _train_flags())
+    if train_kw.get("val_scenes") == 0:  # the flag's "0: all"
+        train_kw["val_scenes"] = None
+    if args.config is not None:
+        try:
+            base = TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
+        except (OSError, json.JSONDecodeError, TypeError, ValueError) as exc:
+            raise ValueError(f"--config {args.config}: {exc}") from exc
+        model = dataclasses.replace(base.model, **model_kw)
+        return dataclasses.replace(base, model=model, **train_kw)
+    missing = [f"--{name}" for name in ("dataset", "motion") if name not in model_kw]
+    if missing:
+        raise ValueError(f"the following arguments are required: {', '.join(missing)} (or --config FILE)")
+    model = ModelConfig(**model_kw)
+    train_kw.setdefault("data", str(cache_dir()))
+    train_kw.setdefault("out", str(Path("runs") / model.dataset / f"{model.motion}-{model.solver}"))
+    return TrainConfig(model=model, **train_kw)
+
 
 def _train(args: argparse.Namespace) -> int:
-    from mtpgo.training.config import TrainConfig
     from mtpgo.training.trainer import train
 
-    cfg = TrainConfig(
-        dataset=args.dataset,
-        motion=args.motion,
-        solver=args.solver,
-        data=str(args.data),
-        out=str(args.out or Path("runs") / args.dataset / f"{args.motion}-{args.solver}"),
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        seed=args.seed,
-        max_minutes=args.max_minutes,
-        max_steps=args.max_steps,
-        workers=args.workers,
-        threads=args.threads,
-        val_scenes=args.val_scenes or None,
-        epoch_scenes=args.epoch_scenes,
-        teacher_forcing=args.teacher_forcing,
-        hidden=args.hidden,
-        components=args.components,
-        tensorboard=args.tensorboard,
-        gnn=args.gnn,
-        scale_inputs=args.scale_inputs,
-        input_offset=args.input_offset,
-    )
+    try:
+        cfg = _train_config(args)
+    except (TypeError, ValueError) as exc:
+        print(f"mtpgo train: {exc}", file=sys.stderr)
+        return 2
     result = train(cfg, resume=args.resume)
-    if int(__import__("os").environ.get("RANK", "0")) == 0:
+    if int(os.environ.get("RANK", "0")) == 0:
         last = result.history[-1] if result.history else {}
         print(
             json.dumps(
@@ -131,51 +157,40 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
+    from mtpgo.models.config import ModelConfig
+    from mtpgo.training.args import add_fields
+    from mtpgo.training.config import TrainConfig
     from mtpgo.training.standard import cache_dir
 
     p = sub.add_parser("train", help="train one model (the paper's procedure; resumable; torchrun-ready)")
-    p.add_argument("--dataset", required=True, choices=DATASETS)
-    p.add_argument("--motion", required=True, choices=list(LEARNED_MOTION_MODELS))
-    p.add_argument("--solver", default="rk4", choices=SOLVERS)
     p.add_argument(
-        "--data", type=Path, default=cache_dir(), help="scene-cache root (mtpgo data prepare --out)"
+        "--config",
+        type=Path,
+        default=None,
+        help="a TrainConfig JSON file (TrainConfig.to_dict); the flags given override its fields",
     )
-    p.add_argument(
-        "--out", type=Path, default=None, help="run folder (default runs/<dataset>/<motion>-<solver>)"
-    )
-    p.add_argument("--epochs", type=int, default=100)
-    p.add_argument("--batch-size", type=int, default=128, help="scenes per step (per process)")
-    p.add_argument("--lr", type=float, default=1e-4)
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    p.add_argument("--max-minutes", type=float, default=None, help="wall-clock budget (plan fitted to it)")
-    p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after N steps")
-    p.add_argument("--workers", type=int, default=0, help="data-loader processes")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    p.add_argument("--val-scenes", type=int, default=1024, help="validation scenes used (0: all)")
-    p.add_argument("--epoch-scenes", type=int, default=None, help="scenes per epoch (default: all)")
-    p.add_argument("--teacher-forcing", type=float, default=0.5, help="initial teacher-forcing probability")
-    p.add_argument("--hidden", type=int, default=64)
-    p.add_argument("--components", type=int, default=8)
-    p.add_argument("--tensorboard", action="store_true", help="also log to OUT/tb")
-    p.add_argument(
-        "--gnn",
-        default="dense",
-        choices=GNN_BACKENDS,
-        help="GAT+ implementation (same model, dense is faster)",
-    )
-    p.add_argument(
-        "--scale-inputs",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="network outputs in units of the input bounds (ModelConfig.scale_inputs)",
-    )
-    p.add_argument(
-        "--input-offset",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="1XI/2XI inputs relative to the t0 velocity/acceleration (ModelConfig.input_offset)",
-    )
+    choices = {
+        "dataset": DATASETS,
+        "motion": list(LEARNED_MOTION_MODELS),
+        "solver": SOLVERS,
+        "gnn": GNN_BACKENDS,
+    }
+    model_helps = {
+        "dataset": "training data set (required without --config)",
+        "motion": "learned motion model (required without --config)",
+        "gnn": "GAT+ implementation (same model, dense is faster; default dense)",
+        "scale_inputs": "network outputs in units of the input bounds (default on)",
+        "input_offset": "inputs relative to those the t0 state implies (default on)",
+    }
+    group = p.add_argument_group("model (ModelConfig)")
+    add_fields(group, ModelConfig, _MODEL_FLAGS, choices, model_helps)
+    helps = {
+        "data": f"scene-cache root written by mtpgo data prepare --out (default {cache_dir()})",
+        "out": "run folder (default runs/<dataset>/<motion>-<solver>)",
+        "val_scenes": "validate on the first VAL_SCENES validation scenes (0: all; default 1024)",
+    }
+    add_fields(p.add_argument_group("training (TrainConfig)"), TrainConfig, _train_flags(), helps=helps)
     p.set_defaults(func=_train)
 
 

@@ -1,18 +1,22 @@
-"""The training configuration (everything ``mtpgo train`` takes), JSON-serialisable."""
+"""The training configuration (everything ``mtpgo train`` takes), JSON-serialisable.
+
+A :class:`TrainConfig` holds the :class:`~mtpgo.models.config.ModelConfig` of the model it trains
+(``model``) beside the procedure's own fields; ``mtpgo train``'s flags are generated from both
+(:mod:`mtpgo.training.args`), and ``mtpgo reproduce`` hands its trainings a serialized one.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Final
 
-from mtpgo.models.dense import GNN_BACKENDS
+from mtpgo.models.build import with_legacy_defaults
+from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import LossSchedule
-from mtpgo.models.motion import MOTION_MODELS
-from mtpgo.models.solvers import SOLVERS
-from mtpgo.scene import DATASETS
+from mtpgo.models.motion import LEARNED_MOTION_MODELS
 from mtpgo.training.bounds import DEFAULT_PERCENTILE
 
 PLAN_WINDOW: Final = 3  # epochs whose mean time TrainConfig.fit_plan projects the rest of the budget with
@@ -20,19 +24,14 @@ PLAN_WINDOW: Final = 3  # epochs whose mean time TrainConfig.fit_plan projects t
 __all__ = ["TrainConfig"]
 
 
-def _check(kind: str, value: str, valid: tuple[str, ...] | list[str]) -> None:
-    if value not in valid:
-        raise ValueError(f"unknown {kind} {value!r}; valid: {', '.join(valid)}")
-
-
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run (defaults: the paper's procedure, see ``docs`` and the README).
 
     Args:
-        dataset: ``highd`` or ``round``.
-        motion: a learned motion model, a key of ``LEARNED_MOTION_MODELS``.
-        solver: ODE solver name.
+        model: the model to train, with a learned motion model (``LEARNED_MOTION_MODELS``); its
+            ``input_bounds``, when ``None``, are estimated from the training split
+            (:func:`mtpgo.training.bounds.input_bounds` at ``bound_percentile``).
         data: scene-cache root written by ``mtpgo data prepare`` (holds ``<dataset>/train.pt`` ...).
         out: run folder: ``best.pt``, ``last.pt``, ``metrics.csv``, ``train.json``.
         epochs: epochs at most (the loss schedule is laid out over the planned epochs).
@@ -55,18 +54,10 @@ class TrainConfig:
             training split). Short budgets use it to validate, log and anneal more often.
         checkpoint_minutes: also write ``last.pt`` inside an epoch this often.
         threads: torch intra-op threads (``None``: leave torch's default).
-        hidden: network hidden size (paper: 64).
-        components: mixture components (paper: 8).
         tensorboard: also log to TensorBoard under ``out/tb`` (needs the ``tensorboard`` package).
-        gnn: how the GAT+ layers run (``ModelConfig.gnn``): ``dense`` (default here, the faster one to
-            train on a CPU) or ``pyg``; the checkpoint runs with either.
-        scale_inputs: ``ModelConfig.scale_inputs`` (network outputs in units of the input bounds).
-        input_offset: ``ModelConfig.input_offset`` (inputs relative to those the t0 state implies).
     """
 
-    dataset: str
-    motion: str
-    solver: str = "rk4"
+    model: ModelConfig
     data: str = "data_cache/standard/cache"
     out: str = "runs/train"
     epochs: int = 100
@@ -85,20 +76,17 @@ class TrainConfig:
     epoch_scenes: int | None = None
     checkpoint_minutes: float = 5.0
     threads: int | None = None
-    hidden: int = 64
-    components: int = 8
     tensorboard: bool = False
-    gnn: str = "dense"
-    scale_inputs: bool = True
-    input_offset: bool = True
 
     def __post_init__(self) -> None:
-        _check("dataset", self.dataset, DATASETS)
-        learned = [m for m, cls in MOTION_MODELS.items() if cls.learnable]
-        _check("learned motion model", self.motion, learned)
-        _check("solver", self.solver, SOLVERS)
-        _check("gnn", self.gnn, GNN_BACKENDS)
-        for name in ("epochs", "batch_size", "hidden", "components"):
+        if not isinstance(self.model, ModelConfig):
+            raise TypeError(f"model must be a ModelConfig, got {type(self.model).__name__}")
+        if self.model.motion not in LEARNED_MOTION_MODELS:
+            raise ValueError(
+                f"unknown learned motion model {self.model.motion!r}; "
+                f"valid: {', '.join(LEARNED_MOTION_MODELS)}"
+            )
+        for name in ("epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
         for name in ("lr", "grad_clip", "checkpoint_minutes"):
@@ -125,7 +113,7 @@ class TrainConfig:
         blend = max(ewta + 1, epochs // 4) if epochs >= 3 else 0
         return LossSchedule(
             epochs=epochs,
-            components=self.components,
+            components=self.model.components,
             ewta_epochs=ewta,
             blend_epochs=blend,
             teacher_forcing=self.teacher_forcing,
@@ -169,14 +157,27 @@ class TrainConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict."""
-        return asdict(self)
+        """Plain JSON-serialisable dict, the model's under ``"model"`` (:meth:`ModelConfig.to_dict`)."""
+        rest = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "model"}
+        return {"model": self.model.to_dict(), **rest}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` listing the valid ones."""
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; also reads the flat dicts written before ``model`` existed (the
+        model fields beside the others, the ones added since read as they meant then,
+        :func:`~mtpgo.models.build.with_legacy_defaults`).
+
+        Raises:
+            ValueError: unknown keys (listing the valid ones) or invalid values.
+        """
+        kwargs = dict(data)
+        model = kwargs.pop("model", None)
+        if model is None:  # flat: TrainConfig copied some ModelConfig fields
+            copied = {f.name for f in fields(ModelConfig)} & set(kwargs)
+            model = with_legacy_defaults({k: kwargs.pop(k) for k in sorted(copied)})
         valid = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(valid))
+        unknown = sorted(set(kwargs) - set(valid))
         if unknown:
             raise ValueError(f"unknown TrainConfig keys {unknown}; valid: {', '.join(valid)}")
-        return cls(**data)
+        config = model if isinstance(model, ModelConfig) else ModelConfig.from_dict(model)
+        return cls(model=config, **kwargs)

@@ -25,6 +25,7 @@ from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.paths import DEFAULT_STORE
+from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.paper import GridEntry, grid
 from mtpgo.training.report import write_report
@@ -79,27 +80,37 @@ def _add_baseline(entry: GridEntry, opts: ReproduceOptions, cache: Path, standar
     log.info("store: %s (ADE %.3f)", entry.id, result["metrics"]["ade"])
 
 
+def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Path) -> TrainConfig:
+    """The TrainConfig of one grid entry's training (one thread, the per-model budget)."""
+    model = ModelConfig(
+        dataset=entry.dataset,
+        motion=entry.motion,
+        solver=entry.solver,
+        gnn=opts.gnn,
+        input_offset=opts.input_offset,
+    )
+    return TrainConfig(
+        model=model,
+        data=str(cache),
+        out=str(run),
+        threads=1,
+        max_minutes=opts.budget_minutes,
+        epochs=opts.epochs,
+        batch_size=opts.batch_size,
+        lr=opts.lr,
+        val_scenes=opts.val_scenes,
+        epoch_scenes=opts.epoch_scenes,
+        max_steps=opts.max_steps,
+    )
+
+
 def _train_command(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Path) -> list[str]:
-    cmd = [sys.executable, "-m", "mtpgo.cli", "train", "--dataset", entry.dataset, "--motion", entry.motion]
-    cmd += ["--solver", entry.solver, "--data", str(cache), "--out", str(run), "--threads", "1"]
-    cmd += ["--max-minutes", str(opts.budget_minutes), "--epochs", str(opts.epochs)]
-    cmd += ["--batch-size", str(opts.batch_size)]
-    cmd += [
-        "--lr",
-        str(opts.lr),
-        "--val-scenes",
-        str(opts.val_scenes),
-        "--epoch-scenes",
-        str(opts.epoch_scenes),
-    ]
-    cmd += ["--gnn", opts.gnn]
-    if not opts.input_offset:
-        cmd.append("--no-input-offset")
-    if opts.max_steps is not None:
-        cmd += ["--max-steps", str(opts.max_steps)]
-    if opts.resume:
-        cmd.append("--resume")
-    return cmd
+    """``mtpgo train --config RUN/train_config.json`` (the file written here) for one grid entry."""
+    run.mkdir(parents=True, exist_ok=True)
+    path = run / "train_config.json"
+    path.write_text(json.dumps(_train_config(entry, opts, cache, run).to_dict(), indent=1) + "\n")
+    cmd = [sys.executable, "-m", "mtpgo.cli", "train", "--config", str(path)]
+    return [*cmd, "--resume"] if opts.resume else cmd
 
 
 def _claim(run: Path) -> bool:

@@ -7,11 +7,18 @@ first ``val_scenes`` validation scenes), a row of ``metrics.csv``, ``best.pt`` w
 improves (the selection criterion) and ``last.pt`` (weights, optimizer, RNG states, progress), from
 which ``resume=True`` continues bit-for-bit. Shuffling is a seeded permutation per epoch
 (``DistributedSampler(seed=seed)`` + ``set_epoch``), so a resumed run sees the same batches.
+
+:func:`train` is four steps around one typed state, :class:`Session` (its resumable part is
+:class:`Progress`): :func:`start_session` (data, bounds, model, optimizer, or ``last.pt``),
+:func:`train_epoch` (the optimizer steps of one epoch, until it ends or a stop), :func:`end_epoch`
+(validation, ``metrics.csv``, ``best.pt``, the plan refitted to the budget) and :func:`finish` (``train.json``
+and the :class:`TrainResult`).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -30,13 +37,21 @@ from mtpgo.data.cache import load_manifest, load_split
 from mtpgo.models.build import build_model, save_checkpoint, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import training_loss
-from mtpgo.models.predictor import MTPGO
 from mtpgo.training.bounds import input_bounds
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.distributed import setup_world
 from mtpgo.training.evaluate import evaluate_model
+from mtpgo.training.session import EpochResult, Progress, Session
 
-__all__ = ["CSV_COLUMNS", "TrainResult", "train"]
+__all__ = [
+    "CSV_COLUMNS",
+    "TrainResult",
+    "end_epoch",
+    "finish",
+    "start_session",
+    "train",
+    "train_epoch",
+]
 
 log = logging.getLogger(__name__)
 
@@ -67,21 +82,6 @@ class TrainResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
-def _save_last(
-    path: Path, model: MTPGO, opt: torch.optim.Optimizer, progress: dict[str, Any], rng: list[Any]
-) -> None:
-    payload = {
-        "model_config": model.config.to_dict(),
-        "model": model.state_dict(),
-        "optimizer": opt.state_dict(),
-        "progress": progress,
-        "rng": rng,
-    }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
-
-
 def _write_csv(path: Path, history: list[dict[str, float]]) -> None:
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS, extrasaction="ignore")
@@ -90,13 +90,213 @@ def _write_csv(path: Path, history: list[dict[str, float]]) -> None:
 
 
 def _data_facts(cfg: TrainConfig, sizes: dict[str, int]) -> dict[str, Any]:
-    manifest = load_manifest(Path(cfg.data), cfg.dataset) or {}
+    manifest = load_manifest(Path(cfg.data), cfg.model.dataset) or {}
     facts: dict[str, Any] = {"cache": str(cfg.data), "samples": sizes, "key": manifest.get("key")}
     facts["recordings"] = manifest.get("recordings")
     standard = Path(cfg.data).parent / "standard.json"
     if standard.is_file():  # written by mtpgo.training.standard next to the cache
-        facts["generator"] = json.loads(standard.read_text()).get(cfg.dataset)
+        facts["generator"] = json.loads(standard.read_text()).get(cfg.model.dataset)
     return facts
+
+
+def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
+    """Load the data and build the model and optimizer, fresh or from ``out/last.pt``.
+
+    Raises:
+        FileNotFoundError: the scene cache lacks the dataset's splits.
+    """
+    world = setup_world()
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    last_path = cfg.out_dir / "last.pt"
+    train_ds = load_split(Path(cfg.data), cfg.model.dataset, "train")
+    val_full = load_split(Path(cfg.data), cfg.model.dataset, "val")
+    n_val = len(val_full) if cfg.val_scenes is None else min(cfg.val_scenes, len(val_full))
+    sizes = {"train": len(train_ds), "val": len(val_full), "val_used": n_val}
+
+    state: dict[str, Any] | None = None
+    if resume and last_path.is_file():
+        state = torch.load(last_path, map_location="cpu", weights_only=True)
+        model_config = ModelConfig.from_dict(with_legacy_defaults(state["model_config"]))
+        log.info("resuming %s from epoch %d", last_path, state["progress"]["epoch"])
+    else:
+        bounds = cfg.model.input_bounds
+        if bounds is None:
+            bounds = input_bounds(train_ds, cfg.model.motion, cfg.bound_percentile)
+        model_config = dataclasses.replace(cfg.model, input_bounds=bounds)
+    torch.manual_seed(cfg.seed)
+    model = build_model(model_config)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    progress = Progress(planned_epochs=cfg.epochs)
+    torch.manual_seed(cfg.seed * 1_000_003 + world.rank)  # teacher-forcing draws differ per rank
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        progress = Progress.from_dict(state["progress"])
+        rng = state["rng"]
+        torch.set_rng_state(rng[world.rank] if world.rank < len(rng) else rng[0])
+    net: torch.nn.Module = (
+        DistributedDataParallel(model, find_unused_parameters=True) if world.distributed else model
+    )
+    kin_weight = cfg.kinematics_weight if model.motion.has_velocity else 0.0
+    sampler: DistributedSampler[Any] = DistributedSampler(
+        train_ds, num_replicas=world.size, rank=world.rank, shuffle=True, seed=cfg.seed
+    )
+    now = time.perf_counter()
+    return Session(
+        cfg=dataclasses.replace(cfg, kinematics_weight=kin_weight),
+        requested=cfg,
+        world=world,
+        train_ds=train_ds,
+        val_ds=Subset(val_full, range(n_val)),
+        sizes=sizes,
+        model=model,
+        net=net,
+        opt=opt,
+        sampler=sampler,
+        progress=progress,
+        writer=_tensorboard(cfg.out_dir) if cfg.tensorboard and world.main else None,
+        started=now,
+        last_save=now,
+    )
+
+
+def _over(session: Session) -> str:
+    """The reason to stop now (``max_steps`` or ``budget``), agreed over the ranks; ``""``: go on."""
+    cfg, steps = session.cfg, session.progress.steps
+    hit_steps = cfg.max_steps is not None and steps >= cfg.max_steps
+    budget = cfg.max_minutes * 60.0 if cfg.max_minutes is not None else math.inf
+    if session.world.broadcast_flag(hit_steps or session.elapsed() > budget):
+        return "max_steps" if hit_steps else "budget"
+    return ""
+
+
+def train_epoch(session: Session) -> EpochResult:
+    """The optimizer steps of the current epoch from where it stands, until it ends or a stop
+    (``session.stop_reason`` set); ``last.pt`` is also written every ``checkpoint_minutes``."""
+    cfg, progress, world = session.cfg, session.progress, session.world
+    epoch, planned = progress.epoch, progress.planned_epochs
+    weights = cfg.schedule(planned).at(epoch)
+    lr = cfg.lr_at(epoch, planned)
+    for group in session.opt.param_groups:
+        group["lr"] = lr
+    session.sampler.set_epoch(epoch)
+    epoch_indices = list(session.sampler)
+    if cfg.epoch_scenes is not None:
+        epoch_indices = epoch_indices[: max(1, cfg.epoch_scenes // world.size)]
+    indices = epoch_indices[progress.step_in_epoch * cfg.batch_size :]
+    loader = DataLoader(session.train_ds, batch_size=cfg.batch_size, sampler=indices, num_workers=cfg.workers)
+    result = EpochResult(epoch, planned, lr, weights, {}, 0, len(epoch_indices))
+    session.net.train()
+    desc = f"{session.model.config.model_id} epoch {epoch + 1}/{planned}"
+    bar = tqdm(loader, desc=desc, disable=not world.main, mininterval=2.0, leave=False)
+    for batch in bar:
+        pred = session.net(batch, teacher_forcing=weights.teacher_forcing)
+        loss, parts = training_loss(pred.pi, pred.mean, pred.cov, pred.kin, batch.y, batch.fut_mask, weights)
+        session.opt.zero_grad(set_to_none=True)
+        if torch.isfinite(loss):
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(session.model.parameters(), cfg.grad_clip)
+            session.opt.step()
+        else:
+            progress.skipped_steps += 1
+            log.warning("non-finite loss at step %d: skipped", progress.steps)
+        progress.steps += 1
+        progress.step_in_epoch += 1
+        result.batches += 1
+        for key, value in {"loss": float(loss.detach()), **parts}.items():
+            result.sums[key] = result.sums.get(key, 0.0) + value
+        bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
+        session.stop_reason = _over(session)
+        if session.stop_reason:
+            break
+        if time.perf_counter() - session.last_save > cfg.checkpoint_minutes * 60.0:
+            session.save_state()
+    bar.close()
+    return result
+
+
+def end_epoch(session: Session, result: EpochResult) -> None:
+    """Validate (on the main rank), log the ``metrics.csv`` row, keep ``best.pt`` when the validation
+    ADE improved, refit the plan to the budget once the epoch is done and move to the next epoch."""
+    cfg, progress, world = session.cfg, session.progress, session.world
+    done = result.done(progress, cfg.batch_size)
+    planned, steps_here = result.planned, max(1, result.batches)
+    done_frac = progress.step_in_epoch * cfg.batch_size / max(1, result.scenes)
+    sums = result.sums
+    row: dict[str, float] = {
+        "epoch": result.epoch + min(1.0, done_frac), "steps": progress.steps, "lr": result.lr,
+        "ewta_k": result.weights.ewta_k or 0, "teacher_forcing": result.weights.teacher_forcing,
+        "train_loss": sums.get("loss", math.nan) / steps_here,
+        "train_ewta": sums.get("ewta", math.nan) / steps_here,
+        "train_nll": sums.get("nll", math.nan) / steps_here,
+        "train_kinematics": sums.get("kinematics", math.nan) / steps_here,
+    }  # fmt: skip
+    if world.main:
+        val = evaluate_model(session.model, session.val_ds)["all"]
+        row |= {f"val_{k}": val[k] for k in ("ade", "fde", "mr", "apde", "anll", "fnll")}
+        row["wall_s"] = session.elapsed()
+        progress.history.append(row)
+        _write_csv(session.out / "metrics.csv", progress.history)
+        if session.writer is not None:
+            for key, value in row.items():
+                session.writer.add_scalar(key, value, result.epoch + 1)
+        if row["val_ade"] < progress.best_val_ade:
+            progress.best_val_ade, progress.best_epoch = row["val_ade"], row["epoch"]
+            meta = {"training": {"epoch": row["epoch"], "val": val}}
+            save_checkpoint(session.out / "best.pt", session.model, meta)
+        log.info("epoch %d/%d: loss %.3f, val ADE %.3f, ANLL %.3f (%.0f s)", result.epoch + 1, planned,
+                 row["train_loss"], row["val_ade"], row["val_anll"], row["wall_s"])  # fmt: skip
+        if done:  # fit the plan to the budget
+            ends = [r["wall_s"] for r in progress.history if r["epoch"] == int(r["epoch"])]
+            planned = cfg.fit_plan(planned, ends)
+    progress.planned_epochs = world.broadcast_int(planned)
+    if done:
+        progress.epoch = result.epoch + 1
+        progress.step_in_epoch = 0
+    world.barrier()
+
+
+def finish(session: Session) -> TrainResult:
+    """Write ``train.json``, close the session and say what the run produced."""
+    progress, model = session.progress, session.model
+    finished = progress.epoch >= progress.planned_epochs
+    seconds = round(session.elapsed(), 2)
+    summary: dict[str, Any] = {
+        "model_id": model.config.model_id,
+        "train_config": session.requested.to_dict(),
+        "model_config": model.config.to_dict(),
+        "input_bounds": [float(v) for v in model.motion.bounds.tolist()],
+        "parameters": sum(p.numel() for p in model.parameters() if p.requires_grad),
+        "world_size": session.world.size,
+        "epochs": progress.epoch,
+        "planned_epochs": progress.planned_epochs,
+        "steps": progress.steps,
+        "skipped_steps": progress.skipped_steps,
+        "seconds": seconds,
+        "best_epoch": progress.best_epoch,
+        "best_val_ade": progress.best_val_ade,
+        "finished": finished,
+        "stopped": session.stop_reason or "done",
+        "data": _data_facts(session.cfg, session.sizes),
+        "history": progress.history,
+    }
+    if session.world.main:
+        (session.out / "train.json").write_text(json.dumps(summary, indent=2, default=float))
+    if session.writer is not None:
+        session.writer.close()
+    session.world.barrier()
+    session.world.close()
+    best = session.out / "best.pt"
+    return TrainResult(
+        best=best if best.is_file() else None,
+        last=session.out / "last.pt",
+        history=list(progress.history),
+        seconds=seconds,
+        finished=finished,
+        summary=summary,
+    )
 
 
 def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
@@ -109,200 +309,19 @@ def train(cfg: TrainConfig, resume: bool = False) -> TrainResult:
     Raises:
         FileNotFoundError: the scene cache lacks the dataset's splits.
     """
-    world = setup_world()
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
-    out = cfg.out_dir
-    out.mkdir(parents=True, exist_ok=True)
-    last_path, best_path, csv_path = out / "last.pt", out / "best.pt", out / "metrics.csv"
-    train_ds = load_split(Path(cfg.data), cfg.dataset, "train")
-    val_full = load_split(Path(cfg.data), cfg.dataset, "val")
-    n_val = len(val_full) if cfg.val_scenes is None else min(cfg.val_scenes, len(val_full))
-    val_ds = Subset(val_full, range(n_val))
-    sizes = {"train": len(train_ds), "val": len(val_full), "val_used": n_val}
-
-    state: dict[str, Any] | None = None
-    if resume and last_path.is_file():
-        state = torch.load(last_path, map_location="cpu", weights_only=True)
-        model_config = ModelConfig.from_dict(with_legacy_defaults(state["model_config"]))
-        log.info("resuming %s from epoch %d", last_path, state["progress"]["epoch"])
-    else:
-        bounds = input_bounds(train_ds, cfg.motion, cfg.bound_percentile)
-        model_config = ModelConfig(
-            dataset=cfg.dataset,
-            motion=cfg.motion,
-            solver=cfg.solver,
-            hidden=cfg.hidden,
-            components=cfg.components,
-            input_bounds=bounds,
-            gnn=cfg.gnn,
-            scale_inputs=cfg.scale_inputs,
-            input_offset=cfg.input_offset,
-        )
-    torch.manual_seed(cfg.seed)
-    model = build_model(model_config)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    progress: dict[str, Any] = {
-        "epoch": 0, "step_in_epoch": 0, "steps": 0, "seconds": 0.0, "planned_epochs": cfg.epochs,
-        "best_val_ade": math.inf, "best_epoch": -1, "history": [], "skipped_steps": 0,
-    }  # fmt: skip
-    torch.manual_seed(cfg.seed * 1_000_003 + world.rank)  # teacher-forcing draws differ per rank
-    if state is not None:
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        progress = state["progress"]
-        rng = state["rng"]
-        torch.set_rng_state(rng[world.rank] if world.rank < len(rng) else rng[0])
-    net: torch.nn.Module = (
-        DistributedDataParallel(model, find_unused_parameters=True) if world.distributed else model
-    )
-    kin_weight = cfg.kinematics_weight if model.motion.has_velocity else 0.0
-    cfg_eff = TrainConfig.from_dict(cfg.to_dict() | {"kinematics_weight": kin_weight})
-    sampler: DistributedSampler[Any] = DistributedSampler(
-        train_ds, num_replicas=world.size, rank=world.rank, shuffle=True, seed=cfg.seed
-    )
-    writer = _tensorboard(out) if cfg.tensorboard and world.main else None
-
-    session_start = time.perf_counter()
-    base_seconds = float(progress["seconds"])
-    last_save = session_start
-    budget = cfg.max_minutes * 60.0 if cfg.max_minutes is not None else math.inf
-
-    def elapsed() -> float:
-        return base_seconds + time.perf_counter() - session_start
-
-    def save_state() -> None:
-        rng_states = world.gather(torch.get_rng_state())
-        if world.main:
-            progress["seconds"] = elapsed()
-            _save_last(last_path, model, opt, progress, rng_states)
-
-    stop_reason = ""
+    session = start_session(cfg, resume)
+    progress = session.progress
     try:
-        while progress["epoch"] < progress["planned_epochs"] and not stop_reason:
-            epoch, planned = int(progress["epoch"]), int(progress["planned_epochs"])
-            weights = cfg_eff.schedule(planned).at(epoch)
-            lr = cfg.lr_at(epoch, planned)
-            for group in opt.param_groups:
-                group["lr"] = lr
-            sampler.set_epoch(epoch)
-            epoch_indices = list(sampler)
-            if cfg.epoch_scenes is not None:
-                epoch_indices = epoch_indices[: max(1, cfg.epoch_scenes // world.size)]
-            indices = epoch_indices[int(progress["step_in_epoch"]) * cfg.batch_size :]
-            loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=indices, num_workers=cfg.workers)
-            sums: dict[str, float] = {}
-            n_batches = 0
-            net.train()
-            desc = f"{model_config.model_id} epoch {epoch + 1}/{planned}"
-            bar = tqdm(loader, desc=desc, disable=not world.main, mininterval=2.0, leave=False)
-            for batch in bar:
-                pred = net(batch, teacher_forcing=weights.teacher_forcing)
-                loss, parts = training_loss(
-                    pred.pi, pred.mean, pred.cov, pred.kin, batch.y, batch.fut_mask, weights
-                )
-                opt.zero_grad(set_to_none=True)
-                if torch.isfinite(loss):
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                    opt.step()
-                else:
-                    progress["skipped_steps"] += 1
-                    log.warning("non-finite loss at step %d: skipped", progress["steps"])
-                progress["steps"] += 1
-                progress["step_in_epoch"] += 1
-                n_batches += 1
-                for key, value in {"loss": float(loss.detach()), **parts}.items():
-                    sums[key] = sums.get(key, 0.0) + value
-                bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
-                over = (
-                    cfg.max_steps is not None and progress["steps"] >= cfg.max_steps
-                ) or elapsed() > budget
-                if world.broadcast_flag(over):
-                    stop_reason = (
-                        "max_steps"
-                        if cfg.max_steps is not None and progress["steps"] >= cfg.max_steps
-                        else "budget"
-                    )
-                    break
-                if time.perf_counter() - last_save > cfg.checkpoint_minutes * 60.0:
-                    save_state()
-                    last_save = time.perf_counter()
-            bar.close()
-            epoch_done = progress["step_in_epoch"] * cfg.batch_size >= len(epoch_indices)
-            if epoch_done or stop_reason:  # a stopped run validates its last weights too
-                steps_here = max(1, n_batches)
-                done_frac = progress["step_in_epoch"] * cfg.batch_size / max(1, len(epoch_indices))
-                row: dict[str, float] = {
-                    "epoch": epoch + min(1.0, done_frac), "steps": progress["steps"], "lr": lr,
-                    "ewta_k": weights.ewta_k or 0, "teacher_forcing": weights.teacher_forcing,
-                    "train_loss": sums.get("loss", math.nan) / steps_here,
-                    "train_ewta": sums.get("ewta", math.nan) / steps_here,
-                    "train_nll": sums.get("nll", math.nan) / steps_here,
-                    "train_kinematics": sums.get("kinematics", math.nan) / steps_here,
-                }  # fmt: skip
-                if world.main:
-                    val = evaluate_model(model, val_ds)["all"]
-                    row |= {f"val_{k}": val[k] for k in ("ade", "fde", "mr", "apde", "anll", "fnll")}
-                    row["wall_s"] = elapsed()
-                    progress["history"].append(row)
-                    _write_csv(csv_path, progress["history"])
-                    if writer is not None:
-                        for key, value in row.items():
-                            writer.add_scalar(key, value, epoch + 1)
-                    if row["val_ade"] < progress["best_val_ade"]:
-                        progress["best_val_ade"], progress["best_epoch"] = row["val_ade"], row["epoch"]
-                        save_checkpoint(best_path, model, {"training": {"epoch": row["epoch"], "val": val}})
-                    log.info("epoch %d/%d: loss %.3f, val ADE %.3f, ANLL %.3f (%.0f s)", epoch + 1, planned,
-                             row["train_loss"], row["val_ade"], row["val_anll"], row["wall_s"])  # fmt: skip
-                    if epoch_done:  # fit the plan to the budget
-                        ends = [r["wall_s"] for r in progress["history"] if r["epoch"] == int(r["epoch"])]
-                        planned = cfg.fit_plan(planned, ends)
-                progress["planned_epochs"] = world.broadcast_int(planned)
-                if epoch_done:
-                    progress["epoch"] = epoch + 1
-                    progress["step_in_epoch"] = 0
-                world.barrier()
-            save_state()
-            last_save = time.perf_counter()
+        while progress.epoch < progress.planned_epochs and not session.stop_reason:
+            result = train_epoch(session)
+            if result.done(progress, session.cfg.batch_size) or session.stop_reason:
+                end_epoch(session, result)  # a stopped run validates its last weights too
+            session.save_state()
     except KeyboardInterrupt:
-        stop_reason = "interrupted"
-        save_state()
-        log.warning("interrupted: state saved to %s (resume with --resume)", last_path)
-    finished = progress["epoch"] >= progress["planned_epochs"]
-    summary = {
-        "model_id": model_config.model_id,
-        "train_config": cfg.to_dict(),
-        "model_config": model.config.to_dict(),
-        "input_bounds": [float(v) for v in model.motion.bounds.tolist()],
-        "parameters": sum(p.numel() for p in model.parameters() if p.requires_grad),
-        "world_size": world.size,
-        "epochs": progress["epoch"],
-        "planned_epochs": progress["planned_epochs"],
-        "steps": progress["steps"],
-        "skipped_steps": progress["skipped_steps"],
-        "seconds": round(elapsed(), 2),
-        "best_epoch": progress["best_epoch"],
-        "best_val_ade": progress["best_val_ade"],
-        "finished": finished,
-        "stopped": stop_reason or "done",
-        "data": _data_facts(cfg, sizes),
-        "history": progress["history"],
-    }
-    if world.main:
-        (out / "train.json").write_text(json.dumps(summary, indent=2, default=float))
-    if writer is not None:
-        writer.close()
-    world.barrier()
-    world.close()
-    return TrainResult(
-        best=best_path if best_path.is_file() else None,
-        last=last_path,
-        history=list(progress["history"]),
-        seconds=float(summary["seconds"]),
-        finished=finished,
-        summary=summary,
-    )
+        session.stop_reason = "interrupted"
+        session.save_state()
+        log.warning("interrupted: state saved to %s (resume with --resume)", session.out / "last.pt")
+    return finish(session)
 
 
 def _tensorboard(out: Path) -> Any:

@@ -12,9 +12,11 @@ from mtpgo.data.cache import prepare
 from mtpgo.data.preprocess import PreprocessConfig
 from mtpgo.data.synth.generate import synthesize
 from mtpgo.data.synth.scenarios import get_scenario
+from mtpgo.models.config import ModelConfig
 from mtpgo.training.config import TrainConfig
 
-TINY_MODEL = {"hidden": 8, "components": 2, "batch_size": 4, "epoch_scenes": 8, "val_scenes": 8, "lr": 1e-3}
+TINY_MODEL = ModelConfig(dataset="round", motion="2xi", hidden=8, components=2)
+TINY_TRAINING = {"batch_size": 4, "epoch_scenes": 8, "val_scenes": 8, "lr": 1e-3}
 
 
 @pytest.fixture(scope="session")
@@ -31,6 +33,6 @@ def tiny_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def tiny_config(tiny_cache: Path, tmp_path: Path) -> TrainConfig:
     """A two-epoch, two-steps-per-epoch training run of a tiny 2XI model."""
     return TrainConfig(
-        dataset="round", motion="2xi", data=str(tiny_cache), out=str(tmp_path / "run"), epochs=2, threads=1,
-        **TINY_MODEL,  # type: ignore[arg-type]
+        model=TINY_MODEL, data=str(tiny_cache), out=str(tmp_path / "run"), epochs=2, threads=1,
+        **TINY_TRAINING,  # type: ignore[arg-type]
     )  # fmt: skip

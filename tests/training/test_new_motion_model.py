@@ -77,7 +77,9 @@ def test_a_registered_model_trains_bounds_and_predicts(
     bounds = input_bounds(train_split, NAME)
     assert all(0 < b < 50.0 for b in bounds)  # from the data, not the default
 
-    cfg = dataclasses.replace(tiny_config, motion=NAME, epochs=1)
+    cfg = dataclasses.replace(
+        tiny_config, model=dataclasses.replace(tiny_config.model, motion=NAME), epochs=1
+    )
     result = train(cfg)
     assert result.best is not None and result.summary["steps"] == 2
     assert result.summary["model_id"] == f"round/{NAME}-rk4"

@@ -28,7 +28,7 @@ def test_reproduce_trains_evaluates_stores_and_reports(tmp_path: Path) -> None:
     assert reproduce(opts) == 0
     learned = json.loads((store / "round" / "2xi-rk4.json").read_text())
     assert learned["training"]["steps"] == 3 and learned["training"]["recipe"]["epochs"] == 2
-    assert learned["training"]["train_config"]["input_offset"] is False
+    assert learned["training"]["train_config"]["model"]["input_offset"] is False
     assert learned["metrics"]["ade"] > 0 and learned["inference"]["scenes"] == 3
     assert (store / "round" / "cv-rk4.json").is_file() and (store / "round" / "2xi-rk4.pt").is_file()
     report = (docs / "results.md").read_text()

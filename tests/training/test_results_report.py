@@ -129,8 +129,8 @@ def test_reproduce_passes_input_offset_to_its_trainings(offset: bool, tmp_path: 
     entry = next(e for e in grid() if e.id == "round/2xi-heun")
     cmd = _train_command(entry, ReproduceOptions(input_offset=offset), tmp_path / "cache", tmp_path / "run")
     assert cmd[1:4] == ["-m", "mtpgo.cli", "train"]
-    train = build_parser(cmd[3:]).parse_args(cmd[3:])
-    assert train.input_offset is offset and train.motion == "2xi" and train.solver == "heun"
+    model = _parsed_train_config(cmd).model
+    assert model.input_offset is offset and (model.motion, model.solver) == ("2xi", "heun")
 
 
 def test_reproduce_passes_its_epoch_cap_to_its_trainings(tmp_path: Path) -> None:
@@ -141,9 +141,17 @@ def test_reproduce_passes_its_epoch_cap_to_its_trainings(tmp_path: Path) -> None
     assert (args.epochs, args.budget) == (240, 90.0)
     entry = next(e for e in grid() if e.id == "round/2xi-rk4")
     opts = ReproduceOptions(epochs=240, budget_minutes=90.0)
-    cmd = _train_command(entry, opts, tmp_path / "cache", tmp_path / "run")
-    train = build_parser(cmd[3:]).parse_args(cmd[3:])
-    assert (train.epochs, train.max_minutes) == (240, 90.0)
+    train = _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", tmp_path / "run"))
+    assert (train.epochs, train.max_minutes, train.threads) == (240, 90.0, 1)
+    assert train.out == str(tmp_path / "run") and train.data == str(tmp_path / "cache")
     assert _recipe(opts)["epochs"] == 240
-    plain = _train_command(entry, ReproduceOptions(), tmp_path, tmp_path)[3:]
-    assert build_parser(plain).parse_args(plain).epochs == 100
+    plain = _train_command(entry, ReproduceOptions(resume=True), tmp_path, tmp_path / "plain")
+    assert plain[-1] == "--resume" and _parsed_train_config(plain).epochs == 100
+
+
+def _parsed_train_config(cmd: list[str]) -> Any:
+    """The TrainConfig that ``mtpgo train`` builds from the command line ``cmd``."""
+    from mtpgo.cli import build_parser
+    from mtpgo.training.cli import _train_config
+
+    return _train_config(build_parser(cmd[3:]).parse_args(cmd[3:]))

@@ -8,10 +8,12 @@ import json
 import math
 from pathlib import Path
 
+import pytest
 import torch
 
 from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
+from mtpgo.models.config import ModelConfig
 from mtpgo.models.metrics import METRICS
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import evaluate_model
@@ -72,3 +74,52 @@ def test_the_plan_is_refitted_to_the_budget_after_every_epoch(tiny_config: Train
     assert cfg.fit_plan(40, [30.0 * (i + 1) for i in range(30)]) == 30  # over budget: never below done
     assert dataclasses.replace(cfg, max_minutes=None).fit_plan(100, [1e6]) == 100
     assert cfg.fit_plan(7, []) == 7
+
+
+def test_train_config_round_trips_and_reads_the_flat_stored_form(tiny_config: TrainConfig) -> None:
+    data = json.loads(json.dumps(tiny_config.to_dict()))
+    assert data["model"]["hidden"] == 8 and "hidden" not in data
+    assert TrainConfig.from_dict(data) == tiny_config
+    # a sidecar's train_config written while TrainConfig copied the model fields (no input_offset yet)
+    flat = {k: v for k, v in data.items() if k != "model"} | {
+        "dataset": "round", "motion": "st", "solver": "rk4", "hidden": 64, "components": 8, "gnn": "dense",
+        "scale_inputs": True,
+    }  # fmt: skip
+    old = TrainConfig.from_dict(flat)
+    assert (old.model.motion, old.model.gnn, old.model.input_offset) == ("st", "dense", False)
+    assert old.epochs == tiny_config.epochs
+    with pytest.raises(ValueError, match=r"unknown TrainConfig keys \['colour'\]"):
+        TrainConfig.from_dict({**data, "colour": 1})
+    with pytest.raises(ValueError, match="unknown learned motion model 'cv'"):
+        dataclasses.replace(tiny_config, model=ModelConfig(motion="cv"))
+
+
+def test_the_train_flags_are_the_config_fields(tiny_config: TrainConfig, tmp_path: Path) -> None:
+    from mtpgo.cli import build_parser
+    from mtpgo.training.cli import _train_config
+
+    def parse(*argv: str) -> TrainConfig:
+        cfg: TrainConfig = _train_config(build_parser(["train"]).parse_args(["train", *argv]))
+        return cfg
+
+    cfg = parse("--dataset", "highd", "--motion", "uc", "--no-input-offset", "--val-scenes", "0")
+    assert (cfg.model.dataset, cfg.model.motion, cfg.model.input_offset) == ("highd", "uc", False)
+    assert cfg.val_scenes is None and cfg.out == str(Path("runs") / "highd" / "uc-rk4")
+    defaults = TrainConfig(model=cfg.model)
+    assert (cfg.epochs, cfg.lr, cfg.bound_percentile) == (
+        defaults.epochs,
+        defaults.lr,
+        defaults.bound_percentile,
+    )
+    assert cfg.model.gnn == ModelConfig().gnn == "dense"
+    path = tmp_path / "cfg.json"
+    path.write_text(json.dumps(tiny_config.to_dict()))
+    stored = parse("--config", str(path), "--max-steps", "3", "--hidden", "16")
+    assert stored == dataclasses.replace(
+        tiny_config, max_steps=3, model=dataclasses.replace(tiny_config.model, hidden=16)
+    )
+    with pytest.raises(ValueError, match="required: --motion"):
+        parse("--dataset", "round")
+    path.write_text("{")
+    with pytest.raises(ValueError, match="--config"):
+        parse("--config", str(path))
