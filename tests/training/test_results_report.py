@@ -8,9 +8,8 @@ from typing import Any
 import pytest
 
 from mtpgo.models.motion import LEARNED_MOTION_MODELS
-from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3
+from mtpgo.training.paper import BASELINES, PAPER_TABLE2, PAPER_TABLE3, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.report import check_targets, results_markdown
-from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
 from mtpgo.training.timing import summarize_times
 
 
@@ -106,18 +105,12 @@ def test_training_table_says_which_models_predict_inputs_relative_to_t0(tmp_path
     }
     assert _offset(node2, store) == "on"
     assert _offset({"motion": "1xi", "checkpoint": "missing.pt"}, store) == "?"
-    node1 = {
+    stored_node1 = {  # a sidecar written while ModelConfig had node_origin
         "motion": "node1",
         "checkpoint": "x.pt",
-        "model_config": build_model({"motion": "node1", "node_origin": "start"}).config.to_dict(),
+        "model_config": {"motion": "node1", "input_offset": True, "node_origin": "frame"},
     }
-    assert _offset(node1, store) == "on, from t0"
-    old_node1 = {
-        "motion": "node1",
-        "checkpoint": "x.pt",
-        "model_config": {"motion": "node1", "input_offset": True},
-    }
-    assert _offset(old_node1, store) == "on"  # written before node_origin: the scene frame
+    assert _offset(stored_node1, store) == "on"
     frame = {
         "motion": "node1",
         "checkpoint": "x.pt",
@@ -136,8 +129,8 @@ def test_reproduce_passes_input_offset_to_its_trainings(offset: bool, tmp_path: 
     entry = next(e for e in grid() if e.id == "round/2xi-heun")
     cmd = _train_command(entry, ReproduceOptions(input_offset=offset), tmp_path / "cache", tmp_path / "run")
     assert cmd[1:4] == ["-m", "mtpgo.cli", "train"]
-    train = build_parser(cmd[3:]).parse_args(cmd[3:])
-    assert train.input_offset is offset and train.motion == "2xi" and train.solver == "heun"
+    model = _parsed_train_config(cmd).model
+    assert model.input_offset is offset and (model.motion, model.solver) == ("2xi", "heun")
 
 
 def test_reproduce_passes_its_epoch_cap_to_its_trainings(tmp_path: Path) -> None:
@@ -148,9 +141,17 @@ def test_reproduce_passes_its_epoch_cap_to_its_trainings(tmp_path: Path) -> None
     assert (args.epochs, args.budget) == (240, 90.0)
     entry = next(e for e in grid() if e.id == "round/2xi-rk4")
     opts = ReproduceOptions(epochs=240, budget_minutes=90.0)
-    cmd = _train_command(entry, opts, tmp_path / "cache", tmp_path / "run")
-    train = build_parser(cmd[3:]).parse_args(cmd[3:])
-    assert (train.epochs, train.max_minutes) == (240, 90.0)
+    train = _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", tmp_path / "run"))
+    assert (train.epochs, train.max_minutes, train.threads) == (240, 90.0, 1)
+    assert train.out == str(tmp_path / "run") and train.data == str(tmp_path / "cache")
     assert _recipe(opts)["epochs"] == 240
-    plain = _train_command(entry, ReproduceOptions(), tmp_path, tmp_path)[3:]
-    assert build_parser(plain).parse_args(plain).epochs == 100
+    plain = _train_command(entry, ReproduceOptions(resume=True), tmp_path, tmp_path / "plain")
+    assert plain[-1] == "--resume" and _parsed_train_config(plain).epochs == 100
+
+
+def _parsed_train_config(cmd: list[str]) -> Any:
+    """The TrainConfig that ``mtpgo train`` builds from the command line ``cmd``."""
+    from mtpgo.cli import build_parser
+    from mtpgo.training.cli import _train_config
+
+    return _train_config(build_parser(cmd[3:]).parse_args(cmd[3:]))
