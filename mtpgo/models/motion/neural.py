@@ -164,10 +164,9 @@ class FirstOrderNODE(NeuralODEModel):
         \\dot x = f_1(x, y, u_1), \\qquad \\dot y = f_2(x, y, u_2)
 
     States ``x, y`` [m]; :math:`f_1, f_2` are :class:`ScalarMLP` fields (16 hidden, ELU) that read the
-    positions in units of 50 m (agents lie up to 300 m from the target on highways; raw metres drove the
-    MLPs far outside their trained range and the first trained NODE1 models diverged) and output
-    velocities in units of 10 m/s (``default_output_scale``: with O(1) outputs the trained highD NODE1
-    never reached highway speeds, every component stuck at the same too slow path, ADE 14 m).
+    positions in units of 50 m (highway agents lie up to 300 m from the target: keeps the MLPs' inputs
+    O(1)) and output velocities in units of 10 m/s (``default_output_scale``: O(1) outputs reach highway
+    speeds; see docs/library.md).
 
     Relative (``ModelConfig.input_offset``): :math:`\\dot x = v_{x,0} + f_1, \\ \\dot y = v_{y,0} + f_2`
     with the t0 velocity as static parameters, so zero fields are constant velocity (a field of
@@ -205,7 +204,7 @@ class SecondOrderNODE(NeuralODEModel):
     States ``x, y`` [m], ``vx, vy`` [m/s]; :math:`f_1, f_2` are :class:`ScalarMLP` fields.
     Relative (``ModelConfig.input_offset``): :math:`\\dot v_x = a_{x,0} + f_1`, :math:`\\dot v_y =
     a_{y,0} + f_2` with the t0 acceleration as static parameters, so zero fields are constant
-    acceleration (on the synthetic highway CA's ADE is 0.28 m, CV's 0.66 m).
+    acceleration.
     """
 
     name = "node2"
