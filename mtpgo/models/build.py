@@ -17,6 +17,7 @@ and tensors, so it loads with ``torch.load(..., weights_only=True)``::
 from __future__ import annotations
 
 import dataclasses
+import io
 import logging
 import os
 from collections.abc import Mapping
@@ -137,13 +138,15 @@ def with_legacy_defaults(config: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def load_checkpoint(
-    path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
+    path: str | os.PathLike[str], map_location: str | torch.device = "cpu", *, data: bytes | None = None
 ) -> tuple[MTPGO, dict[str, Any]]:
     """Rebuild a model from a checkpoint file alone.
 
     Args:
         path: a file written by :func:`save_checkpoint`.
         map_location: device for the tensors.
+        data: the file's bytes, already read (and verified) by the caller; ``path`` then only names
+            it in errors.
 
     Returns:
         The model (in eval mode) and the stored ``meta`` dict.
@@ -152,10 +155,11 @@ def load_checkpoint(
         CheckpointError: the file is missing, corrupt, not an mtpgo checkpoint, of another version, or
             its config or weights do not fit the model it describes.
     """
-    if not Path(path).is_file():
+    if data is None and not Path(path).is_file():
         raise CheckpointError(path, "no such file")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
+        source = path if data is None else io.BytesIO(data)
+        payload = torch.load(source, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises many types for a damaged or foreign file
         raise CheckpointError(
             path, f"cannot be read as a torch checkpoint ({type(exc).__name__}: {exc})"

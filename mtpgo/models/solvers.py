@@ -45,13 +45,20 @@ Which step each Jacobian differentiates:
   ``[0, h]`` it has no history and torchdiffeq starts it with one RK4 (3/8 rule) step, which is what the
   paper's per-step use of it computes; pass ``step_size`` to take several sub-steps. These two are not
   exportable (data-dependent control flow).
+
+Erratic inputs can drive the adaptive step size down without end. :func:`evaluation_budget` caps the
+vector-field evaluations (and optionally the wall time) of every adaptive solve on the calling thread
+until it exits, e.g. one rollout: past the cap the solve raises :class:`SolverBudgetExceeded`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
+import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,7 +73,9 @@ __all__ = [
     "OdeintSolver",
     "RungeKuttaSolver",
     "Solver",
+    "SolverBudgetExceeded",
     "Tableau",
+    "evaluation_budget",
     "get_solver",
     "rk_step",
 ]
@@ -262,6 +271,57 @@ class RungeKuttaSolver(Solver):
         return _rk_step_with_jacobian(fj, x, h, self.tableau)
 
 
+class SolverBudgetExceeded(RuntimeError):
+    """An adaptive solve went past the evaluations or the wall time :func:`evaluation_budget` allows."""
+
+
+@dataclass
+class _Budget:
+    max_evals: int
+    deadline: float | None  # time.perf_counter() value
+    used: int = 0
+
+
+_budget = threading.local()
+
+
+@contextlib.contextmanager
+def evaluation_budget(max_evals: int, deadline: float | None = None) -> Iterator[None]:
+    """Cap the adaptive solves on this thread inside the ``with`` block, all of them together.
+
+    Args:
+        max_evals: vector-field evaluations allowed in all (each one is a function evaluation of the
+            motion model over the whole batch).
+        deadline: ``time.perf_counter()`` value after which the next evaluation raises.
+
+    Raises:
+        SolverBudgetExceeded: from the solve that goes over (the block's solves stop there).
+    """
+    previous = getattr(_budget, "current", None)
+    _budget.current = _Budget(max_evals, deadline)
+    try:
+        yield
+    finally:
+        _budget.current = previous
+
+
+def _charge() -> None:
+    """Count one evaluation against this thread's budget, if one is set."""
+    budget: _Budget | None = getattr(_budget, "current", None)
+    if budget is None:
+        return
+    budget.used += 1
+    if budget.used > budget.max_evals:
+        raise SolverBudgetExceeded(
+            f"adaptive solver needed more than {budget.max_evals} function evaluations "
+            "(inputs too erratic for its step-size control)"
+        )
+    if budget.deadline is not None and time.perf_counter() > budget.deadline:
+        raise SolverBudgetExceeded(
+            f"adaptive solver still running at its deadline ({budget.used} evaluations)"
+        )
+
+
 class OdeintSolver(Solver):
     """Adapter for a torchdiffeq method integrating over ``[0, h]``.
 
@@ -288,7 +348,14 @@ class OdeintSolver(Solver):
         ref = y0 if isinstance(y0, Tensor) else y0[0]
         t = torch.tensor([0.0, h], dtype=ref.dtype, device=ref.device)
         options = {**self.options, **extra}
-        out = odeint(rhs, y0, t, rtol=self.rtol, atol=self.atol, method=self.method, options=options or None)
+
+        def counted(time_: Tensor, y: Any) -> Any:
+            _charge()
+            return rhs(time_, y)
+
+        out = odeint(
+            counted, y0, t, rtol=self.rtol, atol=self.atol, method=self.method, options=options or None
+        )
         return out[-1] if isinstance(out, Tensor) else tuple(o[-1] for o in out)
 
     def step(self, f: Field, x: Tensor, h: float) -> Tensor:

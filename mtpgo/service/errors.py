@@ -8,6 +8,8 @@ with its JSON path (``scenes[0].agents[2].history[4].t``).
 from __future__ import annotations
 
 import logging
+import math
+import time
 from collections.abc import Iterable, Sequence
 from typing import Any, ClassVar
 
@@ -24,9 +26,11 @@ __all__ = [
     "InvalidInput",
     "ModelNotFound",
     "ModelUnavailable",
+    "NonFinitePrediction",
     "PayloadTooLarge",
     "QueueFull",
     "ServiceError",
+    "SolverGaveUp",
     "format_path",
     "install_error_handlers",
 ]
@@ -133,6 +137,20 @@ class InferenceFailed(ServiceError):
     code = "inference_failed"
 
 
+class NonFinitePrediction(InferenceFailed):
+    """The model answered NaN or infinity for valid input: a fault of the model, logged and counted."""
+
+    code = "non_finite_prediction"
+
+
+class SolverGaveUp(ServiceError):
+    """The model's adaptive solver went past its evaluation budget on these scenes (422): their
+    histories are too erratic to integrate (the inference thread goes on with other work)."""
+
+    status = 422
+    code = "solver_gave_up"
+
+
 def _merge(details: Iterable[ErrorDetail]) -> list[ErrorDetail]:
     """One detail per path (pydantic reports each member of a failed union separately)."""
     merged: dict[str, ErrorDetail] = {}
@@ -163,10 +181,36 @@ def validation_details(errors: Sequence[Any]) -> list[ErrorDetail]:
     return _merge(_detail_of(e) for e in errors)
 
 
+class _RateLimitedLog:
+    """At most one log line per error code and ``interval_s``; the next line says how many were left out."""
+
+    def __init__(self, interval_s: float = 1.0) -> None:
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._left_out: dict[str, int] = {}
+
+    def warning(self, code: str, message: str, *args: object) -> None:
+        now = time.monotonic()
+        if now - self._last.get(code, -math.inf) < self.interval_s:
+            self._left_out[code] = self._left_out.get(code, 0) + 1
+            return
+        self._last[code] = now
+        left_out = self._left_out.pop(code, 0)
+        suffix = f" ({left_out} more {code} answers not logged)" if left_out else ""
+        log.warning(message + suffix, *args)
+
+
+_error_log = _RateLimitedLog()
+
+
 async def _on_service_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ServiceError)
     if exc.status >= 500:
-        log.warning("%s %s -> %d %s: %s", request.method, request.url.path, exc.status, exc.code, exc.message)
+        metrics = getattr(request.app.state, "metrics", None)
+        if metrics is not None:
+            metrics.errors.labels(exc.code).inc()
+        args = (request.method, request.url.path, exc.status, exc.code, exc.message)
+        _error_log.warning(exc.code, "%s %s -> %d %s: %s", *args)
     return exc.response()
 
 

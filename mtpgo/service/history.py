@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from mtpgo.data.features import wrap_angle
 from mtpgo.scene import DT, KINEMATICS
 from mtpgo.service.errors import InvalidInput, Loc, detail
-from mtpgo.service.schemas import State
+from mtpgo.service.schemas import MAX_ACCELERATION, MAX_SPEED, State
 
 __all__ = ["MIN_HEADING_SPEED", "RATE_TOLERANCE", "T0_TOLERANCE", "resample_history"]
 
@@ -126,6 +126,21 @@ def _gradient(values: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np
     return out
 
 
+def _check_bound(
+    values: NDArray[np.float64], names: tuple[str, str], bound: float, what: str, loc: Loc
+) -> None:
+    """An estimated quantity must keep the bound a given one has (``|component| <= bound``)."""
+    bad = np.argwhere(~(np.abs(values) <= bound))  # NaN (overflowed estimate) fails too
+    if bad.size:
+        i, j = (int(v) for v in bad[0])
+        raise _fail(
+            (*loc, i, names[j]),
+            f"{what} {names[j]}={values[i, j]:.6g} estimated from the states is beyond the bound "
+            f"{bound:g} a given value must keep (positions jump too far for their time stamps?)",
+            "estimate_out_of_range",
+        )
+
+
 def _heading_from_velocity(v: NDArray[np.float64], fallback: float) -> NDArray[np.float64]:
     speed = np.hypot(v[:, 0], v[:, 1])
     moving = np.flatnonzero(speed >= MIN_HEADING_SPEED)
@@ -159,8 +174,9 @@ def resample_history(
         ``(kinematics, present)``: (T, 7) world-frame ``[x, y, vx, vy, ax, ay, psi]`` and (T,) bool.
 
     Raises:
-        InvalidInput: bad time stamps, partially given fields, or too few states to estimate what is
-            missing; the detail's path points at the offending state.
+        InvalidInput: bad time stamps, partially given fields, too few states to estimate what is
+            missing, or an estimate beyond the bounds of a given value; the detail's path points at
+            the offending state.
     """
     n = len(states)
     t = np.array([s.t for s in states], dtype=np.float64)
@@ -175,6 +191,7 @@ def resample_history(
                 loc, "estimating velocities needs at least 2 states (or send vx, vy)", "too_few_states"
             )
         vel = _gradient(pos, t)
+        _check_bound(vel, ("vx", "vy"), MAX_SPEED, "velocity", loc)
         estimated_vel = True
     else:
         vel = vel * mirror
@@ -189,6 +206,7 @@ def resample_history(
                 "too_few_states",
             )
         acc = _gradient(vel, t)
+        _check_bound(acc, ("ax", "ay"), MAX_ACCELERATION, "acceleration", loc)
     else:
         acc = acc * mirror
     head = _column(states, ("heading",), loc)

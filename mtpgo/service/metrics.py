@@ -13,6 +13,7 @@ metric                              type       labels
 ``mtpgo_batch_scenes``              histogram  ``model``: scenes per graph batch
 ``mtpgo_queue_depth``               gauge      ``model``: work items waiting
 ``mtpgo_models_loaded``             gauge      ``backend``
+``mtpgo_errors_total``              counter    ``code``: 5xx answers by error code (``queue_full``, ...)
 ==================================  =========  ===================================================
 """
 
@@ -73,6 +74,7 @@ class ServiceMetrics:
         self.models_loaded = Gauge(
             "mtpgo_models_loaded", "Models loaded per backend.", ["backend"], registry=r
         )
+        self.errors = Counter("mtpgo_errors", "Server-side error answers by code.", ["code"], registry=r)
 
     def render(self) -> bytes:
         """The text exposition format of every metric."""

@@ -16,11 +16,13 @@ from typing import Any
 import numpy as np
 import orjson
 
+from mtpgo.scene import DT
 from mtpgo.service.batcher import BatchResult
-from mtpgo.service.errors import InvalidInput, PayloadTooLarge, detail
+from mtpgo.service.errors import InvalidInput, NonFinitePrediction, PayloadTooLarge, detail
 from mtpgo.service.prepare import PreparedScene, SceneOutput, agent_predictions, future_times, prepare_scene
 from mtpgo.service.registry import LoadedModel, ModelRegistry
 from mtpgo.service.schemas import (
+    MAX_SPEED,
     AgentId,
     ErrorDetail,
     HighwayRoad,
@@ -35,11 +37,16 @@ log = logging.getLogger(__name__)
 
 
 def check_limits(request: PredictRequest, settings: Settings) -> None:
-    """:class:`PayloadTooLarge` (413) for too many scenes, agents per scene or states per history."""
+    """:class:`PayloadTooLarge` (413) for too many scenes, agents per scene or per request, or states
+    per history."""
     problems: list[ErrorDetail] = []
     if len(request.scenes) > settings.max_scenes:
         message = f"{len(request.scenes)} scenes, at most {settings.max_scenes} per request"
         problems.append(detail(("scenes",), message, "too_many_scenes"))
+    total = sum(len(scene.agents) for scene in request.scenes)
+    if total > settings.max_request_agents:
+        message = f"{total} agents in all scenes, at most {settings.max_request_agents} per request"
+        problems.append(detail(("scenes",), message, "too_many_agents"))
     for i, scene in enumerate(request.scenes):
         if len(scene.agents) > settings.max_agents:
             message = f"{len(scene.agents)} agents, at most {settings.max_agents} per scene"
@@ -143,12 +150,7 @@ async def run_predict(
     scenes = []
     for k, (model, scene) in enumerate(prepared):
         out, batch = outputs[k]
-        if not (np.isfinite(out.pi).all() and np.isfinite(out.mean).all() and np.isfinite(out.cov).all()):
-            message = (
-                f"model {model.id} gave a non-finite prediction for this scene (inputs far out of range?)"
-            )
-            log.warning("scene %d: %s", k, message)
-            raise InvalidInput(message, [detail(("scenes", k), message, "non_finite_prediction")])
+        _check_output(model.id, k, scene, out)
         scenes.append(
             {
                 "id": scene.scene_id,
@@ -165,6 +167,29 @@ async def run_predict(
     timing.queue_ms = round(max(r.queue_s for r in results.values()) * 1e3, 3)
     timing.inference_ms = round(max(r.inference_s for r in results.values()) * 1e3, 3)
     return Prediction({"scenes": scenes, "timing": timing.model_dump()}, timing)
+
+
+def _check_output(model_id: str, k: int, scene: PreparedScene, out: SceneOutput) -> None:
+    """A finite output (else a model fault, 500) whose means stay within what any agent can reach
+    at :data:`~mtpgo.service.schemas.MAX_SPEED` (else inputs the model cannot take, 422)."""
+    if not (np.isfinite(out.pi).all() and np.isfinite(out.mean).all() and np.isfinite(out.cov).all()):
+        message = f"model {model_id} gave a non-finite prediction for scene {k}"
+        log.error("%s (model fault: valid input, NaN or infinite output)", message)
+        raise NonFinitePrediction(message)
+    start = scene.data.x[:, -1, :2].double().numpy()  # (n, 2) scene-frame positions at t0
+    reach = MAX_SPEED * DT * out.mean.shape[2]
+    moved = np.abs(np.asarray(out.mean, dtype=np.float64) - start[:, None, None, :]).max(axis=(1, 2, 3))
+    far = np.flatnonzero(moved > reach)
+    if far.size:
+        agent = scene.agent_ids[int(far[0])]
+        message = (
+            f"model {model_id} predicted agent {agent!r} {moved[far[0]]:.3g} m away within "
+            f"{DT * out.mean.shape[2]:g} s (more than {reach:g} m at {MAX_SPEED:g} m/s): its history is "
+            "beyond what the model takes"
+        )
+        raise InvalidInput(
+            message, [detail(("scenes", k, "agents", int(far[0])), message, "prediction_out_of_range")]
+        )
 
 
 def _timing(batch: BatchResult[SceneOutput], total_ms: float) -> Timing:

@@ -127,8 +127,10 @@ def prepare_scene(scene: SceneInput, index: int, dataset: str, steps: int) -> Pr
                 fallback_heading=fallback,
                 loc=(*loc, "agents", j, "history"),
             )
-        except InvalidInput as exc:
-            problems.extend(exc.errors)
+        except InvalidInput as exc:  # name the agent: paths give only its index
+            problems.extend(
+                e.model_copy(update={"message": f"agent {agent.id!r}: {e.message}"}) for e in exc.errors
+            )
             continue
         histories.append(AgentHistory(states, present, agent.length, agent.width, agent.agent_class, j))
     if problems:

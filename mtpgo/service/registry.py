@@ -25,11 +25,16 @@ SceneRunner = Callable[[list[PreparedScene]], list[SceneOutput]]
 
 @dataclass
 class LoadedModel:
-    """A servable model: its facts, the history length it reads and its batcher."""
+    """A servable model: its facts, the history length it reads and its batcher.
+
+    ``metrics_verified``: its metrics come from a sidecar whose sha256 matched the checkpoint (only
+    those rank it for the default; a checkpoint's own claims do not).
+    """
 
     info: ModelInfo
     steps: int
     batcher: Batcher[PreparedScene, SceneOutput]
+    metrics_verified: bool = True
 
     @property
     def id(self) -> str:
@@ -41,6 +46,8 @@ DEFAULT_ADE_MARGIN = 0.05  # an ONNX-served model within 5 % of the best test AD
 
 
 def _ade(model: LoadedModel) -> float:
+    if not model.metrics_verified:
+        return math.inf
     ade = model.info.metrics.get("ade", model.info.metrics.get("ADE", math.inf))
     return ade if math.isfinite(ade) else math.inf
 
@@ -110,14 +117,13 @@ class ModelRegistry:
             return ["models are still loading"]
         out = []
         if not self.models:
-            store = self.settings.model_store
-            out.append(
-                f"no model loaded from the model store {store} ({len(self.skipped)} checkpoints skipped)"
-            )
+            out.append(f"no model loaded from the model store ({len(self.skipped)} checkpoints skipped)")
         for road in ROAD_TYPES:
             configured = self.settings.default_model(road)
             if configured is not None and configured not in self.models:
                 out.append(f"configured default {road} model {configured!r} is not loaded")
+            elif self.models and self.default_id(road) is None:
+                out.append(f"no model loaded for {road} scenes")
         return out
 
     def health(self) -> HealthStatus:
@@ -129,6 +135,8 @@ class ModelRegistry:
             reason="; ".join(problems) or None,
             models=len(self.models),
             skipped=len(self.skipped),
+            roads={road: None if self.loading else self.default_id(road) for road in ROAD_TYPES},
+            skipped_checkpoints=list(self.skipped),
         )
 
     def listing(self) -> ModelList:
@@ -166,8 +174,7 @@ class ModelRegistry:
                 )
                 loaded = ", ".join(sorted(self.models)) or "none"
                 raise ModelUnavailable(
-                    f"no model to serve {road} scenes: {missing} is not loaded "
-                    f"(model store {self.settings.model_store}, loaded: {loaded})"
+                    f"no model to serve {road} scenes: {missing} is not loaded (loaded: {loaded})"
                 )
         model = self.get(model_id)
         expected = DATASET_ROAD[model.info.dataset]

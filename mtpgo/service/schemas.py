@@ -22,7 +22,7 @@ from __future__ import annotations
 import itertools
 from typing import Annotated, Any, Final, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, WithJsonSchema, model_validator
 
 from mtpgo.scene import AGENT_CLASSES
 from mtpgo.service.examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
@@ -49,7 +49,46 @@ __all__ = [
     "Timing",
 ]
 
-AgentId = Annotated[int | str, Field(description="Client's agent id (integer or string), echoed back.")]
+# Bounds every state must keep: given values by the field limits below, estimated ones
+# (mtpgo.service.history) by the same figures.
+MAX_SPEED: Final = 1e3  # m/s, per velocity component
+MAX_ACCELERATION: Final = 1e3  # m/s^2, per acceleration component
+MAX_COORDINATE: Final = 1e6  # m, positions, roundabout centre and lane markings
+INT64 = (-(2**63), 2**63 - 1)
+
+
+MAX_ID_LENGTH: Final = 200
+
+
+def _check_agent_id(value: int | str) -> int | str:
+    if isinstance(value, int):
+        if not INT64[0] <= value <= INT64[1]:
+            raise ValueError(f"integer agent ids must fit in 64 bits ({INT64[0]} to {INT64[1]})")
+        return value
+    if not 1 <= len(value) <= MAX_ID_LENGTH:
+        raise ValueError(f"string agent ids must have 1 to {MAX_ID_LENGTH} characters")
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError as exc:  # a lone surrogate ("\ud800") cannot be written back as JSON
+        raise ValueError(f"agent id is not valid Unicode text ({exc.reason})") from None
+    return value
+
+
+_ID_DESCRIPTION = "Client's agent id (a 64-bit integer or a non-empty string), echoed back."
+AgentId = Annotated[
+    int | str,
+    AfterValidator(_check_agent_id),
+    WithJsonSchema(
+        {
+            "anyOf": [
+                {"type": "integer", "minimum": INT64[0], "maximum": INT64[1]},
+                {"type": "string", "minLength": 1, "maxLength": MAX_ID_LENGTH},
+            ],
+            "description": _ID_DESCRIPTION,
+        }
+    ),
+    Field(description=_ID_DESCRIPTION),
+]
 Backend = Literal["onnx", "torch"]
 ROAD_TYPES: Final[tuple[str, ...]] = ("highway", "roundabout")
 RoadType = Literal["highway", "roundabout"]
@@ -86,28 +125,38 @@ class State(_Wire):
         description="Time stamp [s] in the client's time base; strictly increasing, uniform.",
     )
     x: float = Field(
-        ge=-1e6, le=1e6, description="Position x [m] of the vehicle centre in the client's frame."
+        ge=-MAX_COORDINATE,
+        le=MAX_COORDINATE,
+        description="Position x [m] of the vehicle centre in the client's frame.",
     )
     y: float = Field(
-        ge=-1e6, le=1e6, description="Position y [m] of the vehicle centre in the client's frame."
+        ge=-MAX_COORDINATE,
+        le=MAX_COORDINATE,
+        description="Position y [m] of the vehicle centre in the client's frame.",
     )
     vx: float | None = Field(
-        default=None, ge=-1e3, le=1e3, description="Velocity x [m/s]; estimated from positions when omitted."
+        default=None,
+        ge=-MAX_SPEED,
+        le=MAX_SPEED,
+        description="Velocity x [m/s]; estimated from positions when omitted (within the same bounds).",
     )
     vy: float | None = Field(
-        default=None, ge=-1e3, le=1e3, description="Velocity y [m/s]; estimated from positions when omitted."
+        default=None,
+        ge=-MAX_SPEED,
+        le=MAX_SPEED,
+        description="Velocity y [m/s]; estimated from positions when omitted (within the same bounds).",
     )
     ax: float | None = Field(
         default=None,
-        ge=-1e3,
-        le=1e3,
-        description="Acceleration x [m/s^2]; estimated from velocities when omitted.",
+        ge=-MAX_ACCELERATION,
+        le=MAX_ACCELERATION,
+        description="Acceleration x [m/s^2]; estimated from velocities when omitted (same bounds).",
     )
     ay: float | None = Field(
         default=None,
-        ge=-1e3,
-        le=1e3,
-        description="Acceleration y [m/s^2]; estimated from velocities when omitted.",
+        ge=-MAX_ACCELERATION,
+        le=MAX_ACCELERATION,
+        description="Acceleration y [m/s^2]; estimated from velocities when omitted (same bounds).",
     )
     heading: float | None = Field(
         default=None,
@@ -135,6 +184,9 @@ class AgentInput(_Wire):
     model_config = ConfigDict(populate_by_name=True)
 
 
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+MAX_MARKINGS: Final = 32  # lane markings of one carriageway at most
+
 # Narrowest lane a highway road context may describe [m]: narrower gaps are typing errors, and
 # near-equal markings make the lane-centre feature divide by almost zero.
 MIN_LANE_WIDTH: Final = 0.5
@@ -144,8 +196,9 @@ class HighwayRoad(_Wire):
     """Road context of a highway scene (the highD layout)."""
 
     type: Literal["highway"] = Field(description="Road type tag.")
-    lane_markings: list[float] = Field(
+    lane_markings: list[Coordinate] = Field(
         min_length=2,
+        max_length=MAX_MARKINGS,
         description="y coordinates [m] of every lane marking of the carriageway the target drives on, "
         "in the client's frame, both road edges included (k + 1 markings for k lanes, any order, at least "
         "0.5 m apart).",
@@ -171,7 +224,9 @@ class RoundaboutRoad(_Wire):
     """Road context of a roundabout scene (the rounD layout)."""
 
     type: Literal["roundabout"] = Field(description="Road type tag.")
-    centre: tuple[float, float] = Field(description="Roundabout centre [x, y] in metres, client's frame.")
+    centre: tuple[Coordinate, Coordinate] = Field(
+        description="Roundabout centre [x, y] in metres, client's frame."
+    )
 
 
 RoadContext = Annotated[
@@ -340,6 +395,13 @@ class HealthStatus(BaseModel):
     reason: str | None = Field(default=None, description="Why the service is not ready.")
     models: int = Field(default=0, description="Models loaded.")
     skipped: int = Field(default=0, description="Checkpoints skipped.")
+    roads: dict[str, str | None] = Field(
+        default_factory=dict,
+        description="Per road type, the model serving its scenes by default (null: none; not ready).",
+    )
+    skipped_checkpoints: list[SkippedCheckpoint] = Field(
+        default_factory=list, description="The skipped checkpoints and why (paths relative to the store)."
+    )
 
 
 class ErrorDetail(BaseModel):

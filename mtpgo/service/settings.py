@@ -28,7 +28,8 @@ class Settings(BaseSettings):
     cache_dir: Path | None = Field(
         default=None,
         description="Where exported ONNX graphs are cached, keyed by checkpoint hash "
-        "(default: `<model_store>/.onnx-cache`, or a temporary directory when the store is read-only).",
+        "(default: `<model_store>/.onnx-cache`, or a new private temporary directory when the store is "
+        "read-only).",
     )
     default_highway_model: str | None = Field(
         default=None,
@@ -61,6 +62,26 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024, description="Largest request body.")
     max_scenes: int = Field(default=64, ge=1, description="Scenes per request at most.")
     max_agents: int = Field(default=64, ge=1, description="Agents per scene at most.")
+    max_request_agents: int = Field(
+        default=1024,
+        ge=1,
+        description="Agents per request at most, all scenes together (run in graph batches of at most "
+        "`max_batch_agents`; see docs/service-limits.md for the memory each costs).",
+    )
+    max_solver_evals: int = Field(
+        default=20_000,
+        ge=1,
+        description="Vector-field evaluations an adaptive solver (dopri5, adams) may spend on one graph "
+        "batch (a normal 25-step rollout needs about 150-600).",
+    )
+    max_batch_seconds: float = Field(
+        default=30.0, gt=0.0, description="Wall time of one graph batch after which its solver gives up."
+    )
+    release_memory_agents: int = Field(
+        default=128,
+        ge=1,
+        description="After a graph batch of this many agents, freed memory is returned to the system.",
+    )
     max_history: int = Field(default=400, ge=1, description="States per agent history at most.")
     threads: int = Field(default=1, ge=1, description="Intra-op threads of each runner (torch and ORT).")
     request_timeout_s: float = Field(
@@ -74,6 +95,23 @@ class Settings(BaseSettings):
         "(0: one per CPU core; 1: export one after another in the service process).",
     )
     retry_after_s: int = Field(default=1, ge=0, description="`Retry-After` of 503 answers [s].")
+    # HTTP limits, applied by `mtpgo serve` (mtpgo.service.server)
+    max_header_bytes: int = Field(
+        default=16 * 1024, ge=1024, description="Largest request line plus headers [bytes]; more: 431."
+    )
+    header_timeout_s: float = Field(
+        default=10.0, gt=0.0, description="Time a connection has to send a complete request head [s]."
+    )
+    body_timeout_s: float = Field(
+        default=30.0, gt=0.0, description="Time a request has to send its complete body [s]."
+    )
+    keep_alive_s: int = Field(default=5, ge=1, description="Idle kept-alive connections close after it [s].")
+    limit_concurrency: int = Field(
+        default=512,
+        ge=1,
+        description="Open connections (or running requests) beyond which new requests get 503.",
+    )
+    backlog: int = Field(default=512, ge=1, description="Listen backlog: connections waiting for accept.")
 
     def default_model(self, road: str) -> str | None:
         """The configured default model id for a road type (``highway`` or ``roundabout``)."""

@@ -20,7 +20,9 @@ The checkpoint's ``meta`` and the sidecar hold the same metadata (:func:`write_e
     }
 
 ``metrics`` are the test metrics over all agents (the paper's averaging); ``mtpgo evaluate`` on the
-checkpoint recomputes them.
+checkpoint recomputes them. No absolute path of the training machine is written
+(:func:`mtpgo.metadata.strip_absolute_paths`); :func:`scrub_sidecars` rewrites sidecars written before
+that rule (``python -m mtpgo.training.store``), leaving the checkpoints and their hashes as they are.
 """
 
 from __future__ import annotations
@@ -32,10 +34,19 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Final
 
+from mtpgo.metadata import strip_absolute_paths
 from mtpgo.models.build import save_checkpoint
 from mtpgo.models.predictor import MTPGO
 
-__all__ = ["DEFAULT_STORE", "entry_paths", "read_entries", "read_entry", "store_size", "write_entry"]
+__all__ = [
+    "DEFAULT_STORE",
+    "entry_paths",
+    "read_entries",
+    "read_entry",
+    "scrub_sidecars",
+    "store_size",
+    "write_entry",
+]
 
 DEFAULT_STORE: Final[Path] = Path(__file__).resolve().parents[2] / "models" / "store"
 
@@ -86,14 +97,30 @@ def write_entry(store: Path, model: MTPGO, meta: Mapping[str, Any]) -> tuple[Pat
         "parameters": sum(p.numel() for p in model.parameters() if p.requires_grad),
         "input_bounds": dict(zip(model.motion.input_names, bounds, strict=True)),
         "model_config": _plain(cfg.to_dict()),
-        **_plain(dict(meta)),
+        **strip_absolute_paths(_plain(dict(meta))),
     }
     save_checkpoint(pt, model, full)
     full["sha256"] = hashlib.sha256(pt.read_bytes()).hexdigest()
-    tmp = side.with_name(side.name + ".tmp")
-    tmp.write_text(json.dumps(full, indent=1, sort_keys=False) + "\n")
-    tmp.replace(side)
+    _write_sidecar(side, full)
     return pt, side
+
+
+def _write_sidecar(side: Path, content: Mapping[str, Any]) -> None:
+    tmp = side.with_name(side.name + ".tmp")
+    tmp.write_text(json.dumps(content, indent=1, sort_keys=False) + "\n")
+    tmp.replace(side)
+
+
+def scrub_sidecars(store: Path) -> list[Path]:
+    """Strip absolute paths from every sidecar of ``store`` (checkpoints untouched); the rewritten ones."""
+    changed = []
+    for side in sorted(Path(store).glob("*/*.json")):
+        content = json.loads(side.read_text())
+        clean = strip_absolute_paths(content)
+        if clean != content:
+            _write_sidecar(side, clean)
+            changed.append(side)
+    return changed
 
 
 def read_entry(store: Path, model_id: str) -> dict[str, Any] | None:
@@ -122,3 +149,11 @@ def store_size(store: Path) -> int:
     return sum(
         p.stat().st_size for p in files if not any(part.startswith(".") for part in p.relative_to(root).parts)
     )
+
+
+if __name__ == "__main__":  # python -m mtpgo.training.store [STORE]: scrub the sidecars
+    import sys
+
+    target = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT_STORE
+    for path in scrub_sidecars(target):
+        print(f"scrubbed {path.relative_to(target)}")
