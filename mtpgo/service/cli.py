@@ -55,9 +55,15 @@ def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from mtpgo.service import Settings, create_app
+    from mtpgo.service.server import raise_open_file_limit, uvicorn_config
 
     overrides = {} if args.model_store is None else {"model_store": args.model_store}
     settings = Settings(**overrides)
     app = create_app(settings)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=False)
+    # every connection the concurrency limit admits, plus the model files, logs and spare
+    raise_open_file_limit(settings.limit_concurrency + settings.backlog + 256)
+    config = uvicorn_config(
+        app, settings, host=args.host, port=args.port, log_level=args.log_level, access_log=False
+    )
+    uvicorn.Server(config).run()
     return 0
