@@ -24,6 +24,10 @@ from mtpgo.service.settings import Settings
 __all__ = ["GuardedH11Protocol", "guarded_protocol", "raise_open_file_limit", "uvicorn_config"]
 
 log = logging.getLogger(__name__)
+HEAD_TOO_LARGE: Final[bytes] = (
+    b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-type: text/plain\r\n"
+    b"content-length: 25\r\nconnection: close\r\n\r\nrequest head is too large\n"
+)
 TIMEOUT_ANSWER: Final[bytes] = (
     b"HTTP/1.1 408 Request Timeout\r\ncontent-type: text/plain\r\ncontent-length: 16\r\n"
     b"connection: close\r\n\r\nrequest timeout\n"
@@ -35,6 +39,7 @@ class GuardedH11Protocol(H11Protocol):
 
     header_timeout_s: float = 10.0
     body_timeout_s: float = 30.0
+    max_header_bytes: int = 16 * 1024
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         self._guard: asyncio.TimerHandle | None = None
@@ -57,7 +62,9 @@ class GuardedH11Protocol(H11Protocol):
         if cycle is None:
             return
         if cycle is not before:  # a new request head arrived: now its body has to
-            if cycle.more_body:
+            if self._head_bytes(cycle.scope) > self.max_header_bytes:
+                self._refuse(cycle, HEAD_TOO_LARGE)
+            elif cycle.more_body:
                 self._arm(self.body_timeout_s, "body")
             else:
                 self._disarm()
@@ -73,6 +80,20 @@ class GuardedH11Protocol(H11Protocol):
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
         super().connection_lost(exc)
+
+    @staticmethod
+    def _head_bytes(scope: Any) -> int:
+        """Size of a request head as sent: request line and ``name: value`` lines."""
+        line = len(scope["raw_path"]) + len(scope["query_string"]) + len(scope["method"]) + 12
+        return line + sum(len(k) + len(v) + 4 for k, v in scope["headers"])
+
+    def _refuse(self, cycle: Any, answer: bytes) -> None:
+        """Answer ``answer`` (a complete raw response) instead of the app, and close."""
+        self._disarm()
+        self.transport.write(answer)
+        cycle.disconnected = True  # whatever the app sends is dropped; its receive() is a disconnect
+        cycle.message_event.set()
+        self.transport.close()
 
     def _expire(self, phase: str) -> None:
         self._guard = None
@@ -91,7 +112,11 @@ class GuardedH11Protocol(H11Protocol):
 
 def guarded_protocol(settings: Settings) -> type[GuardedH11Protocol]:
     """:class:`GuardedH11Protocol` with the settings' timeouts."""
-    attrs = {"header_timeout_s": settings.header_timeout_s, "body_timeout_s": settings.body_timeout_s}
+    attrs = {
+        "header_timeout_s": settings.header_timeout_s,
+        "body_timeout_s": settings.body_timeout_s,
+        "max_header_bytes": settings.max_header_bytes,
+    }
     return type("ConfiguredH11Protocol", (GuardedH11Protocol,), attrs)
 
 
