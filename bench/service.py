@@ -11,6 +11,7 @@ SDK's ``Client`` waits for readiness):
 2. Single scene: one 9-agent scene at a time on the ONNX backend vs the same model on eager torch with
    autodiff EKF Jacobians (``jacobian="autodiff"``).
 
+Each server's peak resident set size (``VmHWM``) is printed when it stops and in the summary.
 Every cell is bounded in count and time (``--requests``, ``--seconds``); targets are printed as ratios
 against the baseline measured in the same run. The client and the server share the machine's cores.
 """
@@ -79,6 +80,20 @@ def free_port() -> int:
     return port
 
 
+PEAK_RSS: list[tuple[str, float]] = []  # (server, peak resident set [MB]) of every server run
+
+
+def peak_rss_mb(pid: int) -> float:
+    """Peak resident set size of a running process [MB] (Linux ``VmHWM``; NaN elsewhere)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return math.nan
+
+
 @contextmanager
 def server(store: Path, cache: Path, backend: str, batching: bool, log: Path) -> Iterator[str]:
     """A running ``mtpgo serve`` on loopback; yields its URL once ready."""
@@ -103,6 +118,10 @@ def server(store: Path, cache: Path, backend: str, batching: bool, log: Path) ->
             client.wait_until_ready(timeout=900)
         yield url
     finally:
+        PEAK_RSS.append(
+            (f"{store.name}, {backend}, batching {'on' if batching else 'off'}", peak_rss_mb(proc.pid))
+        )
+        print(f"  server peak RSS: {PEAK_RSS[-1][1]:.0f} MB ({PEAK_RSS[-1][0]})", flush=True)
         proc.terminate()
         try:
             proc.wait(timeout=20)
@@ -286,6 +305,8 @@ def report(rows: list[tuple[str, str, int, Cell]], single: dict[str, Cell]) -> N
         f"{eager[1]:.1f} ms -> {ratio:.1f}x (target >= 5x) -> {'met' if ratio >= 5.0 else 'MISSED'}; "
         f"server inference {onnx[4]:.1f} vs {eager[4]:.1f} ms ({eager[4] / onnx[4]:.1f}x)"
     )
+    for name, peak in PEAK_RSS:
+        print(f"server peak RSS ({name}): {peak:.0f} MB")
 
 
 if __name__ == "__main__":
