@@ -20,7 +20,7 @@ from fastapi import FastAPI
 from mtpgo import __version__
 from mtpgo.service.errors import install_error_handlers
 from mtpgo.service.metrics import ServiceMetrics
-from mtpgo.service.middleware import BodyLimitMiddleware, RequestMetricsMiddleware
+from mtpgo.service.middleware import BodyLimitMiddleware, MethodsMiddleware, RequestMetricsMiddleware
 from mtpgo.service.registry import ModelRegistry
 from mtpgo.service.routes import health, models, predict, viewer
 from mtpgo.service.settings import Settings
@@ -89,6 +89,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics
     app.state.registry = ModelRegistry(settings)
     install_error_handlers(app)
+    app.add_middleware(MethodsMiddleware, routes=app.router.routes)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestMetricsMiddleware, metrics=metrics)  # outermost: sees every answer
     for router in (predict.router, models.router, health.router, viewer.router):

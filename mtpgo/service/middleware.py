@@ -1,17 +1,20 @@
-"""Pure ASGI middleware: request metrics, and the request-body limit (413 with an error body)."""
+"""Pure ASGI middleware: request metrics, the request-body limit (413 with an error body), and HEAD and
+OPTIONS for every route."""
 
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from starlette.exceptions import HTTPException
-from starlette.responses import JSONResponse
+from starlette.responses import JSONResponse, Response
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.schemas import ErrorResponse
 
-__all__ = ["ARRIVED_KEY", "BodyLimitMiddleware", "RequestMetricsMiddleware"]
+__all__ = ["ARRIVED_KEY", "BodyLimitMiddleware", "MethodsMiddleware", "RequestMetricsMiddleware"]
 
 ARRIVED_KEY = "mtpgo.arrived"  # scope key: time.perf_counter() when the request arrived
 
@@ -89,3 +92,56 @@ class BodyLimitMiddleware:
             return message
 
         await self.app(scope, counted, send)
+
+
+class MethodsMiddleware:
+    """``HEAD`` on a ``GET`` route is that ``GET`` (the server sends no body); ``OPTIONS`` on any
+    route answers 204 with ``Allow`` (both were 405).
+
+    Args:
+        app: the wrapped ASGI app (its ``routes`` say which methods a path allows).
+        routes: the app's routes.
+    """
+
+    def __init__(self, app: ASGIApp, routes: list[Any]) -> None:
+        self.app = app
+        self.routes = routes
+
+    def _leaves(self, routes: list[Any]) -> list[Any]:
+        """The routes, with included routers opened (FastAPI keeps them nested)."""
+        out = []
+        for route in routes:
+            inner = getattr(route, "original_router", None)
+            out.extend(self._leaves(inner.routes) if inner is not None else [route])
+        return out
+
+    def _allowed(self, scope: Scope) -> set[str]:
+        methods: set[str] = set()
+        for route in self._leaves(self.routes):
+            match, _ = route.matches({**scope, "method": "GET"})
+            if match != Match.NONE:
+                methods |= set(getattr(route, "methods", None) or ())
+        return methods
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["method"] in ("HEAD", "OPTIONS"):
+            allowed = self._allowed(scope)
+            if scope["method"] == "OPTIONS" and allowed:
+                allow = ", ".join(
+                    sorted(allowed | {"HEAD", "OPTIONS"} if "GET" in allowed else allowed | {"OPTIONS"})
+                )
+                await Response(status_code=204, headers={"Allow": allow})(scope, receive, send)
+                return
+            if scope["method"] == "HEAD" and "GET" in allowed:
+                await self.app({**scope, "method": "GET"}, receive, _without_body(send))
+                return
+        await self.app(scope, receive, send)
+
+
+def _without_body(send: Send) -> Send:
+    async def head_send(message: Message) -> None:
+        if message["type"] == "http.response.body":
+            message = {**message, "body": b""}
+        await send(message)
+
+    return head_send

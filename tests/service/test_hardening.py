@@ -184,3 +184,16 @@ def service_metrics() -> Any:
     from mtpgo.service.metrics import ServiceMetrics
 
     return ServiceMetrics()
+
+
+def test_head_and_options_on_get_routes(service: FakeService) -> None:
+    head = service.request("HEAD", "/models")
+    assert head.status_code == 200 and head.content == b""
+    options = service.request("OPTIONS", "/models/round/2xi-rk4")
+    assert options.status_code == 204 and set(options.headers["allow"].split(", ")) == {
+        "GET",
+        "HEAD",
+        "OPTIONS",
+    }
+    assert service.request("OPTIONS", "/predict").headers["allow"] == "OPTIONS, POST"
+    assert service.request("HEAD", "/predict").status_code == 405
