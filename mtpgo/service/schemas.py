@@ -54,7 +54,9 @@ __all__ = [
 MAX_SPEED: Final = 1e3  # m/s, per velocity component
 MAX_ACCELERATION: Final = 1e3  # m/s^2, per acceleration component
 MAX_COORDINATE: Final = 1e6  # m, positions, roundabout centre and lane markings
-INT64 = (-(2**63), 2**63 - 1)
+# Integer ids round-trip through every JSON parser within +-(2^53 - 1) (JavaScript's safe integers;
+# also inside int64, where the encoder failed before, and exact in the OpenAPI document's floats).
+ID_INT_RANGE: Final = (-(2**53 - 1), 2**53 - 1)
 
 
 MAX_ID_LENGTH: Final = 200
@@ -62,8 +64,10 @@ MAX_ID_LENGTH: Final = 200
 
 def _check_agent_id(value: int | str) -> int | str:
     if isinstance(value, int):
-        if not INT64[0] <= value <= INT64[1]:
-            raise ValueError(f"integer agent ids must fit in 64 bits ({INT64[0]} to {INT64[1]})")
+        if not ID_INT_RANGE[0] <= value <= ID_INT_RANGE[1]:
+            raise ValueError(
+                f"integer agent ids must lie within {ID_INT_RANGE[0]} to {ID_INT_RANGE[1]} (+-(2^53 - 1))"
+            )
         return value
     if not 1 <= len(value) <= MAX_ID_LENGTH:
         raise ValueError(f"string agent ids must have 1 to {MAX_ID_LENGTH} characters")
@@ -74,14 +78,14 @@ def _check_agent_id(value: int | str) -> int | str:
     return value
 
 
-_ID_DESCRIPTION = "Client's agent id (a 64-bit integer or a non-empty string), echoed back."
+_ID_DESCRIPTION = "Client's agent id (an integer within +-(2^53 - 1) or a non-empty string), echoed back."
 AgentId = Annotated[
     int | str,
     AfterValidator(_check_agent_id),
     WithJsonSchema(
         {
             "anyOf": [
-                {"type": "integer", "minimum": INT64[0], "maximum": INT64[1]},
+                {"type": "integer", "minimum": ID_INT_RANGE[0], "maximum": ID_INT_RANGE[1]},
                 {"type": "string", "minLength": 1, "maxLength": MAX_ID_LENGTH},
             ],
             "description": _ID_DESCRIPTION,

@@ -27,8 +27,8 @@ def _raw_post(service: FakeService, text: str) -> Any:
     )
 
 
-@pytest.mark.parametrize("agent_id", [2**63, -(2**63) - 1, 10**30])
-def test_agent_id_outside_int64_is_422(
+@pytest.mark.parametrize("agent_id", [2**63, -(2**63) - 1, 10**30, 2**53])
+def test_agent_id_outside_the_json_safe_range_is_422(
     service: FakeService, roundabout_body: dict[str, Any], agent_id: int
 ) -> None:
     _agent(roundabout_body)["id"] = agent_id

@@ -146,6 +146,8 @@ def test_health_and_metrics(service: FakeService, roundabout_body: dict[str, Any
         "reason": None,
         "models": 2,
         "skipped": 0,
+        "roads": {"highway": "highd/2xi-rk4", "roundabout": "round/2xi-rk4"},
+        "skipped_checkpoints": [],
     }
     service.post("/predict", roundabout_body)
     bad = copy.deepcopy(roundabout_body)

@@ -26,7 +26,15 @@ __all__ = [
     "State",
 ]
 
-AgentId = Annotated[int | str, Field(description="Client's agent id (integer or string), echoed back.")]
+ID_INT_RANGE = (-(2**53 - 1), 2**53 - 1)  # the server's range of integer ids
+AgentId = Annotated[
+    Annotated[int, Field(ge=ID_INT_RANGE[0], le=ID_INT_RANGE[1])]
+    | Annotated[str, Field(min_length=1, max_length=200)],
+    Field(
+        description="Client's agent id (an integer within +-(2^53 - 1) or a non-empty string), echoed back."
+    ),
+]
+Coordinate = Annotated[float, Field(ge=-1e6, le=1e6)]
 AgentClass = Literal["car", "van", "truck", "bus", "trailer", "motorcycle", "bicycle", "pedestrian"]
 
 
@@ -74,8 +82,9 @@ class HighwayRoad(_Request):
     """Road context of a highway scene (the highD layout); x runs along the road."""
 
     type: Literal["highway"] = Field(description="Road type tag.")
-    lane_markings: list[float] = Field(
+    lane_markings: list[Coordinate] = Field(
         min_length=2,
+        max_length=32,
         description="y coordinates [m] of every lane marking of the target's carriageway, both edges "
         "included (k + 1 markings for k lanes, any order, at least 0.5 m apart).",
     )
@@ -98,7 +107,9 @@ class RoundaboutRoad(_Request):
     """Road context of a roundabout scene (the rounD layout)."""
 
     type: Literal["roundabout"] = Field(description="Road type tag.")
-    centre: tuple[float, float] = Field(description="Roundabout centre [x, y] in metres, client's frame.")
+    centre: tuple[Coordinate, Coordinate] = Field(
+        description="Roundabout centre [x, y] in metres, client's frame."
+    )
 
 
 RoadContext = Annotated[

@@ -57,6 +57,12 @@ class HealthStatus(BaseModel):
     reason: str | None = Field(default=None, description="Why the service is not ready.")
     models: int = Field(default=0, description="Models loaded.")
     skipped: int = Field(default=0, description="Checkpoints skipped.")
+    roads: dict[str, str | None] = Field(
+        default_factory=dict, description="Per road type, the model serving its scenes by default."
+    )
+    skipped_checkpoints: list[SkippedCheckpoint] = Field(
+        default_factory=list, description="The skipped checkpoints and why."
+    )
 
 
 class ErrorDetail(BaseModel):
