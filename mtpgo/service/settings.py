@@ -105,7 +105,13 @@ class Settings(BaseSettings):
     body_timeout_s: float = Field(
         default=30.0, gt=0.0, description="Time a request has to send its complete body [s]."
     )
-    keep_alive_s: int = Field(default=5, ge=1, description="Idle kept-alive connections close after it [s].")
+    keep_alive_s: int = Field(
+        default=20,
+        ge=1,
+        description="Idle kept-alive connections close after it [s]; longer than the idle expiry of "
+        "client pools (httpx 5 s, aiohttp 15 s), so that a client never reuses a connection the server "
+        "is closing.",
+    )
     limit_concurrency: int = Field(
         default=512,
         ge=1,

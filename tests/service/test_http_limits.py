@@ -4,6 +4,7 @@ concurrency limit, and no ``server`` header."""
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -158,3 +159,47 @@ def test_kept_alive_connection_serves_many_requests(server: int) -> None:
             while b"\r\n\r\n" not in data or not data.rstrip().endswith(b"}"):
                 data += sock.recv(65536)
             assert data.startswith(b"HTTP/1.1 200")
+
+
+def _post(body: bytes) -> bytes:
+    head = f"POST /predict HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\ncontent-length: {len(body)}\r\n\r\n"
+    return head.encode() + body
+
+
+def _response(sock: socket.socket) -> tuple[bytes, bytes]:
+    """One response (head, body) from a kept-alive connection (``content-length`` bodies)."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        if not chunk:
+            raise ConnectionError(f"closed after {data[:200]!r}")
+        data += chunk
+    head, _, body = data.partition(b"\r\n\r\n")
+    length = next(
+        int(line.split(b":", 1)[1])
+        for line in head.split(b"\r\n")
+        if line.lower().startswith(b"content-length:")
+    )
+    while len(body) < length:
+        body += sock.recv(65536)
+    return head, body
+
+
+def test_connection_survives_a_504_or_is_closed_with_notice(
+    tmp_path: Any, roundabout_body: dict[str, Any], highway_body: dict[str, Any]
+) -> None:
+    """After a 504 the connection serves the next request (another model: its thread is free)."""
+
+    slow = json.loads(json.dumps(roundabout_body))
+    slow["scenes"][0]["id"] = "sleep:1.0"
+    with guarded_server(tmp_path, request_timeout_s=0.3, header_timeout_s=5.0, keep_alive_s=5) as (port, _):
+        with _connect(port) as sock:
+            sock.sendall(_post(json.dumps(slow).encode()))
+            head, _ = _response(sock)
+            assert head.startswith(b"HTTP/1.1 504"), head
+            if b"connection: close" in head.lower():
+                return  # the server said so: a client opens a new connection
+            sock.sendall(_post(json.dumps(highway_body).encode()))
+            head, body = _response(sock)
+    assert head.startswith(b"HTTP/1.1 200"), head
+    assert json.loads(body)["scenes"]
