@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install serve test lint bench clean
+.PHONY: install serve test lint bench fuzz clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,10 @@ test: lint
 
 bench: $(STAMP)
 	$(PY) -m bench.models
+
+# schemathesis with every check against a real server (over 5000 cases; minutes): no 5xx, no failure
+fuzz: $(STAMP)
+	$(PY) -m bench.fuzz_service
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -162,7 +162,10 @@ def test_kept_alive_connection_serves_many_requests(server: int) -> None:
 
 
 def _post(body: bytes) -> bytes:
-    head = f"POST /predict HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\ncontent-length: {len(body)}\r\n\r\n"
+    head = (
+        "POST /predict HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\n"
+        f"content-length: {len(body)}\r\n\r\n"
+    )
     return head.encode() + body
 
 
@@ -192,14 +195,14 @@ def test_connection_survives_a_504_or_is_closed_with_notice(
 
     slow = json.loads(json.dumps(roundabout_body))
     slow["scenes"][0]["id"] = "sleep:1.0"
-    with guarded_server(tmp_path, request_timeout_s=0.3, header_timeout_s=5.0, keep_alive_s=5) as (port, _):
-        with _connect(port) as sock:
-            sock.sendall(_post(json.dumps(slow).encode()))
-            head, _ = _response(sock)
-            assert head.startswith(b"HTTP/1.1 504"), head
-            if b"connection: close" in head.lower():
-                return  # the server said so: a client opens a new connection
-            sock.sendall(_post(json.dumps(highway_body).encode()))
-            head, body = _response(sock)
+    limits = {"request_timeout_s": 0.3, "header_timeout_s": 5.0, "keep_alive_s": 5}
+    with guarded_server(tmp_path, **limits) as (port, _), _connect(port) as sock:
+        sock.sendall(_post(json.dumps(slow).encode()))
+        head, _ = _response(sock)
+        assert head.startswith(b"HTTP/1.1 504"), head
+        if b"connection: close" in head.lower():
+            return  # the server said so: a client opens a new connection
+        sock.sendall(_post(json.dumps(highway_body).encode()))
+        head, body = _response(sock)
     assert head.startswith(b"HTTP/1.1 200"), head
     assert json.loads(body)["scenes"]

@@ -19,6 +19,7 @@ router = APIRouter(tags=["prediction"])
 CLIENT_CLOSED = 499  # nginx's status for a client that closed the connection before the answer
 
 _ERRORS = {
+    400: "The body could not be read as JSON text (invalid bytes or encoding).",
     404: "Unknown model id.",
     413: "Body, scene count, agents per scene or history length over the limits.",
     422: "Invalid input; `errors` holds the JSON path of every offending field.",

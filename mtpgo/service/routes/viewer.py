@@ -23,6 +23,8 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse, HTMLResponse
 from pydantic import BaseModel, Field
 
+from mtpgo.service.schemas import ErrorResponse
+
 __all__ = ["EXAMPLES_DIR", "STATIC_DIR", "ExampleInfo", "ExampleList", "router"]
 
 log = logging.getLogger(__name__)
@@ -128,7 +130,10 @@ async def example_file(name: str) -> FileResponse:
 @router.get(
     "/examples/{name}",
     summary="One example scene",
-    responses={200: {"description": "A `/predict` body; each scene's `viewer` key holds the ground truth."}},
+    responses={
+        200: {"description": "A `/predict` body; each scene's `viewer` key holds the ground truth."},
+        404: {"model": ErrorResponse, "description": "No bundled example has this name."},
+    },
 )
 async def get_example(name: str) -> FileResponse:
     """One example scene file, e.g. ``/examples/roundabout``: post it to ``/predict`` without ``viewer``."""
