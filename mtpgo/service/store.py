@@ -187,13 +187,8 @@ def _scene_agents(scene: PreparedScene) -> int:
     return scene.agents
 
 
-def load_model(
-    path: Path, settings: Settings, metrics: ServiceMetrics, sha256: str | None = None
-) -> LoadedModel:
-    """Load, back and warm up one checkpoint (any failure raises; :func:`load_store` records it).
-
-    ``sha256``: unused (kept for callers; the hash is always taken of the bytes that are loaded).
-    """
+def load_model(path: Path, settings: Settings, metrics: ServiceMetrics) -> LoadedModel:
+    """Load, back and warm up one checkpoint (any failure raises; :func:`load_store` records it)."""
     store = settings.model_store
     raw: StoreFile = read_store_file(path, store)
     sidecar = read_sidecar(path, store, raw.sha256)
