@@ -201,7 +201,7 @@ class Batcher(Generic[In, Out]):
                 self._cond.wait()
             if self._stopping:
                 return None
-            self._drop_cancelled()
+            self._drop_gone()
             if not self._items:
                 return []
             close_at = self._items[0].enqueued + self.max_delay_s
@@ -218,10 +218,12 @@ class Batcher(Generic[In, Out]):
             self._metrics.queue_depth.labels(self.name).set(len(self._items))
             return batch
 
-    def _drop_cancelled(self) -> None:
-        """Forget queued items whose client has gone (before they count toward a batch)."""
-        if any(item.future.cancelled() for item in self._items):
-            self._items = deque(item for item in self._items if not item.future.cancelled())
+    def _drop_gone(self) -> None:
+        """Before queued items count toward a batch: forget those whose client has gone, answer those
+        past their deadline (504)."""
+        now = time.perf_counter()
+        if any(item.future.cancelled() or now > item.deadline for item in self._items):
+            self._items = deque(self._live(list(self._items)))
 
     def _live(self, batch: list[WorkItem[In, Out]]) -> list[WorkItem[In, Out]]:
         """Items still worth computing: drop cancelled ones, answer expired ones with 504."""
