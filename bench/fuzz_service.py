@@ -97,7 +97,7 @@ def main() -> int:
                 "all",
             ]
             print(" ".join(command[1:]), flush=True)
-            code = subprocess.call(command)
+            code = subprocess.call(command, cwd=tmp)  # its .schemathesis/ state stays in tmp
         finally:
             proc.terminate()
             proc.wait(timeout=30)

@@ -22,7 +22,7 @@ The checkpoint's ``meta`` and the sidecar hold the same metadata (:func:`write_e
 ``metrics`` are the test metrics over all agents (the paper's averaging); ``mtpgo evaluate`` on the
 checkpoint recomputes them. No absolute path of the training machine is written
 (:func:`mtpgo.metadata.strip_absolute_paths`); :func:`scrub_sidecars` rewrites sidecars written before
-that rule (``python -m mtpgo.training.store``), leaving the checkpoints and their hashes as they are.
+that rule (``python -m mtpgo.training.scrub``), leaving the checkpoints and their hashes as they are.
 """
 
 from __future__ import annotations
@@ -149,11 +149,3 @@ def store_size(store: Path) -> int:
     return sum(
         p.stat().st_size for p in files if not any(part.startswith(".") for part in p.relative_to(root).parts)
     )
-
-
-if __name__ == "__main__":  # python -m mtpgo.training.store [STORE]: scrub the sidecars
-    import sys
-
-    target = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT_STORE
-    for path in scrub_sidecars(target):
-        print(f"scrubbed {path.relative_to(target)}")

@@ -17,7 +17,7 @@ from mtpgo.service.onnx_backend import cached_path
 from mtpgo.service.registry import ModelRegistry
 from mtpgo.service.settings import Settings
 from mtpgo.service.store import cache_dir, file_sha256, load_store
-from mtpgo.training.store import write_entry
+from mtpgo.training.store import scrub_sidecars, write_entry
 
 SHIPPED = Path(__file__).resolve().parents[2] / "models" / "store"
 
@@ -160,3 +160,17 @@ def test_shipped_sidecars_hold_no_absolute_path_and_match_their_checkpoints() ->
         text = side.read_text()
         assert '": "/' not in text and '"/tmp' not in text and '"/home' not in text, side.name
         assert json.loads(text)["sha256"] == file_sha256(side.with_suffix(".pt")), side.name
+
+
+def test_scrub_sidecars_strips_paths_and_keeps_the_checkpoint(tmp_path: Path) -> None:
+    pt = _entry(tmp_path, "round/ct-rk4")
+    side = pt.with_suffix(".json")
+    content = json.loads(side.read_text())
+    assert content["training"]["data"] == "standard/cache"  # the writer stores none
+    content["evaluation"] = {"cache": "/tmp/frozen/data_cache/standard/cache"}  # an old sidecar
+    side.write_text(json.dumps(content))
+    before = pt.read_bytes()
+    assert scrub_sidecars(tmp_path) == [side]
+    assert json.loads(side.read_text())["evaluation"] == {"cache": "standard/cache"}
+    assert pt.read_bytes() == before and scrub_sidecars(tmp_path) == []
+    assert list(_load(tmp_path).models) == ["round/ct-rk4"]  # the sha256 still matches
