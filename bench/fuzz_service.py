@@ -3,7 +3,7 @@
 Starts ``mtpgo serve`` (with its HTTP limits) on a store of two small seeded models (a highway and a
 roundabout one; random weights: the fuzz is about the wire, not the predictions), then runs
 ``schemathesis run --checks all`` against its OpenAPI document, every operation, ``--max-examples``
-cases each (the default, 500, gives over 5000 cases over the service's operations), with the
+cases each (the default, 700, gave 6793 cases over the service's 8 operations and all phases), with the
 configuration in ``bench/schemathesis.toml`` (which 4xx answers a schema-valid body may get, and why).
 Exits non-zero when schemathesis reports any failure (a 5xx is one).
 """
@@ -65,7 +65,7 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 600.0
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--max-examples", type=int, default=500, help="cases per API operation")
+    parser.add_argument("--max-examples", type=int, default=700, help="cases per API operation")
     parser.add_argument("--workers", type=int, default=1, help="schemathesis workers")
     args = parser.parse_args()
     st = shutil.which("schemathesis") or str(Path(sys.executable).with_name("schemathesis"))
