@@ -63,7 +63,7 @@ class Settings(BaseSettings):
     max_scenes: int = Field(default=64, ge=1, description="Scenes per request at most.")
     max_agents: int = Field(default=64, ge=1, description="Agents per scene at most.")
     max_request_agents: int = Field(
-        default=1024,
+        default=512,
         ge=1,
         description="Agents per request at most, all scenes together (run in graph batches of at most "
         "`max_batch_agents`; see docs/service-limits.md for the memory each costs).",

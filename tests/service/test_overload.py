@@ -89,7 +89,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, int]
 
 
 def _largest_request() -> dict[str, Any]:
-    """max_request_agents (1024) agents: 16 scenes of max_agents (64) agents each."""
+    """max_request_agents (512) agents: 8 scenes of max_agents (64) agents each."""
     base = EXAMPLE_REQUEST["scenes"][0]
     agents = []
     for k in range(64):
@@ -99,7 +99,7 @@ def _largest_request() -> dict[str, Any]:
             state["x"] += 6.0 * (k // 2)
         agents.append(agent)
     scene = {**copy.deepcopy(base), "agents": agents}
-    return {"scenes": [{**scene, "id": f"big-{i}"} for i in range(16)]}
+    return {"scenes": [{**scene, "id": f"big-{i}"} for i in range(8)]}
 
 
 async def _worker(port: int, body: bytes, codes: list[int]) -> None:
