@@ -28,6 +28,7 @@ import logging
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
@@ -136,7 +137,7 @@ PARITY_TOLERANCE = 1e-3  # m, m^2: ONNX vs torch on the warm-up scene (float32 r
 
 def _agree(a: SceneOutput, b: SceneOutput) -> bool:
     return all(
-        x.shape == y.shape and np.allclose(x, y, rtol=PARITY_TOLERANCE, atol=PARITY_TOLERANCE)
+        x.shape == y.shape and np.allclose(x, y, rtol=PARITY_TOLERANCE, atol=PARITY_TOLERANCE, equal_nan=True)
         for x, y in ((a.pi, b.pi), (a.mean, b.mean), (a.cov, b.cov))
     )
 
@@ -173,7 +174,7 @@ def _finite(out: SceneOutput) -> bool:
     return bool(np.isfinite(out.pi).all() and np.isfinite(out.mean).all() and np.isfinite(out.cov).all())
 
 
-def _guard(settings: Settings) -> Any:
+def _guard(settings: Settings) -> Callable[[float], AbstractContextManager[None]]:
     """The per-batch guard of a model's runner: solver evaluations and wall time."""
 
     def guard(deadline: float) -> AbstractContextManager[None]:
