@@ -11,6 +11,7 @@ and tensors, so it loads with ``torch.load(..., weights_only=True)``::
         "input_bounds": [b1, b2],
         "state_dict": {name: tensor},
         "meta": {...},                     # caller's plain-typed data (training set, metrics, ...)
+        "calibration": Calibration.to_dict(),  # optional: absent (older files) loads as the identity
     }
 """
 
@@ -25,6 +26,7 @@ from typing import Any, Final
 
 import torch
 
+from mtpgo.models.calibration import Calibration
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.predictor import MTPGO
 
@@ -110,6 +112,7 @@ def save_checkpoint(
         "input_bounds": bounds,
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         "meta": meta,
+        "calibration": model.calibration.to_dict(),
     }
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -146,7 +149,7 @@ def load_checkpoint(
         map_location: device for the tensors.
 
     Returns:
-        The model (in eval mode) and the stored ``meta`` dict.
+        The model (in eval mode, with its stored calibration or the identity) and the stored ``meta``.
 
     Raises:
         CheckpointError: the file is missing, corrupt, not an mtpgo checkpoint, of another version, or
@@ -180,6 +183,12 @@ def load_checkpoint(
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         raise CheckpointError(path, f"weights do not fit {model.config.model_id}: {exc}") from exc
+    calibration = payload.get("calibration")
+    if calibration is not None:
+        try:
+            model.calibration = Calibration.from_dict(calibration, model.config.horizon)
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise CheckpointError(path, f"invalid calibration: {exc}") from exc
     model.eval()
     meta = payload["meta"]
     return model, dict(meta) if isinstance(meta, dict) else {}

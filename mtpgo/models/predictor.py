@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.data import Batch
 
+from mtpgo.models.calibration import Calibration, apply_calibration
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.ekf import process_noise
@@ -198,6 +199,8 @@ class MTPGO(nn.Module):
             the neural ODEs).
         solver: the :class:`~mtpgo.models.solvers.Solver`.
         encoder, decoder: the networks (``None`` for the baselines ``cv``/``ca``).
+        calibration: the post-hoc :class:`~mtpgo.models.calibration.Calibration` that :meth:`predict`
+            applies (identity until one is fitted or loaded from a checkpoint).
     """
 
     feature_scale: Tensor
@@ -219,6 +222,7 @@ class MTPGO(nn.Module):
         self.decoder: Decoder | None = Decoder(config) if config.learnable else None
         sigma = torch.tensor(config.baseline_noise, dtype=torch.float32)
         self.register_buffer("baseline_q", process_noise(sigma, torch.zeros(())))
+        self.calibration = Calibration.identity(config.horizon)
 
     def extra_repr(self) -> str:
         return f"model_id={self.config.model_id!r}, components={self.config.components}"
@@ -242,6 +246,18 @@ class MTPGO(nn.Module):
             fut_mask=batch.fut_mask if tf > 0 else None,
             teacher_forcing=tf,
         )
+
+    def predict(self, batch: Batch, calibrated: bool = True) -> Prediction:
+        """The prediction users get: :meth:`forward` in eval mode, then :meth:`calibrate` (unless not
+        ``calibrated``: the raw mixture the network outputs)."""
+        self.eval()
+        pred = self(batch)
+        return self.calibrate(pred) if calibrated else pred
+
+    def calibrate(self, pred: Prediction) -> Prediction:
+        """``pred`` with :attr:`calibration` applied to its weights and covariances (means unchanged)."""
+        pi, cov = apply_calibration(self.calibration, pred.pi, pred.cov)
+        return pred._replace(pi=pi, cov=cov)
 
     def rollout(
         self,
