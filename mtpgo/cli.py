@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, str] = {
     "train": "mtpgo.training.cli",
     "evaluate": "mtpgo.training.cli",
     "reproduce": "mtpgo.training.cli",
+    "calibrate": "mtpgo.training.calibrate",
     "plot": "mtpgo.viz.cli",
 }
 

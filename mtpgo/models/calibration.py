@@ -13,8 +13,10 @@ are the same before and after.
 
 :func:`fit_calibration` fits :math:`(T, s_1..s_H)` on one split (the validation split after training)
 by minimising the ANLL (:mod:`mtpgo.models.metrics`'s definition) of the raw predictions with L-BFGS
-over :math:`\log T` and :math:`\log s_k`, starting at the identity; if the optimum is not better than
-the identity, the identity is kept. A checkpoint stores the result (:meth:`Calibration.to_dict`, plain
+over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`, starting at the identity;
+if the optimum is not better than the identity, the identity is kept. :math:`T` stays within
+:math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
+:math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change. A checkpoint stores the result (:meth:`Calibration.to_dict`, plain
 types, versioned); a checkpoint without it loads with :meth:`Calibration.identity`.
 """
 
@@ -30,10 +32,18 @@ from torch import Tensor
 
 from mtpgo.models.losses import mixture_nll
 
-__all__ = ["CALIBRATION_METHOD", "CALIBRATION_VERSION", "Calibration", "apply_calibration", "fit_calibration"]
+__all__ = [
+    "CALIBRATION_METHOD",
+    "CALIBRATION_VERSION",
+    "MAX_TEMPERATURE",
+    "Calibration",
+    "apply_calibration",
+    "fit_calibration",
+]
 
 CALIBRATION_VERSION: Final[int] = 1
 CALIBRATION_METHOD: Final[str] = "per-step covariance scale + mixture-weight temperature, min ANLL (L-BFGS)"
+MAX_TEMPERATURE: Final[float] = 10.0
 
 
 @dataclass(frozen=True)
@@ -158,21 +168,23 @@ def fit_calibration(
     if pi.shape[0] == 0:
         raise ValueError("fit_calibration: no agent with an observed future step")
     horizon = cov.shape[2]
-    log_t = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    theta = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    t_max = math.log(MAX_TEMPERATURE)
     log_s = torch.zeros(horizon, dtype=torch.float64, requires_grad=True)
     with torch.no_grad():
         before = float(_anll(pi, mean, cov, target, mask))
-    opt = torch.optim.LBFGS([log_t, log_s], lr=0.5, max_iter=iterations, line_search_fn="strong_wolfe")
+    opt = torch.optim.LBFGS([theta, log_s], lr=0.5, max_iter=iterations, line_search_fn="strong_wolfe")
 
     def closure() -> Tensor:
         opt.zero_grad()
-        p, c = _apply(pi, cov, log_t, log_s)
+        p, c = _apply(pi, cov, t_max * torch.tanh(theta), log_s)
         loss = _anll(p, mean, c, target, mask)
-        loss.backward()  # type: ignore[no-untyped-call]
+        loss.backward()
         return loss
 
-    opt.step(closure)  # type: ignore[no-untyped-call]
+    opt.step(closure)
     with torch.no_grad():
+        log_t = t_max * torch.tanh(theta)
         p, c = _apply(pi, cov, log_t, log_s)
         after = float(_anll(p, mean, c, target, mask))
     record = {**dict(facts or {}), "agents": int(pi.shape[0]), "anll_before": before}

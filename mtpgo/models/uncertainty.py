@@ -38,6 +38,7 @@ __all__ = [
     "HPD_SEED",
     "MIN_K",
     "UncertaintyAccumulator",
+    "coverage_summary",
     "hpd_levels",
 ]
 
@@ -47,6 +48,7 @@ HPD_SEED: Final[int] = 0
 MIN_K: Final[tuple[int, ...]] = (1, 6, 8)
 BRIER_K: Final[int] = 6
 ECE_BINS: Final[int] = 10
+COVERAGE_SUMMARY: Final[tuple[str, ...]] = ("hpd50", "hpd90", "hpd95", "top50", "top90", "top95")
 _CHUNK: Final[int] = 64  # agents per Monte Carlo chunk: (64, M, H, S) densities at a time
 
 
@@ -111,6 +113,11 @@ def hpd_levels(
     return torch.cat(out)
 
 
+def coverage_summary(uncertainty: dict[str, Any]) -> dict[str, float]:
+    """The pooled coverages (:data:`COVERAGE_SUMMARY`) of an :meth:`UncertaintyAccumulator.compute` result."""
+    return {k: float(uncertainty[k]) for k in COVERAGE_SUMMARY if k in uncertainty}
+
+
 class UncertaintyAccumulator:
     """Streaming sums of the uncertainty metrics of the module docstring (float64).
 
@@ -149,7 +156,7 @@ class UncertaintyAccumulator:
             mask = mask & agent_mask[:, None]
         keep = mask.any(1)
         pi, mean, cov, target, mask = pi[keep], mean[keep], cov[keep], target[keep], mask[keep]
-        n, m, h = mean.shape[:3]
+        n, h = mean.shape[0], mean.shape[2]
         if self._steps is None:
             self._hpd = torch.zeros(h, len(self.levels), dtype=torch.float64)
             self._top = torch.zeros_like(self._hpd)

@@ -3,7 +3,9 @@
 Both runners feed the model's tensor-only rollout (:meth:`mtpgo.models.predictor.MTPGO.rollout`) with
 the same collated graph batch (:func:`collate`): the torch runner calls it directly, the ONNX runner
 (:mod:`mtpgo.service.onnx_backend`) runs its exported graph. :func:`split` cuts the batch outputs back
-into scenes.
+into scenes. Both return the raw mixture; :func:`calibrate_output` applies a model's post-hoc
+calibration to one scene's output afterwards (per request, since a batch mixes requests that may ask
+for the raw mixture), with the library's own function.
 """
 
 from __future__ import annotations
@@ -15,11 +17,12 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from mtpgo.models.calibration import Calibration, apply_calibration
 from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
-__all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "TorchRunner", "collate", "split"]
+__all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "TorchRunner", "calibrate_output", "collate", "split"]
 
 ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width", "edge_index")
 ROLLOUT_OUTPUTS: tuple[str, ...] = ("pi", "mean", "cov")
@@ -69,6 +72,13 @@ def split(
     if start != len(pi):
         raise RuntimeError(f"batch outputs cover {len(pi)} agents, the scenes {start}")
     return out
+
+
+def calibrate_output(output: SceneOutput, calibration: Calibration) -> SceneOutput:
+    """``output`` with ``calibration`` applied (:func:`mtpgo.models.calibration.apply_calibration`, the
+    function :meth:`mtpgo.models.predictor.MTPGO.predict` uses); the means are shared, not copied."""
+    pi, cov = apply_calibration(calibration, torch.from_numpy(output.pi), torch.from_numpy(output.cov))
+    return SceneOutput(pi.numpy(), output.mean, cov.numpy())
 
 
 class TorchRunner:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import orjson
 
+from mtpgo.service.backends import calibrate_output
 from mtpgo.service.batcher import BatchResult
 from mtpgo.service.errors import InvalidInput, PayloadTooLarge, detail
 from mtpgo.service.prepare import PreparedScene, SceneOutput, agent_predictions, future_times, prepare_scene
@@ -143,6 +144,9 @@ async def run_predict(
     scenes = []
     for k, (model, scene) in enumerate(prepared):
         out, batch = outputs[k]
+        calibrated = options.calibrated and model.calibration is not None
+        if calibrated and model.calibration is not None:
+            out = calibrate_output(out, model.calibration)
         if not (np.isfinite(out.pi).all() and np.isfinite(out.mean).all() and np.isfinite(out.cov).all()):
             message = (
                 f"model {model.id} gave a non-finite prediction for this scene (inputs far out of range?)"
@@ -157,6 +161,7 @@ async def run_predict(
                 "t0": scene.t0,
                 "timestamps": future_times(scene.t0, out.mean.shape[2], options.decimals),
                 "agents": agent_predictions(scene, out, options, wanted),
+                "calibrated": calibrated,
                 "timing": _timing(batch, total_ms).model_dump(),
             }
         )

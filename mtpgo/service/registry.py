@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
+from mtpgo.models.calibration import Calibration
 from mtpgo.service.batcher import Batcher
 from mtpgo.service.errors import InvalidInput, ModelNotFound, ModelUnavailable, detail
 from mtpgo.service.prepare import DATASET_ROAD, PreparedScene, SceneOutput
@@ -25,11 +26,13 @@ SceneRunner = Callable[[list[PreparedScene]], list[SceneOutput]]
 
 @dataclass
 class LoadedModel:
-    """A servable model: its facts, the history length it reads and its batcher."""
+    """A servable model: its facts, the history length it reads, its batcher and the calibration that
+    ``/predict`` applies to the batcher's raw outputs (``None``: none fitted)."""
 
     info: ModelInfo
     steps: int
     batcher: Batcher[PreparedScene, SceneOutput]
+    calibration: Calibration | None = None
 
     @property
     def id(self) -> str:

@@ -215,6 +215,11 @@ class PredictOptions(_Wire):
     )
     covariances: bool = Field(default=True, description="Include the 2x2 position covariances.")
     decimals: int = Field(default=6, ge=0, le=12, description="Decimal places of every returned number.")
+    calibrated: bool = Field(
+        default=True,
+        description="Apply the model's post-hoc calibration (covariance scale per step, weight temperature); "
+        "false returns the raw mixture the network outputs, to compare. The means are the same either way.",
+    )
 
 
 class PredictRequest(_Wire):
@@ -282,6 +287,11 @@ class ScenePrediction(BaseModel):
     t0: float = Field(description="Prediction time [s], client's time base.")
     timestamps: list[float] = Field(description="Time [s] of each of the 25 future steps, client's base.")
     agents: list[AgentPrediction] = Field(description="One entry per returned agent, in request order.")
+    calibrated: bool = Field(
+        default=False,
+        description="Whether a fitted calibration was applied (false: asked for the raw mixture, or the "
+        "model has none).",
+    )
     timing: Timing
 
 
@@ -315,6 +325,16 @@ class ModelInfo(BaseModel):
     metrics: dict[str, float] = Field(description="Test metrics from the checkpoint (ADE, FDE, ...).")
     checkpoint: str = Field(description="Checkpoint file name inside the model store.")
     sha256: str = Field(description="SHA-256 of the checkpoint file.")
+    calibration: dict[str, Any] | None = Field(
+        default=None,
+        description="The post-hoc calibration /predict applies: method, temperature, cov_scale per step, "
+        "what it was fitted on and coverage before/after (null: none fitted).",
+    )
+    uncertainty: dict[str, Any] | None = Field(
+        default=None,
+        description="Test-split uncertainty metrics from the checkpoint, calibrated and uncalibrated: "
+        "HPD/top-component coverage, minADE/minFDE_k, Brier-minFDE, mode ECE (null: not measured).",
+    )
 
 
 class SkippedCheckpoint(BaseModel):

@@ -108,7 +108,26 @@ def model_info(model: MTPGO, meta: dict[str, Any], checkpoint: str, sha256: str,
         metrics=_floats(meta.get("metrics")),
         checkpoint=checkpoint,
         sha256=sha256,
+        calibration=_calibration_block(model, meta),
+        uncertainty=_uncertainty_block(meta),
     )
+
+
+def _calibration_block(model: MTPGO, meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The checkpoint's fitted calibration, with the sidecar's test coverage before/after if recorded."""
+    if not model.calibration.fitted:
+        return None
+    stored = meta.get("calibration")
+    tested = stored.get("evaluated_on") if isinstance(stored, dict) else None
+    return model.calibration.to_dict() | ({"evaluated_on": tested} if isinstance(tested, dict) else {})
+
+
+def _uncertainty_block(meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The numbers (not the per-step curves) of the stored test uncertainty metrics."""
+    stored = meta.get("uncertainty")
+    if not isinstance(stored, dict):
+        return None
+    return {k: _floats(v) for k, v in stored.items() if isinstance(v, dict)}
 
 
 def _runner(model: MTPGO, sha256: str, settings: Settings) -> SceneRunner:
@@ -147,7 +166,8 @@ def load_model(
         metrics=metrics,
         retry_after_s=settings.retry_after_s,
     )
-    return LoadedModel(info=info, steps=info.history_steps, batcher=batcher)
+    calibration = model.calibration if model.calibration.fitted else None
+    return LoadedModel(info=info, steps=info.history_steps, batcher=batcher, calibration=calibration)
 
 
 def load_store(registry: ModelRegistry, settings: Settings, metrics: ServiceMetrics) -> None:

@@ -54,6 +54,10 @@ def _train(args: argparse.Namespace) -> int:
     )
     result = train(cfg, resume=args.resume)
     if int(__import__("os").environ.get("RANK", "0")) == 0:
+        if args.calibrate and result.best is not None:
+            from mtpgo.training.calibrate import calibrate_checkpoint
+
+            calibrate_checkpoint(result.best, Path(cfg.data))  # on the whole val split
         last = result.history[-1] if result.history else {}
         print(
             json.dumps(
@@ -177,6 +181,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="1XI/2XI inputs relative to the t0 velocity/acceleration (ModelConfig.input_offset)",
+    )
+    p.add_argument(
+        "--calibrate",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fit the post-hoc calibration of OUT/best.pt on the val split after training",
     )
     p.set_defaults(func=_train)
 

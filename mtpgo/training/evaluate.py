@@ -31,6 +31,7 @@ from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import mixture_nll
 from mtpgo.models.metrics import METRICS, MetricAccumulator
 from mtpgo.models.predictor import MTPGO
+from mtpgo.models.uncertainty import UncertaintyAccumulator, coverage_summary
 
 __all__ = [
     "EVAL_BATCH_SIZE",
@@ -48,26 +49,52 @@ EVAL_BATCH_SIZE = 128
 
 @torch.no_grad()
 def evaluate_model(
-    model: MTPGO, dataset: Dataset[Data], batch_size: int = EVAL_BATCH_SIZE
-) -> dict[str, dict[str, float]]:
+    model: MTPGO, dataset: Dataset[Data], batch_size: int = EVAL_BATCH_SIZE, uncertainty: bool = False
+) -> dict[str, Any]:
     """The metrics of ``model`` on every scene of ``dataset``.
+
+    The metrics are those of the calibrated prediction (:meth:`MTPGO.predict`, what users get); a model
+    with a fitted calibration also reports its raw mixture's (``all_uncalibrated``: ADE, FDE and MR are
+    the same, since calibration keeps the means and the top component).
 
     Args:
         model: any MTP-GO model (learned or baseline); put in eval mode.
         dataset: scenes (e.g. :func:`mtpgo.data.cache.load_split` of ``"test"``).
         batch_size: scenes per forward pass (results agree across batch sizes to float rounding).
+        uncertainty: also compute :mod:`mtpgo.models.uncertainty`'s metrics (all agents), of the
+            calibrated and the raw mixture.
 
     Returns:
         ``{"all": {...}, "target": {...}}``, each :meth:`MetricAccumulator.compute` (``ade fde mr apde
-        anll fnll agents final_agents``).
+        anll fnll agents final_agents``), plus ``all_uncalibrated`` when the calibration is fitted and
+        ``uncertainty`` (``{"calibrated": ..., "uncalibrated": ...}``) when asked for.
     """
     model.eval()
-    every, target = MetricAccumulator(), MetricAccumulator()
+    fitted = model.calibration.fitted
+    every, target, raw = MetricAccumulator(), MetricAccumulator(), MetricAccumulator()
+    unc = {"calibrated": UncertaintyAccumulator(), "uncalibrated": UncertaintyAccumulator()}
     for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):
-        pred = model(batch)
+        raw_pred = model(batch)
+        pred = model.calibrate(raw_pred)
         every.update_prediction(pred, batch)
         target.update_prediction(pred, batch, batch.is_target)
-    return {"all": every.compute(), "target": target.compute()}
+        if fitted:
+            raw.update_prediction(raw_pred, batch)
+        if uncertainty:
+            y = batch.y[..., :2]
+            unc["calibrated"].update(pred.pi, pred.mean, pred.cov, y, batch.fut_mask)
+            if fitted:
+                unc["uncalibrated"].update(raw_pred.pi, raw_pred.mean, raw_pred.cov, y, batch.fut_mask)
+    out: dict[str, Any] = {"all": every.compute(), "target": target.compute()}
+    if fitted:
+        out["all_uncalibrated"] = raw.compute()
+    if uncertainty:
+        calibrated = unc["calibrated"].compute()
+        out["uncertainty"] = {
+            "calibrated": calibrated,
+            "uncalibrated": unc["uncalibrated"].compute() if fitted else calibrated,
+        }
+    return out
 
 
 def baseline_model(config: ModelConfig, sigma: tuple[float, float]) -> MTPGO:
@@ -162,20 +189,27 @@ def full_evaluation(
     """Metrics (all agents and targets) and inference timing of ``model`` on a cached split.
 
     Returns:
-        ``{"id", "split", "metrics", "metrics_target", "evaluation", "inference"}`` (``inference`` is
-        ``None`` when ``timing_scenes`` is 0), the layout of the store's metadata.
+        ``{"id", "split", "metrics", "metrics_target", "metrics_uncalibrated", "uncertainty",
+        "calibration", "evaluation", "inference"}`` (``inference`` is ``None`` when ``timing_scenes`` is
+        0), the layout of the store's metadata; ``metrics`` are the calibrated prediction's.
     """
     from mtpgo.data.cache import load_split  # the data package is only needed here
     from mtpgo.training.timing import inference_times
 
     data = load_split(cache, model.config.dataset, split)
-    metrics = evaluate_model(model, data, batch_size)
+    metrics = evaluate_model(model, data, batch_size, uncertainty=True)
     timing = inference_times(model, data, timing_scenes) if timing_scenes > 0 else None
+    unc = metrics["uncertainty"]
+    tested = {"split": split, "before": coverage_summary(unc["uncalibrated"]),
+              "after": coverage_summary(unc["calibrated"])}  # fmt: skip
     return {
         "id": model.config.model_id,
         "split": split,
         "metrics": metrics["all"],
         "metrics_target": metrics["target"],
+        "metrics_uncalibrated": metrics.get("all_uncalibrated", metrics["all"]),
+        "uncertainty": metrics["uncertainty"],
+        "calibration": model.calibration.to_dict() | {"evaluated_on": tested},
         "evaluation": {"split": split, "batch_size": batch_size, "scenes": len(data), "cache": str(cache)},
         "inference": timing,
     }

@@ -27,6 +27,7 @@ from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.motion import LEARNED_MOTION_MODELS
+from mtpgo.training.calibrate import fit_model_calibration
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.standard import cache_dir, ensure_standard
 from mtpgo.training.store import read_entry, write_entry
@@ -173,6 +174,8 @@ def _finish(
     summary = json.loads(summary_path.read_text())
     model, _ = load_checkpoint(best)
     torch.set_num_threads(1)
+    if not model.calibration.fitted:  # `mtpgo train` fits it; a run from older code did not
+        model.calibration = fit_model_calibration(model, load_split(cache, entry.dataset, "val"))
     result = full_evaluation(model, cache, "test", timing_scenes=opts.timing_scenes)
     history = summary.pop("history", [])
     training = {k: summary[k] for k in ("epochs", "planned_epochs", "steps", "seconds", "best_epoch",

@@ -83,6 +83,7 @@ class ScenePrediction(BaseModel):
     t0: float = Field(description="Prediction time [s], client's time base.")
     timestamps: list[float] = Field(description="Time [s] of each of the 25 future steps, client's base.")
     agents: list[AgentPrediction] = Field(description="One entry per returned agent, in request order.")
+    calibrated: bool = Field(default=False, description="Whether a fitted calibration was applied.")
     timing: Timing
 
     def agent(self, agent_id: int | str) -> AgentPrediction:

@@ -137,6 +137,9 @@ class PredictOptions(_Request):
     )
     covariances: bool = Field(default=True, description="Include the 2x2 position covariances.")
     decimals: int = Field(default=6, ge=0, le=12, description="Decimal places of every returned number.")
+    calibrated: bool = Field(
+        default=True, description="Apply the model's post-hoc calibration (false: the raw mixture)."
+    )
 
 
 class PredictRequest(_Request):

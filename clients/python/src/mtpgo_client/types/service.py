@@ -32,6 +32,12 @@ class ModelInfo(BaseModel):
     metrics: dict[str, float] = Field(description="Test metrics from the checkpoint (ADE, FDE, ...).")
     checkpoint: str = Field(description="Checkpoint file name inside the model store.")
     sha256: str = Field(description="SHA-256 of the checkpoint file.")
+    calibration: dict[str, Any] | None = Field(
+        default=None, description="The post-hoc calibration /predict applies (null: none fitted)."
+    )
+    uncertainty: dict[str, Any] | None = Field(
+        default=None, description="Test-split uncertainty metrics, calibrated and uncalibrated."
+    )
 
 
 class SkippedCheckpoint(BaseModel):

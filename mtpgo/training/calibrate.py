@@ -1,0 +1,144 @@
+"""``mtpgo calibrate``: fit the post-hoc calibration of a trained model on its validation split.
+
+:func:`fit_model_calibration` runs the model once over the split, fits
+:func:`mtpgo.models.calibration.fit_calibration` on the raw predictions and records the coverage
+(:mod:`mtpgo.models.uncertainty`) before and after on that split. :func:`calibrate_checkpoint` writes
+the result into a checkpoint file (what ``mtpgo train`` does after training);
+:func:`calibrate_store_entry` does it for a store entry through the store's own writer
+(:func:`mtpgo.training.store.write_entry`), re-evaluating the test split so that the sidecar's
+metrics, uncertainty and calibration blocks, and its sha256, stay consistent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Final
+
+import torch
+from torch.utils.data import Dataset
+from torch_geometric.data import Data
+
+from mtpgo.data.dataset import make_loader
+from mtpgo.models.build import load_checkpoint, save_checkpoint
+from mtpgo.models.calibration import Calibration, apply_calibration, fit_calibration
+from mtpgo.models.predictor import MTPGO
+from mtpgo.models.uncertainty import UncertaintyAccumulator, coverage_summary
+from mtpgo.training.evaluate import EVAL_BATCH_SIZE
+
+__all__ = ["calibrate_checkpoint", "calibrate_store_entry", "fit_model_calibration", "register"]
+
+log = logging.getLogger(__name__)
+
+_WRITER_KEYS: Final[tuple[str, ...]] = ("sha256",)  # filled in by write_entry itself
+
+
+@torch.no_grad()
+def fit_model_calibration(
+    model: MTPGO, dataset: Dataset[Data], split: str = "val", batch_size: int = EVAL_BATCH_SIZE
+) -> Calibration:
+    """Fit ``model``'s calibration on every scene of ``dataset`` (all agents); the model is not changed.
+
+    Returns:
+        The calibration, with ``fitted_on`` (split, scenes, agents, ANLL before/after) and ``coverage``
+        (pooled coverages before and after on this split).
+    """
+    model.eval()
+    batches = []
+    for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):
+        pred = model(batch)  # the raw mixture: calibration is fitted on it
+        batches.append((pred.pi, pred.mean, pred.cov, batch.y[..., :2], batch.fut_mask))
+    scenes = len(dataset)  # type: ignore[arg-type]
+    with torch.enable_grad():
+        fitted = fit_calibration(batches, {"split": split, "scenes": scenes})
+    before, after = UncertaintyAccumulator(), UncertaintyAccumulator()
+    for pi, mean, cov, y, mask in batches:
+        before.update(pi, mean, cov, y, mask)
+        cal_pi, cal_cov = apply_calibration(fitted, pi, cov)  # what MTPGO.predict applies
+        after.update(cal_pi, mean, cal_cov, y, mask)
+    was, now = coverage_summary(before.compute()), coverage_summary(after.compute())
+    coverage: dict[str, Any] = {"split": split, "before": was, "after": now}
+    log.info(
+        "%s: calibration T=%.3g, scale %.3g..%.3g; %s HPD95 %.3f -> %.3f, ANLL %.3f -> %.3f",
+        model.config.model_id, fitted.temperature, min(fitted.cov_scale), max(fitted.cov_scale), split,
+        was["hpd95"], now["hpd95"],
+        fitted.fitted_on["anll_before"], fitted.fitted_on["anll_after"],
+    )  # fmt: skip
+    return Calibration(fitted.cov_scale, fitted.temperature, fitted.method, fitted.fitted_on, coverage)
+
+
+def calibrate_checkpoint(path: Path, cache: Path, split: str = "val", out: Path | None = None) -> Calibration:
+    """Fit the calibration of the checkpoint ``path`` on ``split`` of the scene cache ``cache`` and save
+    the checkpoint (its weights and meta unchanged) to ``out`` (default: in place)."""
+    from mtpgo.data.cache import load_split
+
+    model, meta = load_checkpoint(path)
+    model.calibration = fit_model_calibration(model, load_split(cache, model.config.dataset, split), split)
+    save_checkpoint(out or path, model, meta)
+    return model.calibration
+
+
+def calibrate_store_entry(store: Path, model_id: str, cache: Path, split: str = "val") -> dict[str, Any]:
+    """Fit the calibration of a store entry on ``split``, re-evaluate it on the test split (inference
+    timing kept from the sidecar) and rewrite the entry with :func:`~mtpgo.training.store.write_entry`.
+
+    Returns:
+        The new sidecar.
+
+    Raises:
+        ValueError: no such entry in ``store``.
+    """
+    from mtpgo.data.cache import load_split
+    from mtpgo.training.evaluate import full_evaluation
+    from mtpgo.training.store import entry_paths, read_entry, write_entry
+
+    sidecar = read_entry(store, model_id)
+    if sidecar is None:
+        raise ValueError(f"no store entry {model_id!r} in {store}")
+    pt, _ = entry_paths(store, model_id)
+    model, _ = load_checkpoint(pt)
+    model.calibration = fit_model_calibration(model, load_split(cache, model.config.dataset, split), split)
+    result = full_evaluation(model, cache, "test", timing_scenes=0)
+    result.pop("inference")
+    meta = {k: v for k, v in sidecar.items() if k not in _WRITER_KEYS} | result
+    write_entry(store, model, meta)
+    entry = read_entry(store, model_id)
+    assert entry is not None
+    return entry
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    if (args.checkpoint is None) == (not args.entry):
+        print("mtpgo calibrate: give a CHECKPOINT or --entry ID (with --store)", file=sys.stderr)
+        return 2
+    if args.checkpoint is not None:
+        cal = calibrate_checkpoint(args.checkpoint, args.data, args.split, args.out)
+        print(json.dumps(cal.to_dict(), indent=1))
+        return 0
+    for model_id in args.entry:
+        entry = calibrate_store_entry(Path(args.store), model_id, args.data, args.split)
+        summary = {"id": model_id, "calibration": entry["calibration"]}
+        print(json.dumps(summary, indent=1))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``mtpgo calibrate``."""
+    from mtpgo.training.standard import cache_dir
+    from mtpgo.training.store import DEFAULT_STORE
+
+    p = subparsers.add_parser(
+        "calibrate", help="fit the post-hoc calibration of a checkpoint or store entry on its val split"
+    )
+    p.add_argument("checkpoint", nargs="?", type=Path, default=None, help="checkpoint file (.pt)")
+    p.add_argument("--out", type=Path, default=None, help="write the checkpoint here (default: in place)")
+    p.add_argument("--entry", action="append", help="store entry id instead (repeatable)")
+    p.add_argument("--store", default=str(DEFAULT_STORE), help="model store of --entry")
+    p.add_argument("--split", choices=("train", "val", "test"), default="val", help="split fitted on")
+    p.add_argument("--data", type=Path, default=cache_dir(), help="scene-cache root")
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=_calibrate)

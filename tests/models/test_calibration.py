@@ -1,0 +1,90 @@
+"""Post-hoc calibration: plain-typed storage, application (means untouched), fitting, checkpoints."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from mtpgo.models.build import CheckpointError, build_model, load_checkpoint, save_checkpoint
+from mtpgo.models.calibration import CALIBRATION_METHOD, Calibration, apply_calibration, fit_calibration
+from mtpgo.models.config import ModelConfig
+
+
+def _fitted(h: int = 3) -> Calibration:
+    return Calibration(tuple(1.0 + i for i in range(h)), 1.7, CALIBRATION_METHOD, {"split": "val"})
+
+
+def test_round_trip_and_bad_values() -> None:
+    cal = _fitted()
+    assert Calibration.from_dict(cal.to_dict(), 3) == cal
+    assert not Calibration.identity(3).fitted and cal.fitted
+    with pytest.raises(ValueError, match="version"):
+        Calibration.from_dict(cal.to_dict() | {"version": 99}, 3)
+    with pytest.raises(ValueError, match="3 cov_scale values, the model 25"):
+        Calibration.from_dict(cal.to_dict(), 25)
+    with pytest.raises(ValueError, match="temperature"):
+        Calibration((1.0,), temperature=0.0)
+    with pytest.raises(ValueError, match="cov_scale"):
+        Calibration((1.0, -2.0))
+
+
+def test_apply_scales_covariances_and_keeps_the_weight_order() -> None:
+    pi = torch.tensor([[0.6, 0.3, 0.1]])
+    cov = torch.eye(2).expand(1, 3, 3, 2, 2)
+    new_pi, new_cov = apply_calibration(_fitted(), pi, cov)
+    assert torch.allclose(new_cov[0, :, 2], 3.0 * cov[0, :, 2])
+    assert torch.allclose(new_pi.sum(1), torch.ones(1))
+    assert new_pi.argsort(1).tolist() == pi.argsort(1).tolist()
+    assert new_pi[0, 0] < pi[0, 0]  # T > 1 flattens the weights
+    same_pi, same_cov = apply_calibration(Calibration.identity(3), pi, cov)
+    assert same_pi is pi and same_cov is cov
+    with pytest.raises(ValueError, match="3 steps, cov has 25"):
+        apply_calibration(_fitted(), pi, torch.eye(2).expand(1, 3, 25, 2, 2))
+
+
+def test_fit_recovers_a_known_scale_and_lowers_the_anll() -> None:
+    gen = torch.Generator().manual_seed(0)
+    n, h = 3000, 4
+    pi = torch.ones(n, 1)
+    mean = torch.randn(n, 1, h, 2, generator=gen)
+    cov = torch.eye(2).expand(n, 1, h, 2, 2).clone()
+    true_scale = torch.tensor([1.0, 2.0, 4.0, 8.0])
+    target = mean[:, 0] + torch.randn(n, h, 2, generator=gen) * true_scale.sqrt()[:, None]
+    cal = fit_calibration([(pi, mean, cov, target, torch.ones(n, h, dtype=torch.bool))], {"split": "val"})
+    assert cal.fitted and cal.fitted_on["split"] == "val"
+    assert torch.allclose(torch.tensor(cal.cov_scale), true_scale, rtol=0.1)
+    assert cal.fitted_on["anll_after"] < cal.fitted_on["anll_before"]
+
+
+def test_fit_keeps_the_identity_when_nothing_improves() -> None:
+    gen = torch.Generator().manual_seed(1)
+    n = 2000
+    mean = torch.zeros(n, 1, 1, 2)
+    cov = torch.eye(2).expand(n, 1, 1, 2, 2)
+    target = torch.randn(n, 1, 2, generator=gen)
+    target = target / target.norm(dim=-1, keepdim=True) * 2**0.5  # E|d|^2 = 2: scale 1 is optimal
+    cal = fit_calibration([(torch.ones(n, 1), mean, cov, target, torch.ones(n, 1, dtype=torch.bool))])
+    assert cal.cov_scale[0] == pytest.approx(1.0, abs=1e-3)
+    with pytest.raises(ValueError, match="no agent"):
+        fit_calibration(
+            [(torch.ones(1, 1), mean[:1], cov[:1], target[:1], torch.zeros(1, 1, dtype=torch.bool))]
+        )
+
+
+def test_checkpoint_stores_calibration_and_old_files_load_identity(tmp_path: Path) -> None:
+    model = build_model(ModelConfig(dataset="round", motion="2xi", hidden=8, components=2))
+    model.calibration = _fitted(25)
+    save_checkpoint(tmp_path / "m.pt", model)
+    loaded, _ = load_checkpoint(tmp_path / "m.pt")
+    assert loaded.calibration == model.calibration
+    payload = torch.load(tmp_path / "m.pt", weights_only=True)
+    del payload["calibration"]  # what checkpoints written before calibration look like
+    torch.save(payload, tmp_path / "old.pt")
+    old, _ = load_checkpoint(tmp_path / "old.pt")
+    assert old.calibration == Calibration.identity(25)
+    payload["calibration"] = {"version": 1, "cov_scale": [1.0]}
+    torch.save(payload, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="invalid calibration"):
+        load_checkpoint(tmp_path / "bad.pt")
