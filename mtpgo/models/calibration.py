@@ -16,8 +16,10 @@ by minimising the ANLL (:mod:`mtpgo.models.metrics`'s definition) of the raw pre
 over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`, starting at the identity;
 if the optimum is not better than the identity, the identity is kept. :math:`T` stays within
 :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
-:math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change. A checkpoint stores the result (:meth:`Calibration.to_dict`, plain
-types, versioned); a checkpoint without it loads with :meth:`Calibration.identity`.
+:math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change.
+
+A checkpoint stores the result (:meth:`Calibration.to_dict`, plain types, versioned); a checkpoint
+without it loads with :meth:`Calibration.identity`.
 """
 
 from __future__ import annotations

@@ -223,8 +223,9 @@ class UncertaintyAccumulator:
         assert self._hpd is not None and self._top is not None
         per = self._steps.clamp_min(1.0)[:, None]
         out["steps"] = [int(v) for v in self._steps.tolist()]
-        out["hpd_coverage"] = (self._hpd / per).tolist()
-        out["top_coverage"] = (self._top / per).tolist()
+        # 4 decimals: finer than the Monte Carlo's resolution, and sidecars stay small
+        out["hpd_coverage"] = (self._hpd / per).round(decimals=4).tolist()
+        out["top_coverage"] = (self._top / per).round(decimals=4).tolist()
         total = float(self._steps.sum())
         for name, counts in (("hpd", self._hpd), ("top", self._top)):
             for level in (0.5, 0.9, 0.95):

@@ -18,6 +18,7 @@ import torch
 from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
+from mtpgo.training.calibration_report import calibration_figures, calibration_section
 from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3, Row
 from mtpgo.training.phases import phase_section
 from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
@@ -207,6 +208,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
     lines.append("")
     lines += phase_section(entries, Path(store), Path(root))
     lines += _training_section(entries, Path(store))
+    lines += calibration_section(entries)
     lines += ["## Figures", ""] + [f"![{f}](img/{f})" for f in figures] + [""]
     lines += ["## Missing", ""]
     lines += [f"- {', '.join(missing)}" if missing else "- nothing: the whole grid is in the store", ""]
@@ -219,7 +221,8 @@ def write_report(store: Path, docs: Path, root: Path) -> Path:
 
     img = Path(docs) / "img"
     img.mkdir(parents=True, exist_ok=True)
-    figures = write_figures(read_entries(store), store, root, img)
+    entries = read_entries(store)
+    figures = write_figures(entries, store, root, img) + calibration_figures(entries, img)
     path = Path(docs) / "results.md"
     path.write_text(results_markdown(store, root, figures))
     return path
