@@ -24,12 +24,11 @@ Per agent i and observed future step k (``fut_mask``), with mixture :math:`p_{ik
 
 from __future__ import annotations
 
+import math
 from typing import Any, Final
 
 import torch
 from torch import Tensor
-
-from mtpgo.models.losses import gaussian_log_prob
 
 __all__ = [
     "COVERAGE_LEVELS",
@@ -49,6 +48,7 @@ MIN_K: Final[tuple[int, ...]] = (1, 6, 8)
 BRIER_K: Final[int] = 6
 ECE_BINS: Final[int] = 10
 COVERAGE_SUMMARY: Final[tuple[str, ...]] = ("hpd50", "hpd90", "hpd95", "top50", "top90", "top95")
+_LOG_2PI: Final[float] = math.log(2.0 * math.pi)
 _CHUNK: Final[int] = 64  # agents per Monte Carlo chunk: (64, M, H, S) densities at a time
 
 
@@ -74,48 +74,56 @@ def hpd_levels(
     """
     if pi.shape[1] == 1:
         return _gauss_level(mean[:, 0], cov[:, 0], target)
-    dt = torch.float64
-    pi, mean, cov, target = pi.to(dt), mean.to(dt), cov.to(dt), target.to(dt)
     out = []
     for lo in range(0, pi.shape[0], _CHUNK):
-        p, mu, c, x = (
-            pi[lo : lo + _CHUNK],
-            mean[lo : lo + _CHUNK],
-            cov[lo : lo + _CHUNK],
-            target[lo : lo + _CHUNK],
-        )
-        n, _, h, _ = mu.shape
-        comp = torch.multinomial(p, samples, replacement=True, generator=generator)  # (n, S)
-        z = torch.randn(n, samples, 2, generator=generator, dtype=dt)
-        idx = comp[:, :, None].expand(n, samples, h)  # (n, S, H)
-        rows = torch.arange(n)[:, None, None]
-        steps = torch.arange(h)[None, None, :]
-        m_s, c_s = mu[rows, idx, steps], c[rows, idx, steps]  # (n, S, H, 2), (n, S, H, 2, 2)
-        a, b, cc = c_s[..., 0, 0], c_s[..., 0, 1], c_s[..., 1, 1]
-        l11 = a.sqrt()
-        l21 = b / l11
-        l22 = (cc - l21 * l21).clamp_min(0).sqrt()
-        pts = torch.stack(
-            [
-                m_s[..., 0] + l11 * z[:, :, None, 0],
-                m_s[..., 1] + l21 * z[:, :, None, 0] + l22 * z[:, :, None, 1],
-            ],
-            -1,
-        )
-        pts = pts.transpose(1, 2)  # (n, H, S, 2)
-        log_pi = torch.log(p.clamp_min(1e-300))
-        # (n, M, H, S): every component's density at every draw
-        lp = gaussian_log_prob(mu[:, :, :, None], c[:, :, :, None], pts[:, None])
-        dens_s = torch.logsumexp(lp + log_pi[:, :, None, None], dim=1)  # (n, H, S)
-        lt = gaussian_log_prob(mu, c, x[:, None])  # (n, M, H)
-        dens_t = torch.logsumexp(lt + log_pi[:, :, None], dim=1)  # (n, H)
-        out.append((dens_s > dens_t[..., None]).to(dt).mean(-1))
+        sl = slice(lo, lo + _CHUNK)
+        out.append(_mc_levels(pi[sl], mean[sl], cov[sl], target[sl], generator, samples))
     return torch.cat(out)
 
 
 def coverage_summary(uncertainty: dict[str, Any]) -> dict[str, float]:
     """The pooled coverages (:data:`COVERAGE_SUMMARY`) of an :meth:`UncertaintyAccumulator.compute` result."""
     return {k: float(uncertainty[k]) for k in COVERAGE_SUMMARY if k in uncertainty}
+
+
+def _mc_levels(
+    pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, generator: torch.Generator, samples: int
+) -> Tensor:
+    """:func:`hpd_levels` of one chunk of agents: draws, then every component's density at each draw.
+
+    The per-component constants (inverse covariance, log normaliser plus log weight) are computed once
+    in float64; the (n, M, H, S) quadratic forms run in float32 (they only feed comparisons).
+    """
+    n = mean.shape[0]
+    cov64 = cov.double()
+    a, b, c = cov64[..., 0, 0], cov64[..., 0, 1], cov64[..., 1, 1]  # (n, M, H)
+    det = a * c - b * b
+    log_norm = (
+        -_LOG_2PI - 0.5 * torch.log(det) + torch.log(pi.double().clamp_min(1e-300))[..., None]
+    ).float()
+    i11, i12, i22 = (c / det).float(), (-b / det).float(), (a / det).float()
+    l11 = a.sqrt()
+    l21 = b / l11
+    l22 = (c - l21 * l21).clamp_min(0).sqrt()
+    comp = torch.multinomial(pi.double(), samples, replacement=True, generator=generator)  # (n, S)
+    z = torch.randn(n, samples, 2, generator=generator, dtype=torch.float64)
+    rows = torch.arange(n)[:, None]
+
+    def pick(t: Tensor) -> Tensor:  # (n, M, H) -> (n, H, S) at the drawn components
+        return t[rows, comp].transpose(1, 2)
+
+    mu = mean.double()
+    px = (pick(mu[..., 0]) + pick(l11) * z[:, None, :, 0]).float()  # (n, H, S)
+    py = (pick(mu[..., 1]) + pick(l21) * z[:, None, :, 0] + pick(l22) * z[:, None, :, 1]).float()
+    mx, my = mean[..., 0].float(), mean[..., 1].float()  # (n, M, H)
+
+    def log_density(x: Tensor, y: Tensor) -> Tensor:  # points (n, H, K) -> (n, H, K)
+        dx, dy = x[:, None] - mx[..., None], y[:, None] - my[..., None]  # (n, M, H, K)
+        quad = i11[..., None] * dx * dx + 2.0 * i12[..., None] * dx * dy + i22[..., None] * dy * dy
+        return torch.logsumexp(log_norm[..., None] - 0.5 * quad, dim=1)
+
+    tx, ty = target[..., 0:1].float(), target[..., 1:2].float()  # (n, H, 1)
+    return (log_density(px, py) > log_density(tx, ty)).double().mean(-1)
 
 
 class UncertaintyAccumulator:

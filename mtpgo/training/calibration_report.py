@@ -20,7 +20,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-__all__ = ["calibration_figures", "calibration_section"]
+__all__ = ["calibration_figures", "calibration_section", "format_uncertainty"]
 
 log = logging.getLogger(__name__)
 _NAMES: Final[dict[str, str]] = {"highd": "highD (synthetic)", "round": "rounD (synthetic)"}
@@ -60,6 +60,13 @@ def _cell(entry: dict[str, Any], key: str, fmt: str) -> str:
     raw, cal = _value(entry, "uncalibrated", key), _value(entry, "calibrated", key)
     show = [("—" if v is None else fmt.format(v)) for v in (raw, cal)]
     return show[0] if show[0] == show[1] else f"{show[0]} → {show[1]}"
+
+
+def format_uncertainty(result: dict[str, Any]) -> str:
+    """Plain-text lines of a :func:`~mtpgo.training.evaluate.full_evaluation` result's uncertainty
+    metrics and calibration (``raw -> calibrated`` where they differ), for ``mtpgo evaluate``."""
+    cells = [f"{name} {_cell(result, key, fmt)}" for name, key, fmt in _COLUMNS]
+    return f"uncertainty (all agents; calibration: {_fit(result)}): " + ", ".join(cells)
 
 
 def _fit(entry: dict[str, Any]) -> str:

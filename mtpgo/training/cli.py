@@ -80,6 +80,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from mtpgo.data.cache import load_split
     from mtpgo.models.build import load_checkpoint
     from mtpgo.models.config import ModelConfig
+    from mtpgo.training.calibration_report import format_uncertainty
     from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, format_metrics, full_evaluation
 
     if args.threads is not None:
@@ -101,7 +102,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     if fitted is not None:
         result["baseline_noise"] = {"sigma": list(model.config.baseline_noise), **fitted}
     rows = {f"{result['id']} (all)": result["metrics"], f"{result['id']} (targets)": result["metrics_target"]}
+    if model.calibration.fitted:
+        rows[f"{result['id']} (all, raw)"] = result["metrics_uncalibrated"]
     print(format_metrics(rows))
+    print(format_uncertainty(result).replace("→", "->"))
     timing = result["inference"]
     if timing is not None:
         lo, hi = timing["ci95_ms"]

@@ -73,6 +73,11 @@ def test_cli_calibrates_a_checkpoint(
     model, meta = load_checkpoint(out)
     assert model.calibration.to_dict() == printed and meta == {"note": "kept"}
     assert not load_checkpoint(path)[0].calibration.fitted  # --out leaves the input alone
+    assert main(["evaluate", str(out), "--data", str(tiny_cache), "--timing-scenes", "0"]) == 0
+    table = capsys.readouterr().out
+    assert (
+        "(all, raw)" in table and "uncertainty (all agents; calibration: T " in table and "HPD 95 %" in table
+    )
     assert main(["calibrate", "--data", str(tiny_cache)]) == 2
     store = tmp_path / "store"
     write_entry(store, _model(), {"training": {}})
