@@ -86,7 +86,8 @@ def calibration_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         "value: calibration changed nothing, e.g. no calibration or a metric of the means). HPD x %: "
         "share of true positions inside the mixture's x % highest-density region (a calibrated model "
         "has x %); top 95 %: inside the top component's 95 % ellipse; calibration: the fitted weight "
-        "temperature T and the range of the per-step covariance scales s (`docs/calibration.md`).",
+        "temperature T and the range of the per-step covariance scales s (`docs/calibration.md`). "
+        "Tables II and III above give the raw mixture's ANLL and FNLL, like the paper's.",
         "",
     ]
     header = ["model", "calibration", *(c[0] for c in _COLUMNS)]

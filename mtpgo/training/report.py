@@ -42,7 +42,7 @@ def _row(label: str, entry: dict[str, Any] | None, paper: Row | None) -> str:
             for i in range(6)
         ]
     else:
-        m = entry["metrics"]
+        m = entry.get("metrics_uncalibrated") or entry["metrics"]  # the raw mixture, as the paper's
         cells = [_cell(m.get(k), None if paper is None else paper[i]) for i, k in enumerate(METRICS)]
     return f"| {label} | " + " | ".join(cells) + " |"
 
