@@ -198,7 +198,7 @@ def test_predict_body_wraps_one_scene_and_validates_options() -> None:
     assert body == {
         "scenes": [SCENE],
         "model": "round/2xi-rk4",
-        "options": {"agents": [7], "components": 2, "covariances": False, "decimals": 6},
+        "options": {"agents": [7], "components": 2, "covariances": False, "decimals": 6, "calibrated": True},
     }
 
 

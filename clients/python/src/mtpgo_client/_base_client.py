@@ -77,6 +77,7 @@ class BaseClient:
         components: int | None,
         covariances: bool,
         decimals: int,
+        calibrated: bool = True,
     ) -> dict[str, Any]:
         """The JSON body of ``POST /predict``; options are validated here, scenes given as dicts by the
         service (which answers 422 with the offending field's path)."""
@@ -86,6 +87,7 @@ class BaseClient:
             components=components,
             covariances=covariances,
             decimals=decimals,
+            calibrated=calibrated,
         )
         body: dict[str, Any] = {
             "scenes": [_dump(s) for s in items],

@@ -68,6 +68,7 @@ class Client(BaseClient):
         components: int | None = None,
         covariances: bool = True,
         decimals: int = 6,
+        calibrated: bool = True,
         timeout: Timeout | None = None,
     ) -> PredictResponse:
         """Predict every agent's next 5 s: one mixture per agent, in the scene's own frame.
@@ -79,9 +80,10 @@ class Client(BaseClient):
             components: return only the k largest-weight components, renormalised (default: all).
             covariances: include the 25 x 2 x 2 covariances.
             decimals: decimal places of the returned numbers.
+            calibrated: apply the model's post-hoc calibration (False: the raw mixture, same means).
             timeout: this call's timeout instead of the client's.
         """
-        body = self._predict_body(scenes, model, agents, components, covariances, decimals)
+        body = self._predict_body(scenes, model, agents, components, covariances, decimals, calibrated)
         return self._request("POST", "/predict", PredictResponse, json=body, timeout=timeout)
 
     def models(self) -> ModelList:
@@ -206,10 +208,11 @@ class AsyncClient(BaseClient):
         components: int | None = None,
         covariances: bool = True,
         decimals: int = 6,
+        calibrated: bool = True,
         timeout: Timeout | None = None,
     ) -> PredictResponse:
         """Predict every agent's next 5 s (see :meth:`Client.predict`)."""
-        body = self._predict_body(scenes, model, agents, components, covariances, decimals)
+        body = self._predict_body(scenes, model, agents, components, covariances, decimals, calibrated)
         return await self._request("POST", "/predict", PredictResponse, json=body, timeout=timeout)
 
     async def models(self) -> ModelList:
