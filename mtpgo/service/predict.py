@@ -17,6 +17,7 @@ import numpy as np
 import orjson
 
 from mtpgo.scene import DT
+from mtpgo.service.backends import calibrate_output
 from mtpgo.service.batcher import BatchResult
 from mtpgo.service.errors import InvalidInput, NonFinitePrediction, PayloadTooLarge, detail
 from mtpgo.service.prepare import PreparedScene, SceneOutput, agent_predictions, future_times, prepare_scene
@@ -150,6 +151,9 @@ async def run_predict(
     scenes = []
     for k, (model, scene) in enumerate(prepared):
         out, batch = outputs[k]
+        calibrated = options.calibrated and model.calibration is not None
+        if calibrated and model.calibration is not None:
+            out = calibrate_output(out, model.calibration)
         _check_output(model.id, k, scene, out)
         scenes.append(
             {
@@ -159,6 +163,7 @@ async def run_predict(
                 "t0": scene.t0,
                 "timestamps": future_times(scene.t0, out.mean.shape[2], options.decimals),
                 "agents": agent_predictions(scene, out, options, wanted),
+                "calibrated": calibrated,
                 "timing": _timing(batch, total_ms).model_dump(),
             }
         )

@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
+from mtpgo.models.calibration import Calibration
 from mtpgo.service.batcher import Batcher
 from mtpgo.service.errors import InvalidInput, ModelNotFound, ModelUnavailable, detail
 from mtpgo.service.prepare import DATASET_ROAD, PreparedScene, SceneOutput
@@ -25,7 +26,8 @@ SceneRunner = Callable[[list[PreparedScene]], list[SceneOutput]]
 
 @dataclass
 class LoadedModel:
-    """A servable model: its facts, the history length it reads and its batcher.
+    """A servable model: its facts, the history length it reads, its batcher and the calibration that
+    ``/predict`` applies to the batcher's raw outputs (``None``: none fitted).
 
     ``metrics_verified``: its metrics come from a sidecar whose sha256 matched the checkpoint (only
     those rank it for the default; a checkpoint's own claims do not).
@@ -35,6 +37,7 @@ class LoadedModel:
     steps: int
     batcher: Batcher[PreparedScene, SceneOutput]
     metrics_verified: bool = True
+    calibration: Calibration | None = None
 
     @property
     def id(self) -> str:

@@ -129,6 +129,8 @@ def model_info(model: MTPGO, meta: dict[str, Any], checkpoint: str, sha256: str,
         metrics=_floats(meta.get("metrics")),
         checkpoint=checkpoint,
         sha256=sha256,
+        calibration=_calibration_block(model, meta),
+        uncertainty=_uncertainty_block(meta),
     )
 
 
@@ -157,6 +159,23 @@ def _onnx_runner(model: MTPGO, sha256: str, settings: Settings, probe: PreparedS
         for stale in (path, path.with_suffix(".ort-opt.onnx")):
             stale.unlink(missing_ok=True)
     return None
+
+
+def _calibration_block(model: MTPGO, meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The checkpoint's fitted calibration, with the sidecar's test coverage before/after if recorded."""
+    if not model.calibration.fitted:
+        return None
+    stored = meta.get("calibration")
+    tested = stored.get("evaluated_on") if isinstance(stored, dict) else None
+    return model.calibration.to_dict() | ({"evaluated_on": tested} if isinstance(tested, dict) else {})
+
+
+def _uncertainty_block(meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The numbers (not the per-step curves) of the stored test uncertainty metrics."""
+    stored = meta.get("uncertainty")
+    if not isinstance(stored, dict):
+        return None
+    return {k: _floats(v) for k, v in stored.items() if isinstance(v, dict)}
 
 
 def _runner(model: MTPGO, sha256: str, settings: Settings, probe: PreparedScene) -> SceneRunner:
@@ -218,8 +237,13 @@ def load_model(path: Path, settings: Settings, metrics: ServiceMetrics) -> Loade
         guard=_guard(settings),
         release_agents=settings.release_memory_agents,
     )
+    calibration = model.calibration if model.calibration.fitted else None
     return LoadedModel(
-        info=info, steps=info.history_steps, batcher=batcher, metrics_verified=sidecar is not None
+        info=info,
+        steps=info.history_steps,
+        batcher=batcher,
+        metrics_verified=sidecar is not None,
+        calibration=calibration,
     )
 
 

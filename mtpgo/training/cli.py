@@ -78,6 +78,10 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     result = train(cfg, resume=args.resume)
     if int(os.environ.get("RANK", "0")) == 0:
+        if args.calibrate and result.best is not None:
+            from mtpgo.training.calibrate import calibrate_checkpoint
+
+            calibrate_checkpoint(result.best, Path(cfg.data))  # on the whole val split
         last = result.history[-1] if result.history else {}
         print(
             json.dumps(
@@ -100,6 +104,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from mtpgo.data.cache import load_split
     from mtpgo.models.build import load_checkpoint
     from mtpgo.models.config import ModelConfig
+    from mtpgo.training.calibration_report import format_uncertainty
     from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, format_metrics, full_evaluation
 
     if args.threads is not None:
@@ -121,7 +126,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     if fitted is not None:
         result["baseline_noise"] = {"sigma": list(model.config.baseline_noise), **fitted}
     rows = {f"{result['id']} (all)": result["metrics"], f"{result['id']} (targets)": result["metrics_target"]}
+    if model.calibration.fitted:
+        rows[f"{result['id']} (all, raw)"] = result["metrics_uncalibrated"]
     print(format_metrics(rows))
+    print(format_uncertainty(result).replace("→", "->"))
     timing = result["inference"]
     if timing is not None:
         lo, hi = timing["ci95_ms"]
@@ -191,6 +199,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "val_scenes": "validate on the first VAL_SCENES validation scenes (0: all; default 1024)",
     }
     add_fields(p.add_argument_group("training (TrainConfig)"), TrainConfig, _train_flags(), helps=helps)
+    p.add_argument(
+        "--calibrate",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fit the post-hoc calibration of OUT/best.pt on the val split after training",
+    )
     p.set_defaults(func=_train)
 
 

@@ -25,6 +25,7 @@ from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.paths import DEFAULT_STORE
+from mtpgo.training.calibrate import fit_model_calibration
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.paper import GridEntry, grid
@@ -138,6 +139,8 @@ def _finish(
     summary = json.loads(summary_path.read_text())
     model, _ = load_checkpoint(best)
     torch.set_num_threads(1)
+    if not model.calibration.fitted:  # `mtpgo train` fits it; a run from older code did not
+        model.calibration = fit_model_calibration(model, load_split(cache, entry.dataset, "val"))
     result = full_evaluation(model, cache, "test", timing_scenes=opts.timing_scenes)
     history = summary.pop("history", [])
     training = {k: summary[k] for k in ("epochs", "planned_epochs", "steps", "seconds", "best_epoch",
