@@ -45,7 +45,7 @@ class ModelConfig:
         hidden: hidden size of the graph-GRU encoder and decoder (paper: 64).
         gnn_layers: GAT+ layers in each of the two GNNs of a graph-GRU cell (paper: 1).
         heads: attention heads of every GAT+ layer (averaged, paper: 1).
-        components: mixture components ``M`` (paper: 8). Forced to 1 for the baselines ``cv``/``ca``.
+        components: mixture components ``M`` (paper: 8). Forced to 1 for the baselines.
         history_steps: encoder steps ``T``; ``None`` takes :data:`mtpgo.scene.HISTORY_STEPS`.
         horizon: predicted steps ``H`` (25 = 5 s).
         dt: sample period and explicit solver step [s].
@@ -55,7 +55,8 @@ class ModelConfig:
             stages) or ``"autodiff"`` (reference, by automatic differentiation).
         bandwidth: initial edge-weight bandwidth [m] of every GAT+ layer, ``w = exp(-(d / bw)^2)``.
         baseline_noise: process-noise standard deviations ``(sigma1, sigma2)`` of the constant ``Q``
-            used by the network-free baselines ``cv``/``ca`` (units of their noise inputs).
+            used by the network-free baselines (``cv``, ``ca``, ``ctrv``, ``ctra``; units of their noise
+            inputs).
         dropout: dropout probability inside the decoder (training only).
         feature_scale: divisors of the ``FEATURE_DIM`` node features; ``None`` takes
             :data:`DEFAULT_FEATURE_SCALE` of the dataset.
@@ -157,7 +158,7 @@ class ModelConfig:
 
     @property
     def learnable(self) -> bool:
-        """Whether the model has a network (False for the ``cv``/``ca`` baselines)."""
+        """Whether the model has a network (False for the baselines ``cv``, ``ca``, ``ctrv``, ``ctra``)."""
         return bool(MOTION_MODELS[self.motion].learnable)
 
     @property

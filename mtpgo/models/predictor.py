@@ -17,8 +17,8 @@ For a batch of scenes with N agents in all, T history steps, horizon H and M mix
 3. **Rollout.** Per component, :meth:`MotionModel.propagate` takes one solver step and the EKF time
    update from :math:`x_0` (the t0 kinematics) and :math:`P_0 = 10^{-5} I`.
 
-The baselines ``cv``/``ca`` have no network: M = 1, :math:`\pi = 1`, zero input and a constant
-:math:`Q` (``ModelConfig.baseline_noise``), through the same rollout.
+The baselines ``cv``, ``ca``, ``ctrv``, ``ctra`` have no network: M = 1, :math:`\pi = 1`, zero input
+and a constant :math:`Q` (``ModelConfig.baseline_noise``), through the same rollout.
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ class MTPGO(nn.Module):
         motion: the :class:`~mtpgo.models.motion.MotionModel` (holds the input bounds, and the MLPs of
             the neural ODEs).
         solver: the :class:`~mtpgo.models.solvers.Solver`.
-        encoder, decoder: the networks (``None`` for the baselines ``cv``/``ca``).
+        encoder, decoder: the networks (``None`` for the baselines).
     """
 
     feature_scale: Tensor

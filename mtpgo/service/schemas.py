@@ -302,7 +302,7 @@ class ModelInfo(BaseModel):
     id: str = Field(description="Model id, `<dataset>/<motion>-<solver>`.")
     dataset: Literal["highd", "round"] = Field(description="Training data set.")
     road: RoadType = Field(description="Road type the model serves.")
-    motion: str = Field(description="Motion model (1xi 2xi 3xi cl ct uc st node1 node2 cv ca).")
+    motion: str = Field(description="Motion model (1xi 2xi 3xi cl ct uc st node1 node2 cv ca ctrv ctra).")
     solver: str = Field(description="ODE solver (ef mp heun rk3 ssprk3 rk4 dopri5 adams).")
     backend: Backend = Field(description="Runtime serving it: onnx when its rollout exports, else torch.")
     default: bool = Field(description="Whether it is the default model for its road type.")

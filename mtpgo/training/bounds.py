@@ -121,8 +121,10 @@ BOUND_ESTIMATORS: Final[dict[str, Estimator | None]] = {
     "st": _steering,
     "node1": None,  # latent inputs: default bounds
     "node2": None,
-    "cv": None,  # no inputs
+    "cv": None,  # baselines: no inputs
     "ca": None,
+    "ctrv": None,
+    "ctra": None,
 }
 
 

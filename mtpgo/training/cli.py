@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from mtpgo.models.dense import GNN_BACKENDS
+from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS
 
@@ -20,8 +21,8 @@ __all__ = ["register"]
 
 log = logging.getLogger(__name__)
 
-_LEARNED = ("1xi", "2xi", "3xi", "cl", "ct", "uc", "st", "node1", "node2")
-_BASELINES = ("cv", "ca")
+_LEARNED = tuple(LEARNED_MOTION_MODELS)
+_BASELINES = tuple(BASELINE_MOTION_MODELS)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -81,7 +82,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     if (args.checkpoint is None) == (args.baseline is None):
-        print("mtpgo evaluate: give a CHECKPOINT or --baseline cv|ca (with --dataset)", file=sys.stderr)
+        choices = "|".join(_BASELINES)
+        print(f"mtpgo evaluate: give a CHECKPOINT or --baseline {choices} (with --dataset)", file=sys.stderr)
         return 2
     fitted = None
     if args.checkpoint is not None:
@@ -91,7 +93,12 @@ def _evaluate(args: argparse.Namespace) -> int:
             print("mtpgo evaluate --baseline needs --dataset highd|round", file=sys.stderr)
             return 2
         config = ModelConfig(dataset=args.dataset, motion=args.baseline, solver=args.solver)
-        sigma, fitted = fit_baseline_noise(config, load_split(Path(args.data), args.dataset, "train"))
+        fit_data = Path(args.fit_data or args.data)
+        try:
+            sigma, fitted = fit_baseline_noise(config, load_split(fit_data, args.dataset, "train"))
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"mtpgo evaluate: error: {exc}", file=sys.stderr)
+            return 2
         model = baseline_model(config, sigma)
     result = full_evaluation(model, Path(args.data), args.split, args.batch_size, args.timing_scenes)
     if fitted is not None:
@@ -186,11 +193,18 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("evaluate", help="test metrics and inference time of a checkpoint or a baseline")
     p.add_argument("checkpoint", nargs="?", type=Path, default=None, help="checkpoint file (.pt)")
-    p.add_argument("--baseline", choices=_BASELINES, default=None, help="evaluate CV or CA instead")
+    p.add_argument("--baseline", choices=_BASELINES, default=None, help="evaluate a baseline instead")
     p.add_argument("--dataset", choices=DATASETS, default=None, help="data set of --baseline")
     p.add_argument("--solver", choices=SOLVERS, default="rk4", help="solver of --baseline")
     p.add_argument("--split", choices=("train", "val", "test"), default="test")
     p.add_argument("--data", type=Path, default=cache_dir(), help="scene-cache root")
+    p.add_argument(
+        "--fit-data",
+        type=Path,
+        default=None,
+        help="scene-cache root whose train split fits --baseline's process noise (default: --data); "
+        "for test-only caches such as the corpus's unseen-site sets",
+    )
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--timing-scenes", type=int, default=100, help="scenes timed at batch 1 (0: skip)")
     p.add_argument("--threads", type=int, default=None)

@@ -4,12 +4,12 @@ r"""Test-set evaluation and the process noise of the network-free baselines.
 agents of all scenes (the paper's definition; an agent that appears in several scenes counts once per
 scene) and for the scenes' target vehicles only.
 
-The baselines CV and CA need a process-noise covariance :math:`Q = \mathrm{diag}(\sigma_1^2,
-\sigma_2^2)` for their NLL: it enters the velocity (CV, white-noise acceleration [m/s^2]) or the
-acceleration (CA, white-noise jerk [m/s^3]) through the EKF. :func:`fit_baseline_noise` fits it on the
-training split by minimising the ANLL of the first ``scenes`` training scenes over a log-spaced grid of
-:math:`(\sigma_1, \sigma_2)` (17 x 17 points over 1e-2 .. 1e2), refined once on a 9 x 9 grid spanning
-one grid cell either side of the best point.
+The baselines need a process-noise covariance :math:`Q = \mathrm{diag}(\sigma_1^2, \sigma_2^2)` for
+their NLL: it enters the velocity (CV, white-noise acceleration [m/s^2]), the acceleration (CA,
+white-noise jerk [m/s^3]), or the turn rate and the speed (CTRV) or acceleration (CTRA) through the
+EKF. :func:`fit_baseline_noise` fits it on the training split by minimising the ANLL of the first
+``scenes`` training scenes over a log-spaced grid of :math:`(\sigma_1, \sigma_2)` (17 x 17 points over
+1e-2 .. 1e2), refined once on a 9 x 9 grid spanning one grid cell either side of the best point.
 """
 
 from __future__ import annotations
@@ -71,14 +71,24 @@ def evaluate_model(
 
 
 def baseline_model(config: ModelConfig, sigma: tuple[float, float]) -> MTPGO:
-    """A CV/CA model with process-noise standard deviations ``sigma``."""
+    """A baseline model (``config.motion`` cv, ca, ctrv, ctra) with process-noise deviations ``sigma``."""
     return build_model(dataclasses.replace(config, baseline_noise=(float(sigma[0]), float(sigma[1]))))
 
 
-class _NoiseBasis:
-    r"""Position covariances of a linear baseline as an exact function of :math:`Q`.
+def _as_double(batch: Batch) -> Batch:
+    """A copy of ``batch`` with its floating-point tensors in float64."""
+    out = batch.clone()
+    for key in ("x", "y", "length", "width"):
+        out[key] = batch[key].double()
+    return out
 
-    CV and CA are linear with a constant :math:`F`, and their means do not depend on :math:`Q`, so
+
+class _NoiseBasis:
+    r"""Position covariances of a baseline as an exact function of :math:`Q`.
+
+    A baseline's mean rollout does not depend on :math:`Q` (there is no measurement update), so neither
+    do the Jacobians :math:`F_k` along it (constant for CV and CA, state-dependent for CTRV and CTRA)
+    and :math:`P_{k+1} = F_k P_k F_k^\top + G Q G^\top` is affine in :math:`Q`:
 
     .. math::
         P_k(\sigma) = P_k^{(0)} + \sigma_1^2 (P_k^{(1)} - P_k^{(0)}) + \sigma_2^2 (P_k^{(2)} - P_k^{(0)})
@@ -88,19 +98,23 @@ class _NoiseBasis:
     """
 
     def __init__(self, model: MTPGO, batch: Batch) -> None:
+        # float64 throughout: CTRV's and CTRA's first-step position covariances are nearly singular
+        # (their lateral spread grows only through the turn-rate noise), and float32 rounding of them
+        # moves the ANLL by several nats
+        model, batch = model.double(), _as_double(batch)
         covs = []
         with torch.no_grad():
             for q in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):
                 model.baseline_q.copy_(torch.diag(torch.tensor(q)))
                 pred = model(batch)
-                covs.append(pred.cov.double())
+                covs.append(pred.cov)
         self.pi, self.mean, self.target = pred.pi, pred.mean, batch.y[..., :2]
         self.mask = batch.fut_mask
         self.base, self.d1, self.d2 = covs[0], covs[1] - covs[0], covs[2] - covs[0]
 
     def anll(self, sigma: tuple[float, float]) -> float:
         """ANLL as :class:`MetricAccumulator` computes it (per-agent mean over observed steps, then mean)."""
-        cov = (self.base + sigma[0] ** 2 * self.d1 + sigma[1] ** 2 * self.d2).float()
+        cov = self.base + sigma[0] ** 2 * self.d1 + sigma[1] ** 2 * self.d2
         nll = mixture_nll(self.pi, self.mean, cov, self.target)  # (N, H)
         m = self.mask.to(nll.dtype)
         per_agent = torch.where(self.mask, nll, torch.zeros_like(nll)).sum(1) / m.sum(1).clamp_min(1.0)
@@ -115,7 +129,7 @@ def fit_baseline_noise(
     """Fit the baseline's :math:`(\\sigma_1, \\sigma_2)` on training scenes (see the module docstring).
 
     Args:
-        config: a ``cv`` or ``ca`` config.
+        config: a baseline's config (``cv``, ``ca``, ``ctrv``, ``ctra``).
         train: the training split.
         scenes: how many of its first scenes to use.
 
@@ -123,11 +137,16 @@ def fit_baseline_noise(
         The fitted sigmas and a record ``{"method", "scenes", "anll"}`` for the metadata.
 
     Raises:
-        ValueError: ``config`` is a learned model.
+        ValueError: ``config`` is a learned model, or ``train`` has no scenes.
     """
     if config.learnable:
-        raise ValueError(f"fit_baseline_noise is for the baselines cv, ca; got {config.motion!r}")
+        raise ValueError(f"fit_baseline_noise is for the baselines, not the learned {config.motion!r}")
     n = min(scenes, len(train))  # type: ignore[arg-type]
+    if n == 0:
+        raise ValueError(
+            f"the training split has no scenes, so the process noise of {config.motion} cannot be fitted; "
+            "fit it on a cache with training scenes (mtpgo evaluate --fit-data)"
+        )
     batch = Batch.from_data_list([Subset(train, range(n))[i] for i in range(n)])
     basis = _NoiseBasis(build_model(config).eval(), batch)
     best, best_val = (1.0, 1.0), math.inf

@@ -99,7 +99,8 @@ def phase_ade(
 
 
 def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -> list[str]:
-    """The results' Markdown section: rounD test ADE by phase for CV, CA and the best learned entry."""
+    """The results' Markdown section: rounD test ADE by phase for the baselines in the store and the best
+    learned entry."""
     from mtpgo.data.cache import load_split
     from mtpgo.data.synth.scenarios import RoundaboutScenario, get_scenario
     from mtpgo.models.build import load_checkpoint
@@ -108,8 +109,8 @@ def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -
 
     head = ["## rounD (synthetic): where the error lies", ""]
     learned = {k: v for k, v in entries.items() if v["dataset"] == "round" and v["motion"] not in BASELINES}
-    ids = [f"round/{b}-rk4" for b in BASELINES]
-    if not learned or any(i not in entries for i in ids):
+    ids = [f"round/{b}-rk4" for b in BASELINES if f"round/{b}-rk4" in entries]
+    if not learned or not ids:
         return [*head, "Not available: the store lacks the rounD baselines or learned models.", ""]
     best = min(learned, key=lambda k: learned[k]["metrics"]["ade"])
     ids.append(best)
@@ -121,7 +122,7 @@ def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -
     assert isinstance(scenario, RoundaboutScenario)
     edge = scenario.diameter / 2.0 + RING_MARGIN
     results = {i: phase_ade(load_checkpoint(store / f"{i}.pt")[0], data, edge) for i in ids}
-    names = [*(b.upper() for b in BASELINES), best]
+    names = [*(entries[i]["motion"].upper() for i in ids[:-1]), best]
     rows = ["| phase | agents | " + " | ".join(f"{n} ADE (contribution)" for n in names) + " |"]
     rows.append("|---" * (2 + len(ids)) + "|")
     first = results[ids[0]]

@@ -27,6 +27,8 @@ from mtpgo.training.store import read_entries, store_size
 __all__ = ["check_targets", "results_markdown", "write_report"]
 
 _NAMES = {"highd": "highD (synthetic)", "round": "rounD (synthetic)"}
+# the baselines the targets name (CTRV and CTRA are in the tables, not in these targets)
+_TARGET_BASELINES = ("cv", "ca")
 
 
 def _cell(ours: float | None, paper: float | None) -> str:
@@ -58,7 +60,7 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
     """
     lines = []
     for ds in ("highd", "round"):
-        base = {b: entries.get(f"{ds}/{b}-rk4") for b in BASELINES}
+        base = {b: entries.get(f"{ds}/{b}-rk4") for b in _TARGET_BASELINES}
         learned = {k: v for k, v in entries.items() if v["dataset"] == ds and v["motion"] not in BASELINES}
         if any(v is None for v in base.values()) or not learned:
             lines.append(f"- {_NAMES[ds]}: not checkable yet (baselines or learned models missing)")

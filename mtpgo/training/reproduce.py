@@ -1,6 +1,7 @@
 """``mtpgo reproduce``: train and evaluate the paper's grid into the model store, then write the report.
 
-The grid (:func:`grid`) is Table II (every motion model with RK4 on both data sets, plus CV and CA)
+The grid (:func:`grid`) is Table II (every motion model with RK4 on both data sets, plus the baselines CV, CA,
+CTRV and CTRA)
 and Table III (ST, 2XI and NODE2 with EF, Heun, RK3, RK4, DOPRI5 and Adams on rounD), in priority
 order: the baselines (seconds each), rounD RK4 for 2XI, ST, NODE2, 1XI, then the same on highD, then
 the other RK4 models, then the other solvers. Entries already in the store are skipped, so the store
@@ -26,7 +27,7 @@ import torch
 from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
-from mtpgo.models.motion import LEARNED_MOTION_MODELS
+from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.standard import cache_dir, ensure_standard
 from mtpgo.training.store import read_entry, write_entry
@@ -37,7 +38,7 @@ log = logging.getLogger(__name__)
 
 TABLE3_MOTIONS: Final[tuple[str, ...]] = ("st", "2xi", "node2")
 TABLE3_SOLVERS: Final[tuple[str, ...]] = ("ef", "heun", "rk3", "rk4", "dopri5", "adams")
-BASELINES: Final[tuple[str, ...]] = ("cv", "ca")
+BASELINES: Final[tuple[str, ...]] = tuple(BASELINE_MOTION_MODELS)  # cv ca ctrv ctra
 _FIRST: Final[tuple[str, ...]] = ("2xi", "st", "node2", "1xi")  # most important learned models
 _SOLVER_ORDER: Final[tuple[str, ...]] = ("heun", "ef", "rk3", "adams", "dopri5")
 

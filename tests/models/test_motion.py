@@ -35,7 +35,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "ax": (-2, 2),
     "ay": (-2, 2),
 }
-RANGES |= {"psi": (-math.pi, math.pi), "v": (2, 25)}
+RANGES |= {"psi": (-math.pi, math.pi), "v": (2, 25), "a": (-2, 2), "omega": (-0.5, 0.5)}
 
 
 def make(name: str) -> MotionModel:
@@ -79,8 +79,9 @@ def fd_jacobian(fn: Callable[[Tensor], Tensor], x: Tensor, eps: float = 1e-6) ->
 
 # --- registry -------------------------------------------------------------------------------------------
 def test_registry_table() -> None:
-    assert list(MOTION_MODELS) == ["1xi", "2xi", "3xi", "cl", "ct", "uc", "st", "node1", "node2", "cv", "ca"]
-    assert set(MOTION_MODELS) - set(LEARNED_MOTION_MODELS) == {"cv", "ca"}
+    names = ["1xi", "2xi", "3xi", "cl", "ct", "uc", "st", "node1", "node2", "cv", "ca", "ctrv", "ctra"]
+    assert list(MOTION_MODELS) == names
+    assert set(MOTION_MODELS) - set(LEARNED_MOTION_MODELS) == {"cv", "ca", "ctrv", "ctra"}
     for name, cls in MOTION_MODELS.items():
         assert cls.name == name
         assert LEARNED_MOTION_MODELS.get(name, cls) is cls
@@ -181,6 +182,20 @@ CASES: dict[str, tuple[list[float], list[float], list[float], Callable[[MotionMo
     ),
     "cv": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 0.0, 0.0]),
     "ca": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 5.0, 6.0, 0.0, 0.0]),
+    # x, y, psi, v, omega: inputs ignored
+    "ctrv": (
+        [1.0, 2.0, 0.3, 10.0, 0.2],
+        [0.5, -0.7],
+        [],
+        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.2, 0.0, 0.0],
+    ),
+    # x, y, psi, v, a, omega
+    "ctra": (
+        [1.0, 2.0, 0.3, 10.0, -1.5, 0.2],
+        [0.5, -0.7],
+        [],
+        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.2, -1.5, 0.0, 0.0],
+    ),
 }
 
 
@@ -317,8 +332,44 @@ def test_initial_state_and_kinematics_round_trip(name: str) -> None:
     for i, kname in enumerate(KINEMATICS):
         if kname in kept:
             torch.testing.assert_close(back[:, i], kin[:, i], msg=f"{name}: {kname}")
+        elif "omega" in names and kname in ("ax", "ay"):
+            continue  # CTRV/CTRA reconstruct them from the turn rate: test_turn_rate_models_*
         else:
             assert (back[:, i] == 0).all(), f"{name}: {kname} has no state and should be 0"
+
+
+def test_turn_rate_models_initial_state_from_the_t0_acceleration() -> None:
+    # v = 10 m/s along psi = 0.3; 1 m/s^2 along the heading, 2 m/s^2 to its left
+    psi, c, s_ = 0.3, math.cos(0.3), math.sin(0.3)
+    a_lon, a_lat = 1.0, 2.0
+    kin = torch.tensor(
+        [[1.0, 2.0, 10 * c, 10 * s_, a_lon * c - a_lat * s_, a_lon * s_ + a_lat * c, psi]], dtype=DTYPE
+    )
+    omega = a_lat * 10 / (100 + 1)  # a_lat / v, softened by the 1 m/s speed floor
+    none = torch.zeros(1, 0, dtype=DTYPE)
+    ctra, ctrv = make("ctra"), make("ctrv")
+    expected = torch.tensor([[1.0, 2.0, psi, 10.0, a_lon, omega]], dtype=DTYPE)
+    torch.testing.assert_close(ctra.initial_state(kin, none), expected)
+    torch.testing.assert_close(ctrv.initial_state(kin, none), expected[:, [0, 1, 2, 3, 5]])
+    back = ctra.kinematics(expected, none)[0]
+    lat = 10 * omega
+    torch.testing.assert_close(
+        back[4:6], torch.tensor([a_lon * c - lat * s_, a_lon * s_ + lat * c], dtype=DTYPE)
+    )
+
+
+@pytest.mark.parametrize("name", ["ctrv", "ctra"])
+def test_turn_rate_models_drive_a_circle(name: str) -> None:
+    """With zero acceleration both follow the circle of radius v / omega; RK4 over 5 s stays on it."""
+    model, solver = make(name), get_solver("rk4")
+    state = torch.tensor([0.0, 0.0, 0.0, 10.0, *([0.0] if name == "ctra" else []), 0.2], dtype=DTYPE)
+    none, u = torch.zeros(0, dtype=DTYPE), torch.zeros(2, dtype=DTYPE)
+    for _ in range(25):
+        state, _ = model.step(state, u, none, solver, DT)
+    t, r = 25 * DT, 10.0 / 0.2
+    expected = torch.tensor([r * math.sin(0.2 * t), r * (1 - math.cos(0.2 * t))], dtype=DTYPE)
+    torch.testing.assert_close(state[:2], expected, rtol=0, atol=1e-6)
+    assert state[2].item() == pytest.approx(0.2 * t)
 
 
 @pytest.mark.parametrize("name", MOTION_MODELS)

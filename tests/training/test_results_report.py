@@ -19,12 +19,12 @@ from mtpgo.training.timing import summarize_times
 def test_table2_has_every_motion_model_with_rk4(dataset: str, motion: str) -> None:
     ids = [e.id for e in grid("table2")]
     assert f"{dataset}/{motion}-rk4" in ids
-    assert (dataset, motion) in PAPER_TABLE2
+    assert ((dataset, motion) in PAPER_TABLE2) == (motion not in ("ctrv", "ctra"))  # not in the paper
 
 
 def test_grid_order_and_table3() -> None:
     ids = [e.id for e in grid()]
-    assert len(ids) == len(set(ids)) == 2 * (len(LEARNED_MOTION_MODELS) + 2) + 3 * 5
+    assert len(ids) == len(set(ids)) == 2 * (len(LEARNED_MOTION_MODELS) + len(BASELINES)) + 3 * 5
     learned = [i for i in ids if not any(f"/{b}-" in i for b in BASELINES)]
     assert learned[:4] == ["round/2xi-rk4", "round/st-rk4", "round/node2-rk4", "round/1xi-rk4"]
     assert learned[4:8] == ["highd/2xi-rk4", "highd/st-rk4", "highd/node2-rk4", "highd/1xi-rk4"]
@@ -74,8 +74,9 @@ def test_summarize_times() -> None:
 
 def test_results_markdown_from_an_empty_store(tmp_path: Path) -> None:
     text = results_markdown(tmp_path / "store", tmp_path / "data", [])
-    assert "0 of 37 grid entries" in text
+    assert "0 of 41 grid entries" in text
     assert "| 2XI | not trained (0.28) |" in text  # highD row beside the paper's ADE
+    assert "| CTRA | not trained (—) |" in text  # not in the paper
     assert "| ST ef | not trained (1.82) |" in text
     assert "round/2xi-rk4" in text.split("## Missing")[1]
 

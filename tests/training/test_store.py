@@ -12,12 +12,14 @@ from torch.utils.data import Subset
 from torch_geometric.data import Batch
 
 from mtpgo.cli import main
-from mtpgo.data.cache import load_split
+from mtpgo.data.cache import load_split, prepare
+from mtpgo.data.preprocess import PreprocessConfig
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.metrics import METRICS, MetricAccumulator
 from mtpgo.training.config import TrainConfig
-from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
+from mtpgo.training.evaluate import _as_double, baseline_model, fit_baseline_noise, full_evaluation
+from mtpgo.training.reproduce import BASELINES
 from mtpgo.training.standard import DEFAULT_ROOT, cache_dir
 from mtpgo.training.store import DEFAULT_STORE, entry_paths, read_entries, read_entry, store_size, write_entry
 from mtpgo.training.trainer import train
@@ -62,23 +64,44 @@ def test_entry_ids_are_checked() -> None:
             entry_paths(Path("store"), bad)
 
 
-def test_baseline_noise_fit_minimises_the_training_anll(tiny_cache: Path) -> None:
+@pytest.mark.parametrize("motion", BASELINES)
+def test_baseline_noise_fit_minimises_the_training_anll(tiny_cache: Path, motion: str) -> None:
     train_ds = load_split(tiny_cache, "round", "train")
-    config = ModelConfig(dataset="round", motion="cv")
+    config = ModelConfig(dataset="round", motion=motion)
     sigma, record = fit_baseline_noise(config, train_ds, scenes=32)
     batch = Batch.from_data_list([Subset(train_ds, range(32))[i] for i in range(32)])
+    double = _as_double(batch)
 
     def anll(s: tuple[float, float]) -> float:
+        # in float64 as the fit: CTRV's first-step covariances are too ill-conditioned for float32
         acc = MetricAccumulator()
         with torch.no_grad():
-            acc.update_prediction(baseline_model(config, s).eval()(batch), batch)
+            acc.update_prediction(baseline_model(config, s).double().eval()(double), double)
         return acc.compute()["anll"]
 
     assert record["anll"] == pytest.approx(anll(sigma), rel=1e-5)  # the exact-in-Q shortcut is exact
     for other in ((1.0, 1.0), (sigma[0] * 2, sigma[1]), (sigma[0], sigma[1] / 2)):
         assert anll(sigma) <= anll(other) + 1e-9
-    with pytest.raises(ValueError, match="for the baselines cv, ca"):
+    with pytest.raises(ValueError, match="for the baselines, not the learned '2xi'"):
         fit_baseline_noise(ModelConfig(dataset="round", motion="2xi"), train_ds)
+
+
+def test_baseline_on_a_cache_without_training_scenes(
+    tiny_cache: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A test-only cache (every recording in the test split) cannot fit the noise: a clear error, and
+    ``--fit-data`` fits it on another cache instead."""
+    test_only = tmp_path / "cache"
+    config = PreprocessConfig(dataset="round", stride=10, split=(0.0, 0.0, 1.0))
+    prepare(tiny_cache.parent / "raw", test_only, config, workers=1)
+    assert len(load_split(test_only, "round", "train")) == 0
+    args = ["evaluate", "--baseline", "cv", "--dataset", "round", "--data", str(test_only)]
+    assert main([*args, "--timing-scenes", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "mtpgo evaluate: error: the training split has no scenes" in err and "--fit-data" in err
+    assert "Traceback" not in err
+    assert main([*args, "--timing-scenes", "0", "--fit-data", str(tiny_cache)]) == 0
+    assert "round/cv-rk4 (all)" in capsys.readouterr().out
 
 
 @pytest.mark.slow

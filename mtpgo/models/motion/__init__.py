@@ -7,7 +7,12 @@ construction path go through it or :func:`build_motion_model`.
 from __future__ import annotations
 
 from mtpgo.models.motion.base import JACOBIANS, MotionModel
-from mtpgo.models.motion.baselines import ConstantAcceleration, ConstantVelocity
+from mtpgo.models.motion.baselines import (
+    ConstantAcceleration,
+    ConstantTurnRate,
+    ConstantVelocity,
+    TurnRateAcceleration,
+)
 from mtpgo.models.motion.integrators import (
     DoubleIntegrator,
     IntegratorModel,
@@ -18,11 +23,13 @@ from mtpgo.models.motion.neural import FirstOrderNODE, NeuralODEModel, ScalarMLP
 from mtpgo.models.motion.orientation import Curvature, Curvilinear, OrientationModel, SingleTrack, Unicycle
 
 __all__ = [
+    "BASELINE_MOTION_MODELS",
     "JACOBIANS",
     "LEARNED_MOTION_MODELS",
     "MOTION_MODELS",
     "NODE_ORIGINS",
     "ConstantAcceleration",
+    "ConstantTurnRate",
     "ConstantVelocity",
     "Curvature",
     "Curvilinear",
@@ -37,6 +44,7 @@ __all__ = [
     "SingleIntegrator",
     "SingleTrack",
     "TripleIntegrator",
+    "TurnRateAcceleration",
     "Unicycle",
     "build_motion_model",
 ]
@@ -53,6 +61,8 @@ MOTION_MODELS: dict[str, type[MotionModel]] = {
     "node2": SecondOrderNODE,
     "cv": ConstantVelocity,
     "ca": ConstantAcceleration,
+    "ctrv": ConstantTurnRate,
+    "ctra": TurnRateAcceleration,
 }
 
 # Where NODE1's fields measure positions from (ModelConfig.node_origin): the scene frame's origin (the
@@ -61,6 +71,10 @@ NODE_ORIGINS: tuple[str, ...] = ("frame", "start")
 
 LEARNED_MOTION_MODELS: dict[str, type[MotionModel]] = {
     name: cls for name, cls in MOTION_MODELS.items() if cls.learnable
+}
+# the network-free baselines (inputs ignored, process noise fitted on the training split)
+BASELINE_MOTION_MODELS: dict[str, type[MotionModel]] = {
+    name: cls for name, cls in MOTION_MODELS.items() if not cls.learnable
 }
 
 
@@ -74,7 +88,7 @@ def build_motion_model(
     """Build a motion model by registry name.
 
     Args:
-        name: one of :data:`MOTION_MODELS` (``1xi 2xi 3xi cl ct uc st node1 node2 cv ca``).
+        name: one of :data:`MOTION_MODELS` (``1xi 2xi 3xi cl ct uc st node1 node2 cv ca ctrv ctra``).
         bounds: symmetric input bounds ``(b1, b2)``; ``None`` takes the model's ``default_bounds``.
         output_scale: output unit of the neural ODEs' fields (``None``: the model's
             ``default_output_scale``); ignored by the other models.

@@ -1,13 +1,22 @@
-"""Baselines without learning (paper section VII): constant velocity and constant acceleration."""
+"""Baselines without learning: constant velocity and acceleration (paper section VII), and the
+classical constant turn rate and velocity (CTRV) and constant turn rate and acceleration (CTRA) models.
+
+All four ignore their inputs; the predictor rolls them out with zero input and a constant process-noise
+covariance fitted on the training split (:func:`mtpgo.training.evaluate.fit_baseline_noise`).
+"""
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 import torch
 from torch import Tensor
 
+from mtpgo.models.motion._tensor import safe_hypot, stack_matrix, wrap_angle
+from mtpgo.models.motion.base import MotionModel
 from mtpgo.models.motion.integrators import DoubleIntegrator, TripleIntegrator
 
-__all__ = ["ConstantAcceleration", "ConstantVelocity"]
+__all__ = ["ConstantAcceleration", "ConstantTurnRate", "ConstantVelocity", "TurnRateAcceleration"]
 
 
 class ConstantVelocity(DoubleIntegrator):
@@ -44,3 +53,87 @@ class ConstantAcceleration(TripleIntegrator):
 
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)
+
+
+class TurnRateAcceleration(MotionModel):
+    """CTRA: constant turn rate and constant acceleration along the heading.
+
+    .. math::
+        \\dot x = v\\cos\\psi, \\ \\dot y = v\\sin\\psi, \\ \\dot\\psi = \\omega, \\ \\dot v = a, \\
+        \\dot a = 0, \\ \\dot\\omega = 0
+
+    States ``x, y`` [m], ``psi`` [rad], ``v`` [m/s], ``a`` [m/s^2], ``omega`` [rad/s]. At t0 the
+    heading is the data's ``psi``, the speed that of the velocity, ``a`` the acceleration along the
+    heading and :math:`\\omega = a_{lat} v / (v^2 + \\varepsilon^2)` from the acceleration across it
+    (:math:`a_{lat}/v`, kept finite near standstill; ``speed_floor`` :math:`\\varepsilon` = 1 m/s as in
+    CL). Process noise enters ``omega`` (yaw acceleration [rad/s^2], ``sigma1``) and ``a`` (jerk
+    [m/s^3], ``sigma2``). The inputs are ignored.
+    """
+
+    name = "ctra"
+    state_names: ClassVar[tuple[str, ...]] = ("x", "y", "psi", "v", "a", "omega")
+    input_names = ("yaw_accel", "jerk")
+    input_states = ("omega", "a")
+    default_bounds = (0.0, 0.0)
+    learnable = False
+    speed_floor: ClassVar[float] = 1.0
+    accelerates: ClassVar[bool] = True
+
+    def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
+        return self.derivative_and_jacobian(state, u, static)[0]
+
+    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
+        psi, v, omega = state[..., 2], state[..., 3], state[..., -1]
+        cos, sin = torch.cos(psi), torch.sin(psi)
+        vc, vs = v * cos, v * sin
+        z = torch.zeros_like(vc)
+        if self.accelerates:
+            f = [vc, vs, omega, state[..., 4], z, z]
+            rows = [
+                [z, z, -vs, cos, z, z],
+                [z, z, vc, sin, z, z],
+                [z, z, z, z, z, z + 1.0],
+                [z, z, z, z, z + 1.0, z],
+            ]
+        else:
+            f = [vc, vs, omega, z, z]
+            rows = [[z, z, -vs, cos, z], [z, z, vc, sin, z], [z, z, z, z, z + 1.0], [z] * 5]
+        rows += [[z] * self.num_states] * (self.num_states - len(rows))
+        return torch.stack(torch.broadcast_tensors(*f), dim=-1), stack_matrix(rows)
+
+    def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
+        """``[x, y, psi, v, (a,) omega]`` from the t0 kinematics (see the class docstring)."""
+        psi = kin[..., 6]
+        cos, sin = torch.cos(psi), torch.sin(psi)
+        ax, ay = kin[..., 4], kin[..., 5]
+        speed = safe_hypot(kin[..., 2], kin[..., 3])
+        omega = (ay * cos - ax * sin) * speed / (speed * speed + self.speed_floor**2)
+        middle = [ax * cos + ay * sin] if self.accelerates else []
+        return torch.stack([kin[..., 0], kin[..., 1], psi, speed, *middle, omega], dim=-1)
+
+    def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
+        """Velocity along the heading; acceleration ``a`` along it plus ``v omega`` across it."""
+        x, y, psi, v, omega = state[..., 0], state[..., 1], state[..., 2], state[..., 3], state[..., -1]
+        a = state[..., 4] if self.accelerates else torch.zeros_like(v)
+        cos, sin = torch.cos(psi), torch.sin(psi)
+        a_lat = v * omega
+        ax, ay = a * cos - a_lat * sin, a * sin + a_lat * cos
+        return torch.stack([x, y, v * cos, v * sin, ax, ay, wrap_angle(psi)], dim=-1)
+
+
+class ConstantTurnRate(TurnRateAcceleration):
+    """CTRV: constant turn rate and constant speed, CTRA without the acceleration state.
+
+    .. math::
+        \\dot x = v\\cos\\psi, \\ \\dot y = v\\sin\\psi, \\ \\dot\\psi = \\omega, \\ \\dot v = 0, \\
+        \\dot\\omega = 0
+
+    Process noise enters ``omega`` (yaw acceleration [rad/s^2], ``sigma1``) and ``v`` (acceleration
+    [m/s^2], ``sigma2``).
+    """
+
+    name = "ctrv"
+    state_names = ("x", "y", "psi", "v", "omega")
+    input_names = ("yaw_accel", "a")
+    input_states = ("omega", "v")
+    accelerates = False
