@@ -65,7 +65,9 @@ def _vtype_xml(d: DrawnType) -> str:
         f' maxSpeed="{t.max_speed}" speedFactor="normc({t.speed_factor_mean},{t.speed_factor_dev},{lo},{hi})"'
         f' minGap="{t.min_gap}" tau="{t.tau}" carFollowModel="{CAR_FOLLOW_MODEL}"'
         f' laneChangeModel="{LANE_CHANGE_MODEL}" maxSpeedLat="{t.max_speed_lat}"'
-        f' lcAccelLat="{t.lc_accel_lat}" latAlignment="{t.lat_alignment}"/>'
+        f' lcAccelLat="{t.lc_accel_lat}" latAlignment="{t.lat_alignment}"'
+        + "".join(f' {name}="{value}"' for name, value in t.lc_params)
+        + "/>"
     )
 
 

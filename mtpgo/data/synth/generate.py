@@ -2,7 +2,8 @@
 
 Layout of an output directory ``OUT`` (the same as an unzipped highD/rounD download)::
 
-    OUT/synth.json                 what was generated: scenario parameters, seeds, durations
+    OUT/synth.json                 what was generated: scenario parameters, seeds, durations (with
+                                   ``--sites``: per recording its drawn site, geometry and parameters)
     OUT/data/NN_tracks.csv         one recording per NN, in the dataset's format
     OUT/data/NN_tracksMeta.csv
     OUT/data/NN_recordingMeta.csv
@@ -33,6 +34,7 @@ from mtpgo.data.synth.kinematics import to_trajectories
 from mtpgo.data.synth.round_writer import round_recording, write_round
 from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, Scenario
 from mtpgo.data.synth.simulate import FRAME_RATE, simulate
+from mtpgo.data.synth.sites import SITE_FAMILIES, draw_site, site_rngs
 
 __all__ = [
     "FIRST_RECORDING_ID",
@@ -42,6 +44,7 @@ __all__ = [
     "recording_seeds",
     "site_info",
     "synthesize",
+    "synthesize_sites",
 ]
 
 logger = logging.getLogger(__name__)
@@ -88,6 +91,9 @@ def site_info(scn: Scenario) -> dict[str, Any]:
             "roadLength": geo.length,
             "lanesPerDirection": scn.lanes,
             "laneWidth": scn.lane_width,
+            # a lane drop (merge bottleneck) just downstream of the image: the lead-out's lanes
+            "leadOutLanes": scn.lanes if scn.lead_out_lanes is None else scn.lead_out_lanes,
+            "speedLimit": -1.0 if scn.speed_limit is None else scn.speed_limit,
             "upperLaneMarkings": list(geo.upper_markings),
             "lowerLaneMarkings": list(geo.lower_markings),
         }
@@ -100,6 +106,13 @@ def site_info(scn: Scenario) -> dict[str, Any]:
         "innerRadius": scn.diameter / 2.0 - scn.ring_lane_width,
         "outerRadius": scn.diameter / 2.0,
         "armAngles": sorted(a % 360.0 for a in scn.arm_angles),
+        # where each arm's exit leaves and its entry joins the ring centre line [deg, CCW from east]
+        "exitAngles": sorted((a - scn.arm_spread) % 360.0 for a in scn.arm_angles),
+        "entryAngles": sorted((a + scn.arm_spread) % 360.0 for a in scn.arm_angles),
+        "armLaneWidth": scn.lane_width,
+        "splitterIsland": scn.splitter_island,
+        "flare": scn.flare,
+        "entryAngle": scn.entry_angle,
     }
 
 
@@ -128,6 +141,95 @@ def generate_recording(job: RecordingJob) -> RecordingSummary:
     return RecordingSummary(rid, job.seed, job.num_frames, n_tracks, tuple(p.name for p in paths), seconds)
 
 
+def _frames_each(minutes: float, recordings: int) -> int:
+    if minutes <= 0 or recordings < 1:
+        raise ValueError(
+            f"minutes must be > 0 and recordings >= 1, got minutes={minutes}, recordings={recordings}"
+        )
+    num_frames = round(minutes * 60.0 * FRAME_RATE / recordings)
+    if num_frames < 2:
+        raise ValueError(
+            f"{minutes} min over {recordings} recordings leaves {num_frames} frames each; need >= 2"
+        )
+    return num_frames
+
+
+def _run(jobs: list[RecordingJob], workers: int | None) -> list[RecordingSummary]:
+    """Generate ``jobs`` on ``workers`` processes (default: one per job, at most the CPUs)."""
+    workers = min(len(jobs), os.cpu_count() or 1) if workers is None else workers
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    jobs[0].data_dir.mkdir(parents=True, exist_ok=True)
+    if workers == 1:
+        return [generate_recording(j) for j in jobs]
+    # fork where the platform has it: a spawned worker re-imports mtpgo.data (torch, PyG), which costs
+    # more than a short recording; the workers run only numpy/pandas/SUMO, never torch
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method)) as pool:
+        return list(pool.map(generate_recording, jobs))
+
+
+def synthesize_sites(
+    family: str,
+    sites: int,
+    minutes: float,
+    seed: int,
+    out: Path,
+    workers: int | None = None,
+    first_id: int | None = None,
+) -> list[RecordingSummary]:
+    """Generate one recording per site, each on its own site drawn from ``family``'s ranges.
+
+    Args:
+        family: a key of :data:`mtpgo.data.synth.sites.SITE_FAMILIES`.
+        sites: number of sites (= recordings); site ``k`` has ``locationId`` = its recording id.
+        minutes: total recorded time over all sites [min], an equal share each.
+        seed: master seed: the sites come from :func:`~mtpgo.data.synth.sites.site_rngs`, the traffic
+            from :func:`recording_seeds`; the same seed writes the same bytes.
+        out: output directory (see the module docstring).
+        workers: parallel processes (default: one per site, at most the number of CPUs).
+        first_id: id of the first recording (default: highD 1, rounD 0).
+
+    Raises:
+        ValueError: unknown family, or the checks of :func:`synthesize`.
+    """
+    if family not in SITE_FAMILIES:
+        raise ValueError(f"unknown site family {family!r}; valid: {', '.join(SITE_FAMILIES)}")
+    kind = SITE_FAMILIES[family].kind
+    num_frames = _frames_each(minutes, sites)
+    first = FIRST_RECORDING_ID[kind] if first_id is None else first_id
+    scenarios = [draw_site(family, rng, first + k) for k, rng in enumerate(site_rngs(seed, sites))]
+    data_dir = Path(out) / "data"
+    seeds = recording_seeds(seed, sites)
+    jobs = [RecordingJob(s, first + k, seeds[k], num_frames, data_dir) for k, s in enumerate(scenarios)]
+    summaries = _run(jobs, workers)
+    if kind == "roundabout":
+        locations = {str(s.location_id): site_info(s) for s in scenarios}
+        (data_dir / LOCATIONS_FILE).write_text(json.dumps(locations, indent=2) + "\n")
+    manifest = {
+        "generator": "mtpgo data synth",
+        "scenario": kind,
+        "family": family,
+        "ranges": dataclasses.asdict(SITE_FAMILIES[family].ranges),
+        "seed": seed,
+        "minutes": minutes,
+        "recordings": [
+            {
+                "recordingId": s.recording_id,
+                "locationId": scn.location_id,
+                "seed": s.seed,
+                "numFrames": s.num_frames,
+                "numTracks": s.num_tracks,
+                "site": site_info(scn),
+                "parameters": dataclasses.asdict(scn),
+            }
+            for s, scn in zip(summaries, scenarios, strict=True)
+        ],
+    }
+    (Path(out) / "synth.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return summaries
+
+
 def synthesize(
     scenario: Scenario,
     minutes: float,
@@ -152,31 +254,12 @@ def synthesize(
         ValueError: a non-positive ``minutes``, ``recordings`` or ``workers``, or recordings shorter
             than two frames.
     """
-    if minutes <= 0 or recordings < 1:
-        raise ValueError(
-            f"minutes must be > 0 and recordings >= 1, got minutes={minutes}, recordings={recordings}"
-        )
-    num_frames = round(minutes * 60.0 * FRAME_RATE / recordings)
-    if num_frames < 2:
-        raise ValueError(
-            f"{minutes} min over {recordings} recordings leaves {num_frames} frames each; need >= 2"
-        )
-    workers = min(recordings, os.cpu_count() or 1) if workers is None else workers
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    num_frames = _frames_each(minutes, recordings)
     first = FIRST_RECORDING_ID[scenario.kind] if first_id is None else first_id
     data_dir = Path(out) / "data"
-    data_dir.mkdir(parents=True, exist_ok=True)
     seeds = recording_seeds(seed, recordings)
     jobs = [RecordingJob(scenario, first + k, seeds[k], num_frames, data_dir) for k in range(recordings)]
-    if workers == 1:
-        summaries = [generate_recording(j) for j in jobs]
-    else:
-        # fork where the platform has it: a spawned worker re-imports mtpgo.data (torch, PyG), which costs
-        # more than a short recording; the workers run only numpy/pandas/SUMO, never torch
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method)) as pool:
-            summaries = list(pool.map(generate_recording, jobs))
+    summaries = _run(jobs, workers)
     site = site_info(scenario)
     if isinstance(scenario, RoundaboutScenario):
         # the roundabout centre where mtpgo.data.readers looks for it: {"<locationId>": {"centre": [x, y]}}

@@ -70,14 +70,21 @@ def highway_plain_xml(scn: HighwayScenario) -> tuple[str, str]:
     y_low, y_up = -scn.median / 2.0, scn.median / 2.0
     nodes = [(f"l{i}", x, y_low) for i, x in enumerate(lower_xs)]
     nodes += [(f"u{i}", x, y_up) for i, x in enumerate(upper_xs)]
-    attrs = (
-        f'numLanes="{scn.lanes}" speed="{scn.road_speed:.4f}" width="{scn.lane_width:.4f}" spreadType="right"'
-    )
+
+    def attrs(lanes: int) -> str:
+        return (
+            f'numLanes="{lanes}" speed="{scn.road_speed:.4f}" width="{scn.lane_width:.4f}" spreadType="right"'
+        )
+
+    out_lanes = scn.lanes if scn.lead_out_lanes is None else scn.lead_out_lanes
+    if not 1 <= out_lanes <= scn.lanes:
+        raise ValueError(f"lead_out_lanes must lie in 1..lanes ({scn.lanes}), got {scn.lead_out_lanes}")
     edges = ["<edges>"]
     for road in ("lower", "upper"):
         p = road[0]
         for i, part in enumerate(("in", "rec", "out")):
-            edges.append(f'  <edge id="{road}_{part}" from="{p}{i}" to="{p}{i + 1}" {attrs}/>')
+            lanes = out_lanes if part == "out" else scn.lanes
+            edges.append(f'  <edge id="{road}_{part}" from="{p}{i}" to="{p}{i + 1}" {attrs(lanes)}/>')
     edges.append("</edges>\n")
     return _xml_nodes(nodes), "\n".join(edges)
 

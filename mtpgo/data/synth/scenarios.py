@@ -41,6 +41,8 @@ class HighwayScenario:
         verge: asphalt/grass strip drawn outside each road in the image [m].
         lead_in: simulated road upstream of the recorded section [m].
         lead_out: simulated road downstream of the recorded section [m].
+        lead_out_lanes: lanes of the lead-out edges (``None``: ``lanes``); fewer makes a lane drop
+            just downstream of the recorded section, a merge bottleneck.
         road_speed: SUMO edge speed [m/s]; desired speeds are ``speedFactor`` times this.
         speed_limit: speed limit written to the recording meta [m/s], ``None`` for none (written -1).
         flow: demand per direction (upper road, lower road) [veh/h].
@@ -58,6 +60,7 @@ class HighwayScenario:
     verge: float = 3.0
     lead_in: float = 400.0
     lead_out: float = 100.0
+    lead_out_lanes: int | None = None
     road_speed: float = 130.0 / 3.6
     speed_limit: float | None = None
     flow: tuple[float, float] = (1600.0, 1600.0)

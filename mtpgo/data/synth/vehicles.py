@@ -38,6 +38,8 @@ class VehicleType:
         lc_accel_lat: maximum lateral acceleration of the sublane model [m/s^2].
         lat_alignment: preferred lateral alignment in the lane (SUMO ``latAlignment``).
         variants: number of SUMO vTypes drawn for this class per recording.
+        lc_params: further SUMO lane-change attributes as ``(name, value)`` pairs (e.g.
+            ``lcAssertive``), written to the vType as they are; empty keeps SUMO's defaults.
     """
 
     name: str
@@ -59,6 +61,7 @@ class VehicleType:
     lc_accel_lat: float = 0.8
     lat_alignment: str = "center"
     variants: int = 4
+    lc_params: tuple[tuple[str, float], ...] = ()
 
 
 HIGHWAY_TYPES: tuple[VehicleType, ...] = (
