@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 from pathlib import Path
 
 from mtpgo.scene import DATASETS
@@ -60,8 +61,29 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _corpus(args: argparse.Namespace) -> int:
+    from mtpgo.data.corpus import DEFAULT_CORPUS_ROOT, build_corpus
+
+    try:
+        facts = build_corpus(
+            args.out or DEFAULT_CORPUS_ROOT, tuple(args.dataset), args.fraction, args.workers
+        )
+    except ValueError as exc:
+        print(f"mtpgo data corpus: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{'set':<10}{'dataset':<8}{'sites':>6}{'minutes':>9}{'tracks':>8}{'scenes':>18}{'gen [s]':>9}")
+    for dataset in args.dataset:
+        for name, e in facts[dataset].items():
+            s = e.get("samples") or {}
+            scenes = "/".join(str(s.get(k, 0)) for k in ("train", "val", "test"))
+            sites = sum(len(v) for v in (e.get("recordings") or {}).values())
+            row = f"{name:<10}{dataset:<8}{sites:>6}{e['minutes']:>9.1f}{e['tracks']:>8}{scenes:>18}"
+            print(row + f"{e.get('generate_s', 0.0):>9.1f}")
+    return 0
+
+
 def add_data_commands(data_sub: argparse._SubParsersAction) -> None:
-    """Add ``prepare`` and ``report`` to the ``mtpgo data`` sub-parsers."""
+    """Add ``prepare``, ``report`` and ``corpus`` to the ``mtpgo data`` sub-parsers."""
     prep = data_sub.add_parser("prepare", help="preprocess highD/rounD recordings into the scene cache")
     prep.add_argument("--dataset", required=True, choices=DATASETS)
     prep.add_argument("--raw", required=True, type=Path, help="folder of NN_tracks.csv ... (or its data/)")
@@ -82,6 +104,21 @@ def add_data_commands(data_sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--frame-step", type=int, default=1, help="check gaps/overlaps every K frames")
     rep.add_argument("--json", action="store_true", help="one JSON object per recording")
     rep.set_defaults(func=_report)
+
+    cor = data_sub.add_parser(
+        "corpus",
+        help="generate and prepare the site-diverse corpus and its leave-site-out test sets (cached)",
+        description="SUMO recordings on drawn sites (docs/corpus.md): train (split by site), heldout "
+        "(other traffic on the training sites), unseen (new sites, training ranges) and ood (sites "
+        "outside the ranges) per road type, each prepared into OUT/cache/<set>.",
+    )
+    cor.add_argument("--out", type=Path, default=None, help="corpus folder (default data_cache/corpus)")
+    cor.add_argument("--dataset", nargs="+", choices=DATASETS, default=list(DATASETS))
+    cor.add_argument(
+        "--fraction", type=float, default=1.0, help="share of every part's sites (>= 2 each), e.g. to time it"
+    )
+    cor.add_argument("--workers", type=int, default=1, help="processes for SUMO and prepare")
+    cor.set_defaults(func=_corpus)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

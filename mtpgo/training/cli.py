@@ -11,11 +11,15 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS
+
+if TYPE_CHECKING:
+    from mtpgo.models.predictor import MTPGO
 
 __all__ = ["register"]
 
@@ -75,6 +79,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     import torch
 
     from mtpgo.data.cache import load_split
+    from mtpgo.data.corpus import corpus_cache
     from mtpgo.models.build import load_checkpoint
     from mtpgo.models.config import ModelConfig
     from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, format_metrics, full_evaluation
@@ -93,13 +98,15 @@ def _evaluate(args: argparse.Namespace) -> int:
             print("mtpgo evaluate --baseline needs --dataset highd|round", file=sys.stderr)
             return 2
         config = ModelConfig(dataset=args.dataset, motion=args.baseline, solver=args.solver)
-        fit_data = Path(args.fit_data or args.data)
+        fit_data = Path(args.fit_data or (corpus_cache(args.corpus, "train") if args.corpus else args.data))
         try:
             sigma, fitted = fit_baseline_noise(config, load_split(fit_data, args.dataset, "train"))
         except (ValueError, FileNotFoundError) as exc:
             print(f"mtpgo evaluate: error: {exc}", file=sys.stderr)
             return 2
         model = baseline_model(config, sigma)
+    if args.corpus is not None:
+        return _evaluate_corpus(model, args, fitted)
     result = full_evaluation(model, Path(args.data), args.split, args.batch_size, args.timing_scenes)
     if fitted is not None:
         result["baseline_noise"] = {"sigma": list(model.config.baseline_noise), **fitted}
@@ -112,6 +119,30 @@ def _evaluate(args: argparse.Namespace) -> int:
             f"inference per forecast objective (batch 1, 1 thread, {timing['scenes']} scenes): "
             f"{timing['mean_ms']:.2f} ms (95% CI {lo:.2f}-{hi:.2f}), {timing['per_agent_ms']:.3f} ms/agent"
         )
+    if args.json is not None:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+def _evaluate_corpus(model: MTPGO, args: argparse.Namespace, fitted: dict[str, Any] | None) -> int:
+    """``mtpgo evaluate --corpus``: the test split of every built corpus test set."""
+    from mtpgo.training.evaluate import format_metrics
+    from mtpgo.training.generalisation import TEST_SETS, evaluate_test_sets
+
+    try:
+        sets = evaluate_test_sets(model, args.corpus, heldout=True, batch_size=args.batch_size)
+    except ValueError as exc:
+        print(f"mtpgo evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    mid = model.config.model_id
+    rows = {f"{mid} {name} ({who})": block[key] for name, block in sets.items()
+            for who, key in (("all", "metrics"), ("targets", "metrics_target"))}  # fmt: skip
+    print(format_metrics(rows))
+    for name in sets:
+        print(f"{name}: {TEST_SETS[name]}, {sets[name]['scenes']} scenes")
+    result: dict[str, Any] = {"id": mid, "corpus": str(args.corpus), "test_sets": sets}
+    if fitted is not None:
+        result["baseline_noise"] = {"sigma": list(model.config.baseline_noise), **fitted}
     if args.json is not None:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0
@@ -135,6 +166,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         docs=Path(args.docs),
         input_offset=args.input_offset,
         epochs=args.epochs,
+        corpus=None if args.corpus is None else Path(args.corpus),
     )
     return reproduce(options)
 
@@ -205,6 +237,13 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         help="scene-cache root whose train split fits --baseline's process noise (default: --data); "
         "for test-only caches such as the corpus's unseen-site sets",
     )
+    p.add_argument(
+        "--corpus",
+        type=Path,
+        default=None,
+        help="score the test sets of this corpus (mtpgo data corpus) instead of --data; --baseline "
+        "fits its noise on the corpus's train set",
+    )
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--timing-scenes", type=int, default=100, help="scenes timed at batch 1 (0: skip)")
     p.add_argument("--threads", type=int, default=None)
@@ -232,6 +271,11 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=32, help="scenes per step under the budget")
     p.add_argument("--lr", type=float, default=1e-3, help="learning rate under the budget")
     p.add_argument("--report-only", action="store_true", help="only rewrite docs/results.md and plots")
+    p.add_argument(
+        "--corpus",
+        default=None,
+        help="also score every entry on this corpus's unseen and out-of-range sites (docs/corpus.md)",
+    )
     p.add_argument("--entry", action="append", help="only this model id (repeatable)")
     p.add_argument("--docs", default=str(Path(__file__).resolve().parents[2] / "docs"), help="report folder")
     p.add_argument(

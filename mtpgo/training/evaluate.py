@@ -14,6 +14,7 @@ EKF. :func:`fit_baseline_noise` fits it on the training split by minimising the 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import math
@@ -53,7 +54,7 @@ def evaluate_model(
     """The metrics of ``model`` on every scene of ``dataset``.
 
     Args:
-        model: any MTP-GO model (learned or baseline); put in eval mode.
+        model: any MTP-GO model (learned or baseline, which runs on a float64 copy); put in eval mode.
         dataset: scenes (e.g. :func:`mtpgo.data.cache.load_split` of ``"test"``).
         batch_size: scenes per forward pass (results agree across batch sizes to float rounding).
 
@@ -62,8 +63,15 @@ def evaluate_model(
         anll fnll agents final_agents``).
     """
     model.eval()
+    # the baselines in float64: CTRV's and CTRA's first-step covariances are nearly singular, and in
+    # float32 their NLL comes out wrong or NaN (see _NoiseBasis)
+    double = not model.config.learnable
+    if double:
+        model = copy.deepcopy(model).double()
     every, target = MetricAccumulator(), MetricAccumulator()
     for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):
+        if double:
+            batch = _as_double(batch)
         pred = model(batch)
         every.update_prediction(pred, batch)
         target.update_prediction(pred, batch, batch.is_target)

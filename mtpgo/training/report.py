@@ -18,6 +18,7 @@ import torch
 from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
+from mtpgo.training.generalisation import generalisation_section
 from mtpgo.training.paper import PAPER_TABLE2, PAPER_TABLE3, Row
 from mtpgo.training.phases import phase_section
 from mtpgo.training.reproduce import BASELINES, TABLE3_MOTIONS, TABLE3_SOLVERS, grid
@@ -197,6 +198,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
     ]
     lines += _data_section(root)
     lines += ["## Targets", "", *check_targets(entries), ""]
+    lines += generalisation_section(entries)
     for ds in ("highd", "round"):
         lines += [f"## Table II — {_NAMES[ds]}, RK4", "", *_header("model")]
         for m in (*BASELINES[::-1], *LEARNED_MOTION_MODELS):

@@ -29,6 +29,7 @@ from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
+from mtpgo.training.generalisation import evaluate_test_sets
 from mtpgo.training.standard import cache_dir, ensure_standard
 from mtpgo.training.store import read_entry, write_entry
 
@@ -106,6 +107,7 @@ class ReproduceOptions:
     gnn: str = "dense"  # GAT+ implementation of the trainings (same model either way)
     input_offset: bool = True  # ModelConfig.input_offset of the trainings
     epochs: int = 100  # epochs of epoch_scenes scenes each training plans at most (the budget may cut it)
+    corpus: Path | None = None  # score each entry on this corpus's unseen and out-of-range test sets
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -121,6 +123,8 @@ def _add_baseline(entry: GridEntry, opts: ReproduceOptions, cache: Path, standar
     model = baseline_model(config, sigma)
     fit_s = time.perf_counter() - start
     result = full_evaluation(model, cache, "test", timing_scenes=opts.timing_scenes)
+    if opts.corpus is not None:  # trained on the standard data: its held-out recordings are the test split
+        result["test_sets"] = evaluate_test_sets(model, opts.corpus)
     training = {"data": standard.get(entry.dataset), "seconds": round(fit_s, 2), "baseline_noise": record}
     write_entry(opts.store, model, {**result, "training": training, "history": []})
     log.info("store: %s (ADE %.3f)", entry.id, result["metrics"]["ade"])
@@ -175,6 +179,8 @@ def _finish(
     model, _ = load_checkpoint(best)
     torch.set_num_threads(1)
     result = full_evaluation(model, cache, "test", timing_scenes=opts.timing_scenes)
+    if opts.corpus is not None:
+        result["test_sets"] = evaluate_test_sets(model, opts.corpus)
     history = summary.pop("history", [])
     training = {k: summary[k] for k in ("epochs", "planned_epochs", "steps", "seconds", "best_epoch",
                                         "best_val_ade", "finished", "stopped", "world_size")}  # fmt: skip

@@ -16,11 +16,13 @@ The checkpoint's ``meta`` and the sidecar hold the same metadata (:func:`write_e
       "metrics_target": {... the same over target vehicles only ...},
       "evaluation": {"split": "test", "batch_size": 128, "scenes": ...},
       "inference": {"mean_ms": ..., "ci95_ms": [lo, hi], ...},
-      "history": [{epoch, wall_s, val_ade, val_anll, ...}, ...]
+      "history": [{epoch, wall_s, val_ade, val_anll, ...}, ...],
+      "test_sets": {"unseen": {"metrics", "metrics_target", "scenes"}, "ood": ...}  (optional)
     }
 
 ``metrics`` are the test metrics over all agents (the paper's averaging); ``mtpgo evaluate`` on the
-checkpoint recomputes them.
+checkpoint recomputes them. ``test_sets`` (``mtpgo reproduce --corpus``) are the leave-site-out test
+sets of :mod:`mtpgo.training.generalisation`.
 """
 
 from __future__ import annotations

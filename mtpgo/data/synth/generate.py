@@ -20,6 +20,7 @@ import logging
 import multiprocessing
 import os
 import time
+from collections.abc import Collection
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -177,21 +178,26 @@ def synthesize_sites(
     out: Path,
     workers: int | None = None,
     first_id: int | None = None,
+    traffic_seed: int | None = None,
+    keep: Collection[int] | None = None,
 ) -> list[RecordingSummary]:
     """Generate one recording per site, each on its own site drawn from ``family``'s ranges.
 
     Args:
         family: a key of :data:`mtpgo.data.synth.sites.SITE_FAMILIES`.
         sites: number of sites (= recordings); site ``k`` has ``locationId`` = its recording id.
-        minutes: total recorded time over all sites [min], an equal share each.
+        minutes: total recorded time over all ``sites`` [min], an equal share each (also with ``keep``).
         seed: master seed: the sites come from :func:`~mtpgo.data.synth.sites.site_rngs`, the traffic
             from :func:`recording_seeds`; the same seed writes the same bytes.
         out: output directory (see the module docstring).
         workers: parallel processes (default: one per site, at most the number of CPUs).
         first_id: id of the first recording (default: highD 1, rounD 0).
+        traffic_seed: seed of the traffic alone (default ``seed``): the same sites with other traffic.
+        keep: recording ids to simulate (default all); the others are drawn but not simulated, so
+            the kept sites are the same as in a full run.
 
     Raises:
-        ValueError: unknown family, or the checks of :func:`synthesize`.
+        ValueError: unknown family, ``keep`` selects nothing, or the checks of :func:`synthesize`.
     """
     if family not in SITE_FAMILIES:
         raise ValueError(f"unknown site family {family!r}; valid: {', '.join(SITE_FAMILIES)}")
@@ -200,8 +206,15 @@ def synthesize_sites(
     first = FIRST_RECORDING_ID[kind] if first_id is None else first_id
     scenarios = [draw_site(family, rng, first + k) for k, rng in enumerate(site_rngs(seed, sites))]
     data_dir = Path(out) / "data"
-    seeds = recording_seeds(seed, sites)
+    seeds = recording_seeds(seed if traffic_seed is None else traffic_seed, sites)
     jobs = [RecordingJob(s, first + k, seeds[k], num_frames, data_dir) for k, s in enumerate(scenarios)]
+    if keep is not None:
+        jobs = [j for j in jobs if j.recording_id in keep]
+        scenarios = [s for s in scenarios if s.location_id in keep]
+        if not jobs:
+            raise ValueError(
+                f"keep={sorted(keep)} selects none of the recording ids {first}..{first + sites - 1}"
+            )
     summaries = _run(jobs, workers)
     if kind == "roundabout":
         locations = {str(s.location_id): site_info(s) for s in scenarios}
@@ -212,6 +225,7 @@ def synthesize_sites(
         "family": family,
         "ranges": dataclasses.asdict(SITE_FAMILIES[family].ranges),
         "seed": seed,
+        "trafficSeed": seed if traffic_seed is None else traffic_seed,
         "minutes": minutes,
         "recordings": [
             {

@@ -1,0 +1,99 @@
+"""The corpus: split by site, held-out traffic on the training sites only, new sites in the test sets."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from mtpgo.cli import main
+from mtpgo.data import corpus as corpus_mod
+from mtpgo.data.cache import load_manifest, split_recordings
+from mtpgo.data.corpus import CORPUS, CORPUS_SETS, TRAIN_SPLIT, CorpusPart, build_corpus, corpus_cache
+
+
+def test_standard_corpus_size_and_seeds() -> None:
+    """>= 60 training sites and >= 2 h per road type; every test set draws its own sites."""
+    for dataset, parts in CORPUS.items():
+        assert set(parts) == set(CORPUS_SETS)
+        train = parts["train"]
+        assert train.sites >= 60 and train.sites * train.minutes >= 120.0, dataset
+        assert train.split == TRAIN_SPLIT and TRAIN_SPLIT[2] == 0.0  # no test split of the training sites
+        assert parts["heldout"].seed == train.seed and parts["heldout"].traffic_seed != train.seed
+        assert len({parts[n].seed for n in ("train", "unseen", "ood")}) == 3
+        assert parts["ood"].family.endswith("-out") and not parts["unseen"].family.endswith("-out")
+    with pytest.raises(ValueError, match="unknown corpus set 'val'"):
+        corpus_cache(Path("x"), "val")
+
+
+def test_heldout_sites_are_the_train_split() -> None:
+    train = CORPUS["round"]["train"]
+    ids = corpus_mod._train_sites("round", train)
+    split = split_recordings(range(train.sites), train.split, corpus_mod.SPLIT_SEED)
+    assert ids == split["train"] and not set(ids) & set(split["val"]) and len(ids) == 51
+
+
+def _tiny(monkeypatch: pytest.MonkeyPatch) -> None:
+    parts = {
+        "train": CorpusPart("roundabout", 3, 0.3, 7, split=TRAIN_SPLIT),
+        "heldout": CorpusPart("roundabout", 3, 0.3, 7, traffic_seed=8),
+        "unseen": CorpusPart("roundabout", 2, 0.3, 9),
+        "ood": CorpusPart("roundabout-out", 2, 0.3, 10),
+    }
+    monkeypatch.setitem(CORPUS, "round", parts)
+
+
+@pytest.mark.slow
+def test_tiny_corpus_end_to_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ten 18-second roundabout recordings: build, cache hit, leave-site-out facts, evaluate --corpus."""
+    torch.set_num_threads(1)
+    _tiny(monkeypatch)
+    facts = build_corpus(tmp_path, ("round",), workers=1)
+    synth = {n: json.loads((tmp_path / "raw" / n / "round" / "synth.json").read_text()) for n in CORPUS_SETS}
+    params = {n: {r["recordingId"]: r["parameters"] for r in s["recordings"]} for n, s in synth.items()}
+    split = load_manifest(corpus_cache(tmp_path, "train"), "round")["recordings"]  # type: ignore[index]
+    assert len(split["train"]) == 2 and len(split["val"]) == 1 and split["test"] == []
+    # heldout: the train split's sites exactly, with other traffic
+    assert sorted(params["heldout"]) == split["train"]
+    for rid in split["train"]:
+        assert params["heldout"][rid] == params["train"][rid]
+    assert [r["seed"] for r in synth["heldout"]["recordings"]] != [
+        r["seed"] for r in synth["train"]["recordings"] if r["recordingId"] in split["train"]
+    ]
+    # unseen and ood: sites of their own; ood outside the training ranges
+    train_sites = list(params["train"].values())
+    assert all(p not in train_sites for n in ("unseen", "ood") for p in params[n].values())
+    assert all(len(p["arm_angles"]) == 7 and p["diameter"] >= 65 for p in params["ood"].values())
+    for name in CORPUS_SETS:
+        sites = json.loads((corpus_cache(tmp_path, name) / "round" / "sites.json").read_text())
+        assert sites == {str(r["recordingId"]): r["site"] for r in synth[name]["recordings"]}
+        assert facts["round"][name]["minutes"] == pytest.approx(0.3 * len(sites), abs=0.01)
+    samples = facts["round"]["unseen"]["samples"]
+    assert samples["train"] == samples["val"] == 0 and samples["test"] > 0
+    # a second build is a cache hit: nothing simulated again
+    stamp = (tmp_path / "raw" / "train" / "round" / "synth.json").stat().st_mtime_ns
+    assert build_corpus(tmp_path, ("round",), workers=1) == facts
+    assert (tmp_path / "raw" / "train" / "round" / "synth.json").stat().st_mtime_ns == stamp
+    # evaluate --corpus: the baseline fitted on the corpus's train set, scored on every test set
+    out = tmp_path / "cv.json"
+    args = [
+        "evaluate",
+        "--baseline",
+        "ctrv",
+        "--dataset",
+        "round",
+        "--corpus",
+        str(tmp_path),
+        "--json",
+        str(out),
+    ]
+    assert main(args) == 0
+    assert "round/ctrv-rk4 unseen (all)" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert set(result["test_sets"]) == {"heldout", "unseen", "ood"}
+    assert result["test_sets"]["unseen"]["scenes"] == samples["test"]
+    assert all(v["metrics"]["ade"] > 0 for v in result["test_sets"].values())
