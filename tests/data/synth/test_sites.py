@@ -169,3 +169,26 @@ def test_sites_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert _synth(["--sites", "3", "--family", "highway", "--scenario", "highway", *out]) == 2
     assert _synth(["--sites", "2", "--family", "highway", "--set", "lanes=2", *out]) == 2
     assert "--set applies to --scenario" in capsys.readouterr().err
+
+
+def test_keep_must_select_a_site(tmp_path: Path) -> None:
+    from mtpgo.data.synth.generate import synthesize_sites
+
+    with pytest.raises(ValueError, match=r"keep=\[7\] selects none of the recording ids 0\.\.2"):
+        synthesize_sites("roundabout", 3, 1.0, 0, tmp_path, keep={7})
+
+
+def test_lane_drop_bottleneck_in_the_network() -> None:
+    from mtpgo.data.synth.network import highway_plain_xml
+
+    scn = HighwayScenario(lanes=3, lead_out_lanes=2)
+    _, edges = highway_plain_xml(scn)
+    lanes = {
+        line.split('id="')[1].split('"')[0]: line.split('numLanes="')[1][0]
+        for line in edges.splitlines()[1:-1]
+    }
+    assert lanes == {
+        f"{r}_{p}": "2" if p == "out" else "3" for r in ("lower", "upper") for p in ("in", "rec", "out")
+    }
+    with pytest.raises(ValueError, match=r"lead_out_lanes must lie in 1\.\.lanes \(3\), got 4"):
+        highway_plain_xml(dataclasses.replace(scn, lead_out_lanes=4))
