@@ -20,7 +20,7 @@ __all__ = ["TEST_SETS", "evaluate_test_sets", "generalisation_section"]
 
 # corpus set -> what it measures (the corpus's non-training parts, see mtpgo.data.corpus)
 TEST_SETS: Final[dict[str, str]] = {
-    "heldout": "held-out recordings of the training sites",
+    "heldout": "held-out recordings of the corpus's training sites",
     "unseen": "unseen sites drawn from the training ranges",
     "ood": "out-of-range sites",
 }

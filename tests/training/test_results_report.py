@@ -77,6 +77,7 @@ def test_results_markdown_from_an_empty_store(tmp_path: Path) -> None:
     assert "0 of 41 grid entries" in text
     assert "| 2XI | not trained (0.28) |" in text  # highD row beside the paper's ADE
     assert "| CTRA | not trained (—) |" in text  # not in the paper
+    assert "## Generalisation to unseen sites\n\nNot evaluated yet" in text
     assert "| ST ef | not trained (1.82) |" in text
     assert "round/2xi-rk4" in text.split("## Missing")[1]
 
