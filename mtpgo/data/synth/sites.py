@@ -69,7 +69,8 @@ class HighwayRanges:
         truck_share: fraction of trucks.
         lane_flow: demand per lane and direction [veh/h]; each direction draws its own.
         bottleneck_probability: probability that the site has a lane drop downstream of the recorded
-            section (one lane fewer on the lead-out edges of both roads).
+            section (fewer lanes on the lead-out edges of both roads).
+        lanes_dropped: how many lanes such a drop removes (choices; at least one lane stays).
         drivers: per-site driver heterogeneity.
         warmup: simulated seconds before recording (fixed; the 400 m lead-in fills in about 20 s).
     """
@@ -80,6 +81,7 @@ class HighwayRanges:
     truck_share: Range = (0.05, 0.30)
     lane_flow: Range = (450.0, 950.0)
     bottleneck_probability: float = 0.5
+    lanes_dropped: tuple[int, ...] = (1, 2)
     drivers: DriverRanges = DriverRanges()
     warmup: float = 45.0
 
@@ -197,13 +199,14 @@ def _highway(r: HighwayRanges, rng: np.random.Generator, location_id: int) -> Hi
     )
     flow = (round(lanes * _u(rng, r.lane_flow, 1), 1), round(lanes * _u(rng, r.lane_flow, 1), 1))
     bottleneck = bool(rng.random() < r.bottleneck_probability)
+    dropped = int(rng.choice(r.lanes_dropped))
     return HighwayScenario(
         lanes=lanes,
         lane_width=_u(rng, r.lane_width),
         road_speed=round(limit, 4),
         speed_limit=round(limit, 4),
         flow=flow,
-        lead_out_lanes=lanes - 1 if bottleneck else None,
+        lead_out_lanes=max(1, lanes - dropped) if bottleneck else None,
         vehicle_types=_drivers(types, r.drivers, rng),
         location_id=location_id,
         warmup=r.warmup,

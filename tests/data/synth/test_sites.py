@@ -62,7 +62,8 @@ def _check_roundabout(s: RoundaboutScenario, r: RoundaboutRanges) -> None:
 
 
 def _check_highway(s: HighwayScenario, r: HighwayRanges) -> None:
-    assert s.lanes in r.lanes and s.lead_out_lanes in (None, s.lanes - 1)
+    drops = {max(1, s.lanes - d) for d in r.lanes_dropped}
+    assert s.lanes in r.lanes and (s.lead_out_lanes is None or s.lead_out_lanes in drops)
     _within(s.lane_width, r.lane_width, "lane_width")
     assert s.speed_limit == s.road_speed
     _within(s.road_speed * 3.6, r.speed_limit_kmh, "speed limit")
