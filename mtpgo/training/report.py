@@ -19,6 +19,7 @@ from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
 from mtpgo.training.calibration_report import calibration_figures, calibration_section
+from mtpgo.training.generalisation import generalisation_section
 from mtpgo.training.paper import (
     BASELINES,
     PAPER_TABLE2,
@@ -35,6 +36,8 @@ from mtpgo.training.store import read_entries, store_size
 __all__ = ["check_targets", "results_markdown", "write_report"]
 
 _NAMES = {"highd": "highD (synthetic)", "round": "rounD (synthetic)"}
+# the baselines the targets name (CTRV and CTRA are in the tables, not in these targets)
+_TARGET_BASELINES = ("cv", "ca")
 
 
 def _cell(ours: float | None, paper: float | None) -> str:
@@ -66,7 +69,7 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
     """
     lines = []
     for ds in ("highd", "round"):
-        base = {b: entries.get(f"{ds}/{b}-rk4") for b in BASELINES}
+        base = {b: entries.get(f"{ds}/{b}-rk4") for b in _TARGET_BASELINES}
         learned = {k: v for k, v in entries.items() if v["dataset"] == ds and v["motion"] not in BASELINES}
         if any(v is None for v in base.values()) or not learned:
             lines.append(f"- {_NAMES[ds]}: not checkable yet (baselines or learned models missing)")
@@ -197,6 +200,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
     ]
     lines += _data_section(root)
     lines += ["## Targets", "", *check_targets(entries), ""]
+    lines += generalisation_section(entries)
     for ds in ("highd", "round"):
         lines += [f"## Table II — {_NAMES[ds]}, RK4", "", *_header("model")]
         for m in (*BASELINES[::-1], *LEARNED_MOTION_MODELS):

@@ -12,7 +12,12 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Mapping
 
 from mtpgo.models.motion.base import JACOBIANS, MotionModel
-from mtpgo.models.motion.baselines import ConstantAcceleration, ConstantVelocity
+from mtpgo.models.motion.baselines import (
+    ConstantAcceleration,
+    ConstantTurnRate,
+    ConstantVelocity,
+    TurnRateAcceleration,
+)
 from mtpgo.models.motion.integrators import (
     DoubleIntegrator,
     IntegratorModel,
@@ -28,6 +33,7 @@ __all__ = [
     "LEARNED_MOTION_MODELS",
     "MOTION_MODELS",
     "ConstantAcceleration",
+    "ConstantTurnRate",
     "ConstantVelocity",
     "Curvature",
     "Curvilinear",
@@ -42,6 +48,7 @@ __all__ = [
     "SingleIntegrator",
     "SingleTrack",
     "TripleIntegrator",
+    "TurnRateAcceleration",
     "Unicycle",
     "build_motion_model",
     "motion_model_class",
@@ -59,6 +66,8 @@ MOTION_MODELS: dict[str, type[MotionModel]] = {
     "node2": SecondOrderNODE,
     "cv": ConstantVelocity,
     "ca": ConstantAcceleration,
+    "ctrv": ConstantTurnRate,
+    "ctra": TurnRateAcceleration,
 }
 
 
