@@ -2,16 +2,20 @@
 
 Run ``python -m bench.training`` (``--help`` for options). On one thread, in the same run:
 
-1. one training step exactly as :func:`mtpgo.training.trainer.train` takes it (forward with teacher
+1. at each batch size of ``--batches`` (the paper's 128, the store's 32): one training step exactly as
+   :func:`mtpgo.training.trainer.train` takes it (forward with teacher
    forcing, EWTA/NLL/speed-yaw loss of an NLL-phase epoch, backward, gradient clipping, Adam) on a batch
    of the standard rounD training split, with the closed-form EKF Jacobians (this implementation) and
-   with the autodiff reference path (``jacobian="autodiff"``); it prints both and their ratio;
-2. the time of one epoch over the whole standard training split at the paper's batch size,
+   with the autodiff reference path (``jacobian="autodiff"``); it prints both, their ratio and the
+   training throughput in scenes per second;
+2. the time of one epoch over the whole standard training split at that batch size,
    extrapolated from the measured step time (steps per epoch x step time), plus the validation pass
    over ``--val-scenes`` scenes, measured.
 
 Times are process CPU time (on this shared 2-core machine wall-clock medians swing 3x between identical
-runs; one thread, so CPU time is close to wall time on an idle core), medians over ``--reps`` steps.
+runs; one thread, so CPU time is close to wall time on an idle core), medians over ``--reps`` steps after
+one warm-up step (which also compiles the kernels of :mod:`mtpgo.models.compiled`; ``MTPGO_COMPILE=0``
+times the eager path).
 The standard data set must exist (``mtpgo reproduce`` or :func:`mtpgo.training.standard.ensure_standard`).
 """
 
@@ -31,6 +35,7 @@ from torch_geometric.data import Batch
 
 from mtpgo.data.cache import load_split
 from mtpgo.models.build import build_model
+from mtpgo.models.compiled import COMPILE_ENV, compile_enabled
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.losses import training_loss
@@ -71,7 +76,9 @@ def main() -> None:
     """Parse arguments, run, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default="2xi-rk4,st-rk4,node2-rk4", help="comma-separated motion-solver")
-    parser.add_argument("--batch", type=int, default=128, help="scenes per step (paper: 128)")
+    parser.add_argument(
+        "--batches", default="128,32", help="comma-separated scenes per step (paper: 128; the store: 32)"
+    )
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--val-scenes", type=int, default=256)
     parser.add_argument("--data", type=Path, default=cache_dir())
@@ -82,12 +89,12 @@ def main() -> None:
     torch.set_num_threads(1)
     train = load_split(args.data, "round", "train")
     val = Subset(load_split(args.data, "round", "val"), range(args.val_scenes))
-    batch = Batch.from_data_list([train[i] for i in range(args.batch)])
-    steps = math.ceil(len(train) / args.batch)
-    print(f"rounD standard set: {len(train)} training scenes, batch {args.batch} ({batch.num_nodes} agents), "
-          f"{steps} steps per epoch; GAT+ {args.gnn}; CPU s, 1 thread, median of {args.reps}")  # fmt: skip
+    compiled = "compiled kernels" if compile_enabled() else f"eager ({COMPILE_ENV}=0)"
+    print(f"rounD standard set: {len(train)} training scenes; GAT+ {args.gnn}, {compiled}; "
+          f"CPU s, 1 thread, median of {args.reps}")  # fmt: skip
     print(
-        f"{'model':<12}{'step closed':>13}{'step autodiff':>15}{'ratio':>8}{'epoch [min]':>13}{'val [s]':>9}"
+        f"{'model':<12}{'batch':>6}{'step closed':>13}{'scenes/s':>10}{'step autodiff':>15}{'ratio':>8}"
+        f"{'epoch [min]':>13}{'val [s]':>9}"
     )
     for name in args.models.split(","):
         motion, solver = name.split("-")
@@ -99,18 +106,24 @@ def main() -> None:
             gnn=args.gnn,
         )
         cfg = TrainConfig(model=config)
-        times = {}
-        for jac in ("closed", "autodiff"):
-            times[jac] = _median(_step_fn(dataclasses.replace(config, jacobian=jac), batch, cfg), args.reps)
         model = build_model(config)
         start = time.process_time()
         evaluate_model(model, val)
         val_s = time.process_time() - start
-        epoch_min = (steps * times["closed"] + val_s) / 60.0
-        ratio = times["autodiff"] / times["closed"]
-        print(
-            f"{name:<12}{times['closed']:>13.2f}{times['autodiff']:>15.2f}{ratio:>8.2f}{epoch_min:>13.1f}{val_s:>9.1f}"
-        )
+        for size in (int(b) for b in args.batches.split(",")):
+            batch = Batch.from_data_list([train[i] for i in range(size)])
+            steps = math.ceil(len(train) / size)
+            times = {}
+            for jac in ("closed", "autodiff"):
+                times[jac] = _median(
+                    _step_fn(dataclasses.replace(config, jacobian=jac), batch, cfg), args.reps
+                )
+            epoch_min = (steps * times["closed"] + val_s) / 60.0
+            ratio = times["autodiff"] / times["closed"]
+            print(
+                f"{name:<12}{size:>6}{times['closed']:>13.2f}{size / times['closed']:>10.1f}"
+                f"{times['autodiff']:>15.2f}{ratio:>8.2f}{epoch_min:>13.1f}{val_s:>9.1f}"
+            )
 
 
 if __name__ == "__main__":

@@ -14,11 +14,14 @@ tensor values: :func:`dense_slots` traces and exports to ONNX with dynamic node,
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Final, NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from mtpgo.models.compiled import Compiled, compile_enabled
 
 __all__ = [
     "GNN_BACKENDS",
@@ -162,11 +165,87 @@ def gatv2_scores(
     Returns:
         (S, A, A, heads) logits ``[s, i, j, h]``.
     """
-    needs_grad = any(t.requires_grad for t in (x_l, x_r, weight, w_edge, att))
-    if needs_grad and torch.is_grad_enabled() and not torch.jit.is_tracing():
+    tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
+    needs_grad = any(t.requires_grad for t in (x_l, x_r, weight, w_edge, att)) and torch.is_grad_enabled()
+    if not tracing and compile_enabled():
+        if needs_grad:
+            fused: Tensor = _FusedScores.apply(x_l, x_r, weight, w_edge, att, negative_slope)
+            return fused
+        return _kernels(negative_slope)[0](x_l, x_r, weight, w_edge, att)
+    if needs_grad and not tracing:
         out: Tensor = _GATv2Scores.apply(x_l, x_r, weight, w_edge, att, negative_slope)
         return out
     return _scores(x_l, x_r, weight, w_edge, att, negative_slope)[0]
+
+
+def _formula_scores(
+    x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor, negative_slope: float
+) -> Tensor:
+    """:func:`gatv2_scores` as one expression, for inductor to fuse into one loop over the pairs."""
+    e = x_l.unsqueeze(1) + x_r.unsqueeze(2) + weight[..., None, None] * w_edge
+    return (F.leaky_relu(e, negative_slope) * att).sum(-1)
+
+
+def _formula_backward(
+    grad: Tensor, x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor, negative_slope: float
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Partial gradients of :func:`_formula_scores`, every reduction over one slot axis.
+
+    With the pre-activation ``e`` recomputed and ``D = 1 (e > 0), negative_slope (else)``, the gradient
+    of the pre-activation is ``g D a``. Returns ``sum_i g D`` (S, A_j, heads, C), ``sum_j g D`` and
+    ``sum_j g D w`` and ``sum_j g D e`` (S, A_i, heads, C), and the edge-weight gradient (S, A_i, A_j):
+    reductions over i or j only keep each scene's block in cache; the caller folds the scene axis.
+    """
+    e = x_l.unsqueeze(1) + x_r.unsqueeze(2) + weight[..., None, None] * w_edge
+    gd = grad[..., None] * torch.where(e > 0, 1.0, negative_slope)
+    g_weight = (gd * (att * w_edge)).sum((-1, -2))
+    return gd.sum(1), gd.sum(2), (gd * weight[..., None, None]).sum(2), (gd * e).sum(2), g_weight
+
+
+@functools.cache
+def _kernels(negative_slope: float) -> tuple[Compiled[..., Tensor], Compiled[..., tuple[Tensor, ...]]]:
+    """The compiled forward and backward for one slope, closed over as a constant (a float argument
+    would become a 0-d tensor input, converted on every call)."""
+
+    def forward(x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor) -> Tensor:
+        return _formula_scores(x_l, x_r, weight, w_edge, att, negative_slope)
+
+    def backward(
+        grad: Tensor, x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor
+    ) -> tuple[Tensor, ...]:
+        return _formula_backward(grad, x_l, x_r, weight, w_edge, att, negative_slope)
+
+    # Inductor turns the logits and their gradients into loops over the slot pairs that never write the
+    # (S, A, A, heads, C) pre-activation to memory.
+    return Compiled(forward, min_numel=8192), Compiled(backward)  # min: ~4 scenes of 10 agents
+
+
+# Slot pairs per backward chunk: its (pairs, heads, C) buffer stays in cache (64 scenes of 10 agents;
+# 3x faster than one pass over the encoder's 15 stacked steps of 128 scenes, 1.3x on one step).
+_BACKWARD_PAIRS = 6400
+
+
+class _FusedScores(torch.autograd.Function):
+    """:func:`gatv2_scores` through the compiled kernels (saves only the inputs)."""
+
+    @staticmethod
+    def forward(
+        ctx: Any, x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor, negative_slope: float
+    ) -> Tensor:
+        ctx.save_for_backward(x_l, x_r, weight, w_edge, att)
+        ctx.negative_slope = negative_slope
+        return _kernels(negative_slope)[0](x_l, x_r, weight, w_edge, att)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
+        x_l, x_r, weight, w_edge, att = ctx.saved_tensors
+        grad, backward = grad.contiguous(), _kernels(ctx.negative_slope)[1]
+        step = max(1, _BACKWARD_PAIRS // (x_l.shape[1] * x_l.shape[1]))  # graphs per chunk
+        chunks = zip(grad.split(step), x_l.split(step), x_r.split(step), weight.split(step), strict=True)
+        parts = [backward(g, left, right, w, w_edge, att) for g, left, right, w in chunks]
+        by_j, by_i, by_i_w, by_i_e, g_weight = (torch.cat(p) for p in zip(*parts, strict=True))
+        g_edge = att * by_i_w.sum((0, 1))
+        return by_j * att, by_i * att, g_weight, g_edge, by_i_e.sum((0, 1)), None
 
 
 def _scores(

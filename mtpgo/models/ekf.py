@@ -24,7 +24,9 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["process_noise", "process_noise_term", "reference_jacobian", "time_update"]
+from mtpgo.models.compiled import Compiled
+
+__all__ = ["covariance_update", "process_noise", "process_noise_term", "reference_jacobian", "time_update"]
 
 OneStep = Callable[[Tensor, Tensor, Tensor], Tensor]
 
@@ -75,6 +77,20 @@ def time_update(cov: Tensor, transition: Tensor, noise: Tensor) -> Tensor:
         spread = transition @ cov @ ft
     out = spread + noise
     return 0.5 * (out + out.transpose(-1, -2))
+
+
+def _covariance_update(cov: Tensor, transition: Tensor, gain: Tensor, q: Tensor) -> Tensor:
+    return time_update(cov, transition, process_noise_term(gain, q))
+
+
+_compiled_update = Compiled(_covariance_update, min_numel=8192)  # cov of ~64 agents, 8 components
+
+
+def covariance_update(cov: Tensor, transition: Tensor, gain: Tensor, q: Tensor) -> Tensor:
+    """:func:`time_update` with the noise :func:`process_noise_term` of ``gain`` and ``q``, compiled
+    into a few fused loops where :mod:`mtpgo.models.compiled` applies (the products of tiny (S, S)
+    matrices are otherwise dozens of batched calls per step)."""
+    return _compiled_update(cov, transition, gain, q)
 
 
 def reference_jacobian(

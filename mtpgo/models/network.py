@@ -13,6 +13,7 @@ scatter/gather over an edge list.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from typing import cast
@@ -22,9 +23,18 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.nn import GATv2Conv
 
+from mtpgo.models.compiled import Compiled
 from mtpgo.models.dense import DenseGraph, gatv2_scores
 
-__all__ = ["GNN", "GATPlus", "GraphGRUCell", "edge_sq_dist", "present_edges", "scene_edges"]
+__all__ = [
+    "GNN",
+    "GATPlus",
+    "GraphGRUCell",
+    "edge_sq_dist",
+    "present_edges",
+    "scene_edges",
+    "temporal_attention",
+]
 
 
 def scene_edges(batch: Tensor) -> Tensor:
@@ -259,3 +269,37 @@ def _gru_update(gx: Tensor, gh: Tensor, h: Tensor) -> Tensor:
     z = torch.sigmoid(xz + hz)
     cand = torch.tanh(xh + r * hh)
     return (1.0 - z) * cand + z * h
+
+
+def _attention(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor, scale: float) -> Tensor:
+    score = (keys @ query.unsqueeze(-1)).squeeze(-1) * scale  # (N, T)
+    score = score.masked_fill(~mask, torch.finfo(score.dtype).min)
+    return (torch.softmax(score, dim=-1).unsqueeze(1) @ values).squeeze(1)
+
+
+@functools.cache
+def _attention_kernel(scale: float) -> Compiled[[Tensor, Tensor, Tensor, Tensor], Tensor]:
+    """:func:`_attention` compiled with ``scale`` a constant (not a per-call 0-d tensor input)."""
+
+    def attend(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor) -> Tensor:
+        return _attention(query, keys, values, mask, scale)
+
+    return Compiled(attend, min_numel=4096)  # query of 64 agents
+
+
+def temporal_attention(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor, scale: float) -> Tensor:
+    """Scaled dot-product attention of every agent over its own time steps.
+
+    Compiled where :mod:`mtpgo.models.compiled` applies: the per-agent products are (T, C) by (C, 1)
+    matrices, which a batched matrix product runs one tiny product at a time (forward and backward).
+
+    Args:
+        query: (N, C).
+        keys, values: (N, T, C).
+        mask: (N, T) bool, the steps that may be attended (at least one per agent).
+        scale: factor of the logits (``1 / sqrt(C)``).
+
+    Returns:
+        (N, C) the attended values.
+    """
+    return _attention_kernel(scale)(query, keys, values, mask)

@@ -36,7 +36,7 @@ from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.ekf import process_noise
 from mtpgo.models.motion import motion_model_class
-from mtpgo.models.network import GraphGRUCell, edge_sq_dist, present_edges, scene_edges
+from mtpgo.models.network import GraphGRUCell, edge_sq_dist, present_edges, scene_edges, temporal_attention
 from mtpgo.models.solvers import get_solver
 from mtpgo.scene import FEATURE_DIM, KINEMATICS
 
@@ -113,8 +113,8 @@ class Encoder(nn.Module):
         """Run ``step(i, gx[i], h)`` over the history; absent agents keep their state."""
         h = self.h0.expand(hist_mask.shape[0], -1)
         states = []
-        for i in range(hist_mask.shape[1]):
-            h = torch.where(hist_mask[:, i, None], step(i, gx[i], h), h)
+        for i, g in enumerate(gx.unbind(0)):  # unbind: one gradient buffer, not one per step
+            h = torch.where(hist_mask[:, i, None], step(i, g, h), h)
             states.append(h)
         pi = torch.softmax(self.mixture(F.elu(h)), dim=-1)
         return torch.stack(states, dim=1), pi
@@ -172,9 +172,7 @@ class Decoder(nn.Module):
         """The graph-GRU input ``f`` (N, hidden): embedding and temporal attention."""
         emb = self.dropout(F.elu(self.embed(kin.flatten(1))))  # (N, hidden)
         query = self.query(torch.cat([emb, h], dim=-1))  # (N, hidden)
-        score = (keys @ query.unsqueeze(-1)).squeeze(-1) * self.att_scale  # (N, T)
-        score = score.masked_fill(~hist_mask, torch.finfo(score.dtype).min)
-        context = (torch.softmax(score, dim=-1).unsqueeze(1) @ enc).squeeze(1)  # (N, hidden)
+        context = temporal_attention(query, keys, enc, hist_mask, self.att_scale)  # (N, hidden)
         return F.leaky_relu(self.combine(torch.cat([emb, context], dim=-1)), 0.2)
 
     def _outputs(self, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:

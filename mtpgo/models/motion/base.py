@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, ClassVar
 import torch
 from torch import Tensor, nn
 
-from mtpgo.models.ekf import process_noise_term, reference_jacobian, time_update
+from mtpgo.models.ekf import covariance_update, reference_jacobian
 from mtpgo.models.motion.implied import Implied
 from mtpgo.models.solvers import Solver
 from mtpgo.scene import KINEMATICS
@@ -248,5 +248,4 @@ class MotionModel(nn.Module):
             )
         else:
             raise ValueError(f"unknown jacobian {jacobian!r}; valid: {', '.join(JACOBIANS)}")
-        noise = process_noise_term(self.noise_gain(dt).to(q.dtype), q)
-        return x_next, time_update(cov, jac, noise)
+        return x_next, covariance_update(cov, jac, self.noise_gain(dt).to(q.dtype), q)

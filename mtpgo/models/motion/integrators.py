@@ -79,7 +79,8 @@ class IntegratorModel(MotionModel):
                     m @ (eye + dt * sum((a * k for a, k in zip(row, ks, strict=True)), np.zeros_like(m)))
                 )
             step = eye + dt * sum((b * k for b, k in zip(tableau.b, ks, strict=True)), np.zeros_like(m))
-            cached = (torch.from_numpy(step[:n, :n].copy()), torch.from_numpy(step[:n, n:].copy()))
+            with torch.inference_mode(False):  # a normal tensor even when first asked for in inference
+                cached = (torch.from_numpy(step[:n, :n].copy()), torch.from_numpy(step[:n, n:].copy()))
             self._discrete[key] = cached
         return cached
 
