@@ -13,11 +13,14 @@ state (N, M, S) for N agents and M mixture components, static (N, 1, P)).
 
 from __future__ import annotations
 
+import weakref
+from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar
 
 import torch
 from torch import Tensor, nn
 
+from mtpgo.models.compiled import Compiled
 from mtpgo.models.ekf import covariance_update, reference_jacobian
 from mtpgo.models.motion.implied import Implied
 from mtpgo.models.solvers import Solver
@@ -29,6 +32,11 @@ if TYPE_CHECKING:
 __all__ = ["JACOBIANS", "MotionModel"]
 
 JACOBIANS: tuple[str, ...] = ("closed", "autodiff")
+
+# The compiled steps of every model, per (solver, dt); outside the module, so it copies and pickles as before.
+_COMPILED_STEPS: weakref.WeakKeyDictionary[
+    MotionModel, dict[tuple[int, float], Compiled[..., tuple[Tensor, Tensor]]]
+] = weakref.WeakKeyDictionary()
 
 
 class MotionModel(nn.Module):
@@ -202,6 +210,23 @@ class MotionModel(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         return solver.step_fused(lambda s: self.derivative_and_jacobian(s, u, static), state, dt)
 
+    def _batched_step(
+        self, solver: Solver, dt: float
+    ) -> Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]:
+        """:meth:`_step` of ``solver`` and ``dt``: compiled for the nonlinear models' batches with the
+        Runge-Kutta solvers (stages and Jacobian products are ~100 small ops per step), else plain."""
+        if self.linear or not solver.exportable:  # adaptive solvers: data-dependent control flow
+            return lambda state, u, static: self._step(state, u, static, solver, dt)
+        steps = _COMPILED_STEPS.setdefault(self, {})
+        key = (id(solver), float(dt))
+        if key not in steps:
+
+            def step(state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
+                return self._step(state, u, static, solver, dt)
+
+            steps[key] = Compiled(step)  # ~100 ops: faster compiled even for one scene
+        return steps[key]
+
     def propagate(
         self,
         state: Tensor,
@@ -236,7 +261,7 @@ class MotionModel(nn.Module):
             next state (..., S) and covariance (..., S, S), symmetric.
         """
         if jacobian == "closed":
-            x_next, jac = self._step(state, u, static, solver, dt)
+            x_next, jac = self._batched_step(solver, dt)(state, u, static)
         elif jacobian == "autodiff":
             x_next = solver.step(lambda s: self.derivative(s, u, static), state, dt)
             jac = reference_jacobian(
