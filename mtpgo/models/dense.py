@@ -243,9 +243,14 @@ class _FusedScores(torch.autograd.Function):
         step = max(1, _BACKWARD_PAIRS // (x_l.shape[1] * x_l.shape[1]))  # graphs per chunk
         chunks = zip(grad.split(step), x_l.split(step), x_r.split(step), weight.split(step), strict=True)
         parts = [backward(g, left, right, w, w_edge, att) for g, left, right, w in chunks]
-        by_j, by_i, by_i_w, by_i_e, g_weight = (torch.cat(p) for p in zip(*parts, strict=True))
-        g_edge = att * by_i_w.sum((0, 1))
-        return by_j * att, by_i * att, g_weight, g_edge, by_i_e.sum((0, 1)), None
+        by_j, by_i, g_weight = (_cat([p[k] for p in parts]) for k in (0, 1, 4))
+        g_edge = att * torch.stack([p[2].sum((0, 1)) for p in parts]).sum(0)  # sums, not concatenations
+        g_att = torch.stack([p[3].sum((0, 1)) for p in parts]).sum(0)
+        return by_j * att, by_i * att, g_weight, g_edge, g_att, None
+
+
+def _cat(parts: list[Tensor]) -> Tensor:
+    return parts[0] if len(parts) == 1 else torch.cat(parts)
 
 
 def _scores(
