@@ -33,6 +33,10 @@ logger = logging.getLogger(__name__)
 COMPILE_ENV: Final[str] = "MTPGO_COMPILE"
 _OFF: Final[frozenset[str]] = frozenset({"0", "false", "no", "off"})
 
+# Variants one kernel may compile (grad modes, dtypes, input layouts, model instances), above
+# dynamo's default of 8 past which it silently runs the rest eagerly.
+_RECOMPILE_LIMIT: Final[int] = 64
+
 P = ParamSpec("P")
 R = TypeVar("R")
 
@@ -72,7 +76,8 @@ class Compiled(Generic[P, R]):
             if self._compiled is None:
                 self._compiled = torch.compile(self.fn, dynamic=True)
         try:
-            return self._compiled(*args, **kwargs)
+            with torch._dynamo.config.patch(recompile_limit=_RECOMPILE_LIMIT):
+                return self._compiled(*args, **kwargs)
         except Exception as exc:  # inductor raises many types (compiler missing, unsupported op, ...)
             out = self.fn(*args, **kwargs)  # a genuine error of the inputs raises again here
             self._failed = True
