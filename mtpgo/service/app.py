@@ -12,12 +12,14 @@ import asyncio
 import contextlib
 import gc
 import logging
+import os
 from collections.abc import AsyncIterator
 
 import torch
 from fastapi import FastAPI
 
 from mtpgo import __version__
+from mtpgo.models.compiled import COMPILE_ENV
 from mtpgo.service.errors import install_error_handlers
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.middleware import BodyLimitMiddleware, MethodsMiddleware, RequestMetricsMiddleware
@@ -77,6 +79,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings: the configuration; default: read from ``MTPGO_*`` environment variables.
     """
     settings = settings or Settings()
+    os.environ[COMPILE_ENV] = "1" if settings.compile else "0"  # process-wide: read by every kernel call
     metrics = ServiceMetrics()
     app = FastAPI(
         title="mtpgo prediction service",

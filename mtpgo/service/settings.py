@@ -44,6 +44,12 @@ class Settings(BaseSettings):
         description="Preferred runtime: `onnx` serves every exportable model with ONNX Runtime (the others "
         "with torch); `torch` serves all of them with torch.",
     )
+    compile: bool = Field(
+        default=False,
+        description="Compile the torch backend's hot kernels with `torch.compile` (the library's "
+        "`MTPGO_COMPILE` switch). Off by default: a model's first large batch would compile for seconds "
+        "to a minute, past request deadlines.",
+    )
     max_batch_agents: int = Field(
         default=192,
         ge=1,
