@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from mtpgo.metadata import strip_absolute_paths
-from mtpgo.models.build import save_checkpoint
+from mtpgo.models.build import load_checkpoint, save_checkpoint
 from mtpgo.models.predictor import MTPGO
 from mtpgo.paths import DEFAULT_STORE
 
@@ -122,6 +122,25 @@ def scrub_sidecars(store: Path) -> list[Path]:
         if clean != content:
             _write_sidecar(side, clean)
             changed.append(side)
+    return changed
+
+
+def scrub_checkpoints(store: Path) -> list[Path]:
+    """Strip absolute paths from the ``meta`` of every checkpoint of ``store`` (weights, config and
+    calibration unchanged) and put the new ``sha256`` into its sidecar; the rewritten checkpoints."""
+    changed = []
+    for pt in sorted(Path(store).glob("*/*.pt")):
+        model, meta = load_checkpoint(pt)
+        clean = strip_absolute_paths(meta)
+        if clean == meta:
+            continue
+        save_checkpoint(pt, model, clean)
+        side = pt.with_suffix(".json")
+        if side.is_file():
+            _write_sidecar(
+                side, {**json.loads(side.read_text()), "sha256": hashlib.sha256(pt.read_bytes()).hexdigest()}
+            )
+        changed.append(pt)
     return changed
 
 

@@ -17,7 +17,7 @@ from mtpgo.service.onnx_backend import cached_path
 from mtpgo.service.registry import ModelRegistry
 from mtpgo.service.settings import Settings
 from mtpgo.service.store import cache_dir, file_sha256, load_store
-from mtpgo.training.store import scrub_sidecars, write_entry
+from mtpgo.training.store import scrub_checkpoints, scrub_sidecars, write_entry
 
 SHIPPED = Path(__file__).resolve().parents[2] / "models" / "store"
 
@@ -174,3 +174,17 @@ def test_scrub_sidecars_strips_paths_and_keeps_the_checkpoint(tmp_path: Path) ->
     assert json.loads(side.read_text())["evaluation"] == {"cache": "standard/cache"}
     assert pt.read_bytes() == before and scrub_sidecars(tmp_path) == []
     assert list(_load(tmp_path).models) == ["round/ct-rk4"]  # the sha256 still matches
+
+
+def test_scrub_checkpoints_strips_meta_paths_keeps_weights_and_the_hash(tmp_path: Path) -> None:
+    pt = _entry(tmp_path, "round/ct-rk4")
+    model, meta = load_checkpoint(pt)
+    save_checkpoint(pt, model, {**meta, "train_config": {"data": "/tmp/frozen/data_cache/standard/cache"}})
+    assert scrub_checkpoints(tmp_path) == [pt]
+    clean, clean_meta = load_checkpoint(pt)
+    assert clean_meta["train_config"] == {"data": "standard/cache"}
+    for key, value in model.state_dict().items():
+        assert torch.equal(clean.state_dict()[key], value), key
+    assert json.loads(pt.with_suffix(".json").read_text())["sha256"] == file_sha256(pt)
+    assert scrub_checkpoints(tmp_path) == []
+    assert list(_load(tmp_path).models) == ["round/ct-rk4"]  # the new sha256 matches
