@@ -1,7 +1,7 @@
 """Metadata hygiene: what a checkpoint or sidecar may say about the machine that wrote it.
 
 Training records its data and run folders as given, often absolute paths of the training machine
-(``/tmp/frozen/data_cache/...``). Nothing that ships or is served names such a path:
+(``<somewhere>/data_cache/standard/cache``). Nothing that ships or is served names such a path:
 :func:`strip_absolute_paths` keeps the last two parts of every absolute path found in a value.
 """
 

@@ -151,9 +151,9 @@ async def run_predict(
     scenes = []
     for k, (model, scene) in enumerate(prepared):
         out, batch = outputs[k]
-        calibrated = options.calibrated and model.calibration is not None
-        if calibrated and model.calibration is not None:
-            out = calibrate_output(out, model.calibration)
+        calibration = model.calibration if options.calibrated else None
+        if calibration is not None:
+            out = calibrate_output(out, calibration)
         _check_output(model.id, k, scene, out)
         scenes.append(
             {
@@ -163,7 +163,7 @@ async def run_predict(
                 "t0": scene.t0,
                 "timestamps": future_times(scene.t0, out.mean.shape[2], options.decimals),
                 "agents": agent_predictions(scene, out, options, wanted),
-                "calibrated": calibrated,
+                "calibrated": calibration is not None,
                 "timing": _timing(batch, total_ms).model_dump(),
             }
         )
@@ -177,7 +177,7 @@ async def run_predict(
 def _check_output(model_id: str, k: int, scene: PreparedScene, out: SceneOutput) -> None:
     """A finite output (else a model fault, 500) whose means stay within what any agent can reach
     at :data:`~mtpgo.service.schemas.MAX_SPEED` (else inputs the model cannot take, 422)."""
-    if not (np.isfinite(out.pi).all() and np.isfinite(out.mean).all() and np.isfinite(out.cov).all()):
+    if not out.finite():
         message = f"model {model_id} gave a non-finite prediction for scene {k}"
         log.error("%s (model fault: valid input, NaN or infinite output)", message)
         raise NonFinitePrediction(message)

@@ -57,6 +57,12 @@ class SceneOutput:
     mean: FloatArray
     cov: FloatArray
 
+    def finite(self) -> bool:
+        """Whether every weight, mean and covariance is finite."""
+        return bool(
+            np.isfinite(self.pi).all() and np.isfinite(self.mean).all() and np.isfinite(self.cov).all()
+        )
+
 
 @dataclass(frozen=True)
 class PreparedScene:

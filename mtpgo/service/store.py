@@ -189,10 +189,6 @@ def _runner(model: MTPGO, sha256: str, settings: Settings, probe: PreparedScene)
     return TorchRunner(model)
 
 
-def _finite(out: SceneOutput) -> bool:
-    return bool(np.isfinite(out.pi).all() and np.isfinite(out.mean).all() and np.isfinite(out.cov).all())
-
-
 def _guard(settings: Settings) -> Callable[[float], AbstractContextManager[None]]:
     """The per-batch guard of a model's runner: solver evaluations and wall time."""
 
@@ -223,7 +219,7 @@ def load_model(path: Path, settings: Settings, metrics: ServiceMetrics) -> Loade
         (out,) = runner([probe])
         if out.mean.shape[:1] != (probe.agents,):
             raise RuntimeError(f"warm-up returned means of shape {out.mean.shape} for {probe.agents} agents")
-        if not _finite(out):
+        if not out.finite():
             raise RuntimeError("warm-up prediction is not finite (NaN or infinite weights?)")
     batcher: Batcher[Any, Any] = Batcher(
         info.id,

@@ -11,6 +11,7 @@ import pytest
 import torch
 from _store import write_store
 
+from mtpgo.metadata import strip_absolute_paths
 from mtpgo.models.build import build_model, load_checkpoint, save_checkpoint
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.onnx_backend import cached_path
@@ -153,13 +154,26 @@ def test_swapped_onnx_graph_is_detected(tmp_path: Path) -> None:
     assert graphs["round/cv-rk4"].read_bytes() != swapped  # re-exported from the checkpoint
 
 
-def test_shipped_sidecars_hold_no_absolute_path_and_match_their_checkpoints() -> None:
+def _absolute_strings(value: object) -> list[str]:
+    """Every string in plain data that is, or contains, an absolute path."""
+    if isinstance(value, str):
+        return [value] if strip_absolute_paths(value) != value else []
+    if isinstance(value, dict):
+        return [s for v in value.values() for s in _absolute_strings(v)]
+    if isinstance(value, list):
+        return [s for v in value for s in _absolute_strings(v)]
+    return []
+
+
+def test_shipped_store_holds_no_absolute_path_and_sidecars_match_their_checkpoints() -> None:
     sidecars = sorted(SHIPPED.glob("*/*.json"))
     assert sidecars
     for side in sidecars:
-        text = side.read_text()
-        assert '": "/' not in text and '"/tmp' not in text and '"/home' not in text, side.name
-        assert json.loads(text)["sha256"] == file_sha256(side.with_suffix(".pt")), side.name
+        content = json.loads(side.read_text())
+        assert not _absolute_strings(content), side.name
+        assert content["sha256"] == file_sha256(side.with_suffix(".pt")), side.name
+        _, meta = load_checkpoint(side.with_suffix(".pt"))
+        assert not _absolute_strings(meta), side.with_suffix(".pt").name
 
 
 def test_scrub_sidecars_strips_paths_and_keeps_the_checkpoint(tmp_path: Path) -> None:
@@ -167,7 +181,7 @@ def test_scrub_sidecars_strips_paths_and_keeps_the_checkpoint(tmp_path: Path) ->
     side = pt.with_suffix(".json")
     content = json.loads(side.read_text())
     assert content["training"]["data"] == "standard/cache"  # the writer stores none
-    content["evaluation"] = {"cache": "/tmp/frozen/data_cache/standard/cache"}  # an old sidecar
+    content["evaluation"] = {"cache": str(tmp_path / "frozen/data_cache/standard/cache")}  # an old one
     side.write_text(json.dumps(content))
     before = pt.read_bytes()
     assert scrub_sidecars(tmp_path) == [side]
@@ -179,7 +193,8 @@ def test_scrub_sidecars_strips_paths_and_keeps_the_checkpoint(tmp_path: Path) ->
 def test_scrub_checkpoints_strips_meta_paths_keeps_weights_and_the_hash(tmp_path: Path) -> None:
     pt = _entry(tmp_path, "round/ct-rk4")
     model, meta = load_checkpoint(pt)
-    save_checkpoint(pt, model, {**meta, "train_config": {"data": "/tmp/frozen/data_cache/standard/cache"}})
+    old = {"data": str(tmp_path / "frozen/data_cache/standard/cache")}  # the training machine's path
+    save_checkpoint(pt, model, {**meta, "train_config": old})
     assert scrub_checkpoints(tmp_path) == [pt]
     clean, clean_meta = load_checkpoint(pt)
     assert clean_meta["train_config"] == {"data": "standard/cache"}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 from pathlib import Path
@@ -10,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _synth_cli import run_synth, tree_bytes
 
-from mtpgo.data.synth.cli import register_synth
 from mtpgo.data.synth.generate import site_info
 from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario
 from mtpgo.data.synth.sites import (
@@ -116,17 +115,6 @@ def test_same_seed_same_sites_other_seed_other_sites() -> None:
         draw_site("motorway", np.random.default_rng(0), 0)
 
 
-def _synth(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="mtpgo data")
-    register_synth(parser.add_subparsers(dest="data_command", required=True))
-    args = parser.parse_args(["synth", *argv])
-    return int(args.func(args))
-
-
-def _files(out: Path) -> dict[str, bytes]:
-    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
-
-
 @pytest.mark.parametrize(("family", "first"), [("roundabout", 0), ("highway", 1)])
 def test_sites_cli_is_seeded_parallel_and_writes_every_drawn_value(
     family: str, first: int, tmp_path: Path, capsys: pytest.CaptureFixture[str]
@@ -135,8 +123,8 @@ def test_sites_cli_is_seeded_parallel_and_writes_every_drawn_value(
     runs = {}
     for name, seed, workers in (("a", "5", "1"), ("b", "5", "2"), ("c", "6", "2")):
         argv = ["--sites", "2", "--family", family, "--minutes", "0.2", "--seed", seed, "--workers", workers]
-        assert _synth([*argv, "--out", str(tmp_path / name)]) == 0
-        runs[name] = _files(tmp_path / name)
+        assert run_synth([*argv, "--out", str(tmp_path / name)]) == 0
+        runs[name] = tree_bytes(tmp_path / name)
     assert f"wrote 2 {family} site recordings" in capsys.readouterr().out
     assert runs["a"] == runs["b"], "same seed: identical files, whatever the number of workers"
     assert runs["a"]["synth.json"] != runs["c"]["synth.json"], "another seed: other sites"
@@ -165,10 +153,10 @@ def test_sites_cli_is_seeded_parallel_and_writes_every_drawn_value(
 
 def test_sites_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = ["--out", str(tmp_path), "--minutes", "1"]
-    assert _synth(["--sites", "3", *out]) == 2
+    assert run_synth(["--sites", "3", *out]) == 2
     assert "give --scenario (one site) or --sites N with --family" in capsys.readouterr().err
-    assert _synth(["--sites", "3", "--family", "highway", "--scenario", "highway", *out]) == 2
-    assert _synth(["--sites", "2", "--family", "highway", "--set", "lanes=2", *out]) == 2
+    assert run_synth(["--sites", "3", "--family", "highway", "--scenario", "highway", *out]) == 2
+    assert run_synth(["--sites", "2", "--family", "highway", "--set", "lanes=2", *out]) == 2
     assert "--set applies to --scenario" in capsys.readouterr().err
 
 

@@ -2,36 +2,24 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import pytest
+from _synth_cli import run_synth, tree_bytes
 
-from mtpgo.data.synth.cli import register_synth
 from mtpgo.data.synth.scenarios import SCENARIOS
 
 # a 12 s recording after 10 s of warm-up: a second or two of SUMO
 SHORT = ["--minutes", "0.2", "--recordings", "1", "--set", "warmup=10"]
 
 
-def _run(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="mtpgo data")
-    register_synth(parser.add_subparsers(dest="data_command", required=True))
-    args = parser.parse_args(["synth", *argv])
-    return int(args.func(args))
-
-
-def _files(out: Path) -> dict[str, bytes]:
-    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
-
-
 @pytest.mark.parametrize("scenario", sorted(SCENARIOS))
 def test_same_seed_same_bytes(scenario: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     runs = {}
     for name, seed in (("a", "5"), ("b", "5"), ("c", "6")):
-        assert _run(["--scenario", scenario, "--seed", seed, "--out", str(tmp_path / name), *SHORT]) == 0
-        runs[name] = _files(tmp_path / name)
+        assert run_synth(["--scenario", scenario, "--seed", seed, "--out", str(tmp_path / name), *SHORT]) == 0
+        runs[name] = tree_bytes(tmp_path / name)
     assert "wrote 1 " + scenario in capsys.readouterr().out
     first = 1 if scenario == "highway" else 0
     image = f"data/{first:02d}_" + ("highway.png" if scenario == "highway" else "background.png")
@@ -50,12 +38,12 @@ def test_same_seed_same_bytes(scenario: str, tmp_path: Path, capsys: pytest.Capt
 
 def test_bad_parameters_are_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = str(tmp_path)
-    assert _run(["--scenario", "highway", "--out", out, "--minutes", "1", "--set", "lenght=3"]) == 2
+    assert run_synth(["--scenario", "highway", "--out", out, "--minutes", "1", "--set", "lenght=3"]) == 2
     assert "lenght" in capsys.readouterr().err
-    assert _run(["--scenario", "highway", "--out", out, "--minutes", "0"]) == 2
+    assert run_synth(["--scenario", "highway", "--out", out, "--minutes", "0"]) == 2
     assert "minutes must be > 0" in capsys.readouterr().err
-    assert _run(["--scenario", "roundabout", "--out", out, "--minutes", "1", "--workers", "0"]) == 2
+    assert run_synth(["--scenario", "roundabout", "--out", out, "--minutes", "1", "--workers", "0"]) == 2
     assert "workers must be >= 1" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        _run(["--scenario", "motorway", "--out", out, "--minutes", "1"])
+        run_synth(["--scenario", "motorway", "--out", out, "--minutes", "1"])
     assert "invalid choice" in capsys.readouterr().err
