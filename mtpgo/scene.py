@@ -50,6 +50,7 @@ from typing import Final, Literal
 __all__ = [
     "AGENT_CLASSES",
     "DATASETS",
+    "DATASET_CONTEXTS",
     "DOWNSAMPLE",
     "DT",
     "FEATURES",
@@ -59,8 +60,10 @@ __all__ = [
     "KINEMATICS",
     "MAX_NEIGHBOURS",
     "RAW_FRAME_RATE",
+    "ROAD_CONTEXTS",
     "ROAD_FEATURES",
     "Dataset",
+    "default_context",
 ]
 
 Dataset = Literal["highd", "round"]
@@ -74,13 +77,40 @@ HISTORY_STEPS: Final[dict[str, int]] = {"highd": 10, "round": 15}  # 2 s, 3 s
 MAX_NEIGHBOURS: Final[int] = 10
 
 KINEMATICS: Final[tuple[str, ...]] = ("x", "y", "vx", "vy", "ax", "ay", "psi")
+# Road contexts: the two road features of a scene and the scene frame they go with.
+# - lanes: lateral deviation from lane centre / road centre in [-1, 1] (paper Table I, highD);
+# - centre: distance [m] and angle [rad] about the roundabout centre, frame only translated (paper,
+#   rounD); theta is a compass bearing, so it means something else at every site;
+# - ring: distance [m] to the centre and signed offset [m] from the ring's centre line (+ outside),
+#   in a frame rotated so that counter-clockwise travel at the target's bearing is +x and the centre
+#   lies towards +y: nothing in it depends on the site's orientation or size.
+ROAD_CONTEXTS: Final[dict[str, tuple[str, str]]] = {
+    "lanes": ("d_y", "d_r"),
+    "centre": ("r", "theta"),
+    "ring": ("r", "d_ring"),
+}
+# contexts each data set can be prepared with; the first is the paper's (and old checkpoints')
+DATASET_CONTEXTS: Final[dict[str, tuple[str, ...]]] = {"highd": ("lanes",), "round": ("centre", "ring")}
 ROAD_FEATURES: Final[dict[str, tuple[str, str]]] = {
-    "highd": ("d_y", "d_r"),  # lateral deviation from lane centre / road centre, in [-1, 1]
-    "round": ("r", "theta"),  # distance [m] and angle [rad] about the roundabout centre
+    name: ROAD_CONTEXTS[contexts[0]] for name, contexts in DATASET_CONTEXTS.items()
 }
 FEATURES: Final[dict[str, tuple[str, ...]]] = {
     name: KINEMATICS + extra for name, extra in ROAD_FEATURES.items()
 }
+
+
+def default_context(dataset: str, context: str | None = None) -> str:
+    """``context`` checked against ``dataset``; ``None`` gives the data set's paper context."""
+    if dataset not in DATASET_CONTEXTS:
+        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
+    allowed = DATASET_CONTEXTS[dataset]
+    if context is None:
+        return allowed[0]
+    if context not in allowed:
+        raise ValueError(f"road context {context!r} does not fit {dataset!r}; valid: {', '.join(allowed)}")
+    return context
+
+
 FEATURE_DIM: Final[int] = len(KINEMATICS) + 2  # 9
 
 AGENT_CLASSES: Final[tuple[str, ...]] = (

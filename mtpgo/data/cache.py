@@ -30,7 +30,7 @@ from mtpgo.data.dataset import SceneDataset, collate_scenes, concat_collated
 from mtpgo.data.features import HighwayRoad, Road
 from mtpgo.data.preprocess import PreprocessConfig, recording_scenes
 from mtpgo.data.readers import LOCATIONS_FILE, RecordingFiles, find_recordings, read_recording
-from mtpgo.scene import DATASETS
+from mtpgo.scene import DATASETS, default_context
 
 __all__ = ["SPLITS", "cache_key", "load_manifest", "load_split", "prepare", "split_recordings"]
 
@@ -103,7 +103,12 @@ def cache_key(
 def _road_json(road: Road) -> dict[str, Any]:
     if isinstance(road, HighwayRoad):
         return {"lane_markings": list(road.lane_markings), "driving_direction": road.driving_direction}
-    return {"centre": list(road.centre)}
+    ring = (
+        {}
+        if road.inner_radius is None
+        else {"inner_radius": road.inner_radius, "outer_radius": road.outer_radius}
+    )
+    return {"centre": list(road.centre)} | ring
 
 
 def _process(job: tuple[RecordingFiles, PreprocessConfig, tuple[float, float] | None]) -> dict[str, Any]:
@@ -182,6 +187,7 @@ def prepare(
         samples[name] = len(tensors["ptr"]) - 1
     manifest = {
         "dataset": config.dataset,
+        "context": config.context,
         "key": key,
         "config": config.as_dict(),
         "centre_override": centre,
@@ -198,8 +204,20 @@ def prepare(
     return manifest | {"cached": False}
 
 
-def load_split(cache_dir: Path, dataset: str, split: str) -> SceneDataset:
-    """The scenes of ``split`` of ``dataset`` from a cache written by :func:`prepare`."""
+def load_split(cache_dir: Path, dataset: str, split: str, context: str | None = None) -> SceneDataset:
+    """The scenes of ``split`` of ``dataset`` from a cache written by :func:`prepare`.
+
+    Raises:
+        ValueError: ``context`` is given and the cache holds scenes of another road context.
+    """
+    if context is not None:
+        manifest = load_manifest(cache_dir, dataset) or {}
+        held = default_context(dataset, manifest.get("context"))
+        if held != default_context(dataset, context):
+            raise ValueError(
+                f"{Path(cache_dir) / dataset}: the scenes have road context {held!r}, "
+                f"the model reads {context!r}"
+            )
     if dataset not in DATASETS:
         raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
     if split not in SPLITS:

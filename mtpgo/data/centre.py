@@ -27,7 +27,7 @@ from mtpgo.data.errors import DataFormatError
 from mtpgo.data.features import wrap_angle
 from mtpgo.data.formats import VEHICLE_CLASSES
 
-__all__ = ["estimate_centre"]
+__all__ = ["DEFAULT_RING_RADIUS", "RING_HALF_WIDTH", "estimate_centre", "estimate_ring"]
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,10 @@ _RADIUS_RANGE = (5.0, 60.0)  # m
 _REFINE_RADIUS = 10.0  # m
 _MIN_SAMPLES = 20
 _LAG = 5  # frames between the samples used for the course rate
+# ring estimate: samples moving along the ring (counter-clockwise) within this share of their speed
+_TANGENTIAL = 0.97
+RING_HALF_WIDTH = 2.4  # m, half a single-lane ring (the corpus draws 4.0-5.5 m rings)
+DEFAULT_RING_RADIUS = 19.0  # m, centre line taken when nothing circles (the corpus's median ring)
 
 
 class _TrackLike(Protocol):
@@ -99,3 +103,27 @@ def estimate_centre(tracks: Sequence[_TrackLike], frame_rate: float, source: Pat
         "%s: roundabout centre estimated at (%.2f, %.2f) from %d samples", source.name, *est, len(centres)
     )
     return float(est[0]), float(est[1])
+
+
+def estimate_ring(
+    xy: NDArray[np.float64], velocity: NDArray[np.float64], centre: tuple[float, float], min_samples: int = 1
+) -> tuple[float, float, bool]:
+    """``(inner_radius, outer_radius, found)`` of the ring about ``centre`` from observed motion.
+
+    Samples ``xy`` (K, 2) [m] with velocities (K, 2) [m/s] that move faster than 2 m/s, lie 5-60 m
+    from the centre and travel counter-clockwise along the circle through them (the tangential share
+    of the velocity at least 0.97) are on the ring; its centre line is their median distance to the
+    centre, and the ring is :data:`RING_HALF_WIDTH` to either side. With fewer than ``min_samples``
+    such samples the centre line is :data:`DEFAULT_RING_RADIUS` and ``found`` is False.
+    """
+    d = np.asarray(xy, dtype=np.float64).reshape(-1, 2) - np.asarray(centre, dtype=np.float64)
+    v = np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
+    r = np.hypot(d[:, 0], d[:, 1])
+    speed = np.hypot(v[:, 0], v[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tangential = (d[:, 0] * v[:, 1] - d[:, 1] * v[:, 0]) / (r * speed)  # CCW share of the speed
+    on = (speed > _MIN_SPEED) & (r > _RADIUS_RANGE[0]) & (r < _RADIUS_RANGE[1]) & (tangential > _TANGENTIAL)
+    found = int(on.sum()) >= max(1, min_samples)
+    ring = float(np.median(r[on])) if found else DEFAULT_RING_RADIUS
+    ring = max(ring, RING_HALF_WIDTH + 1.0)
+    return ring - RING_HALF_WIDTH, ring + RING_HALF_WIDTH, found

@@ -11,7 +11,7 @@ import logging
 import sys
 from pathlib import Path
 
-from mtpgo.scene import DATASETS
+from mtpgo.scene import DATASETS, ROAD_CONTEXTS
 
 __all__ = ["add_data_commands", "register"]
 
@@ -44,6 +44,7 @@ def _prepare(args: argparse.Namespace) -> int:
         seed=args.seed,
         split=args.split,
         min_target_future=args.min_target_future,
+        context=args.context,
     )
     manifest = prepare(args.raw, args.out, config, centre=args.centre, workers=args.workers, force=args.force)
     summary = {k: manifest[k] for k in ("dataset", "key", "cached", "samples", "recordings")}
@@ -89,6 +90,11 @@ def add_data_commands(data_sub: argparse._SubParsersAction) -> None:
     prep.add_argument("--raw", required=True, type=Path, help="folder of NN_tracks.csv ... (or its data/)")
     prep.add_argument("--out", required=True, type=Path, help="cache folder (one sub-folder per dataset)")
     prep.add_argument("--centre", type=_centre, help="roundabout centre X,Y [m] in the tracks' frame")
+    prep.add_argument(
+        "--context",
+        choices=sorted(ROAD_CONTEXTS),
+        help="road context of the features (default: the data set's paper context; see docs/data.md)",
+    )
     prep.add_argument("--stride", type=int, default=5, help="prediction every K down-sampled frames")
     prep.add_argument("--seed", type=int, default=0, help="seed of the recording-level split")
     prep.add_argument("--split", type=_fractions, default=(0.7, 0.15, 0.15), help="TRAIN,VAL,TEST")

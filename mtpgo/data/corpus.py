@@ -34,13 +34,23 @@ from mtpgo.data.synth.generate import FIRST_RECORDING_ID
 from mtpgo.data.synth.sites import SITE_FAMILIES
 from mtpgo.scene import DATASETS
 
-__all__ = ["CORPUS", "CORPUS_SETS", "DEFAULT_CORPUS_ROOT", "CorpusPart", "build_corpus", "corpus_cache"]
+__all__ = [
+    "CORPUS",
+    "CORPUS_CONTEXT",
+    "CORPUS_SETS",
+    "DEFAULT_CORPUS_ROOT",
+    "CorpusPart",
+    "build_corpus",
+    "corpus_cache",
+]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_CORPUS_ROOT: Final[Path] = Path(__file__).resolve().parents[2] / "data_cache" / "corpus"
 # road type of each data set
 _KIND: Final[dict[str, str]] = {"highd": "highway", "round": "roundabout"}
+# road context the corpus is prepared in: the one that does not depend on the site's orientation or size
+CORPUS_CONTEXT: Final[dict[str, str]] = {"highd": "lanes", "round": "ring"}
 TRAIN_SPLIT: Final[tuple[float, float, float]] = (0.85, 0.15, 0.0)  # by site: no test split
 TEST_ONLY: Final[tuple[float, float, float]] = (0.0, 0.0, 1.0)
 
@@ -166,7 +176,13 @@ def build_corpus(
                 _generate(dataset, name, part, raw, parts["train"], workers)
                 entry = {"spec": spec, "generate_s": round(time.perf_counter() - start, 2)}
             start = time.perf_counter()
-            config = PreprocessConfig(dataset=dataset, stride=STRIDE, seed=SPLIT_SEED, split=part.split)
+            config = PreprocessConfig(
+                dataset=dataset,
+                stride=STRIDE,
+                seed=SPLIT_SEED,
+                split=part.split,
+                context=CORPUS_CONTEXT[dataset],
+            )
             cache = corpus_cache(root, name)
             manifest = prepare(raw, cache, config, workers=workers)
             if not manifest.get("cached"):

@@ -30,6 +30,7 @@ __all__ = [
     "RoundaboutRoad",
     "highway_features",
     "lane_deviation",
+    "ring_features",
     "road_deviation",
     "road_features",
     "roundabout_features",
@@ -78,19 +79,48 @@ class HighwayRoad:
 
 @dataclass(frozen=True)
 class RoundaboutRoad:
-    """A roundabout, described by its centre in the world frame.
+    """A roundabout, described by its centre and (for the ``ring`` context) its ring, world frame.
 
     Args:
         centre: world (x, y) [m] of the roundabout centre.
+        inner_radius: radius [m] of the central island's edge (the ring's inner edge), or ``None``.
+        outer_radius: radius [m] of the ring's outer edge, or ``None``; given together with
+            ``inner_radius``.
     """
 
     centre: tuple[float, float]
+    inner_radius: float | None = None
+    outer_radius: float | None = None
 
-    def __init__(self, centre: Sequence[float]) -> None:
+    def __init__(
+        self, centre: Sequence[float], inner_radius: float | None = None, outer_radius: float | None = None
+    ) -> None:
         values = tuple(float(c) for c in centre)
         if len(values) != 2 or not np.all(np.isfinite(values)):
             raise ValueError(f"centre must be two finite numbers (x, y), got {list(centre)}")
+        if (inner_radius is None) != (outer_radius is None):
+            raise ValueError("inner_radius and outer_radius go together: give both or neither")
+        if inner_radius is not None and outer_radius is not None:
+            inner, outer = float(inner_radius), float(outer_radius)
+            if not (np.isfinite(inner) and np.isfinite(outer) and 0.0 <= inner < outer):
+                raise ValueError(
+                    f"ring radii must be finite with 0 <= inner < outer, got {inner_radius}, {outer_radius}"
+                )
+            inner_radius, outer_radius = inner, outer
         object.__setattr__(self, "centre", values)
+        object.__setattr__(self, "inner_radius", inner_radius)
+        object.__setattr__(self, "outer_radius", outer_radius)
+
+    @property
+    def ring_radius(self) -> float | None:
+        """Radius [m] of the ring's centre line, ``None`` when the ring is not known."""
+        if self.inner_radius is None or self.outer_radius is None:
+            return None
+        return 0.5 * (self.inner_radius + self.outer_radius)
+
+    def with_ring(self, inner_radius: float, outer_radius: float) -> RoundaboutRoad:
+        """This roundabout with the given ring."""
+        return RoundaboutRoad(self.centre, inner_radius, outer_radius)
 
 
 Road = HighwayRoad | RoundaboutRoad
@@ -176,12 +206,37 @@ def roundabout_features(xy: ArrayLike, road: RoundaboutRoad) -> FloatArray:
     return np.stack([np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx))], axis=-1)
 
 
-def road_features(xy: ArrayLike, road: Road) -> FloatArray:
-    """The two road features of Table I for world positions ``xy`` (..., 2): shape (..., 2).
+def ring_features(xy: ArrayLike, road: RoundaboutRoad) -> FloatArray:
+    r"""``(r, d_ring)``: distance to the centre and signed offset from the ring's centre line [m].
 
-    Highway: ``(d_y, d_r)``; roundabout: ``(r, theta)``.
+    .. math::
+        r = \lVert p - c \rVert, \qquad d_{ring} = r - \tfrac{1}{2}(r_{inner} + r_{outer})
+
+    positive outside the ring's centre line. Shape ``xy.shape[:-1] + (2,)``.
+
+    Raises:
+        ValueError: the road has no ring radii.
+    """
+    ring = road.ring_radius
+    if ring is None:
+        raise ValueError("the ring context needs the roundabout's inner_radius and outer_radius")
+    r = roundabout_features(xy, road)[..., 0]
+    return np.stack([r, r - ring], axis=-1)
+
+
+def road_features(xy: ArrayLike, road: Road, context: str | None = None) -> FloatArray:
+    """The two road features of ``context`` for world positions ``xy`` (..., 2): shape (..., 2).
+
+    ``lanes`` (highway): ``(d_y, d_r)``; ``centre`` (roundabout): ``(r, theta)``; ``ring``
+    (roundabout): ``(r, d_ring)``. ``None`` takes the road's paper context (lanes or centre).
     """
     p = np.asarray(xy, dtype=np.float64)
     if isinstance(road, HighwayRoad):
+        if context not in (None, "lanes"):
+            raise ValueError(f"a highway has the lanes context, not {context!r}")
         return highway_features(p[..., 1], road)
+    if context == "ring":
+        return ring_features(p, road)
+    if context not in (None, "centre"):
+        raise ValueError(f"a roundabout has the centre or ring context, not {context!r}")
     return roundabout_features(p, road)

@@ -26,7 +26,7 @@ from torch_geometric.data import Data
 from mtpgo.data.formats import VEHICLE_CLASSES
 from mtpgo.data.readers import Recording, Track
 from mtpgo.data.scenes import AgentHistory, build_scene
-from mtpgo.scene import DATASETS, DT, HISTORY_STEPS, HORIZON_STEPS, MAX_NEIGHBOURS
+from mtpgo.scene import DATASETS, DT, HISTORY_STEPS, HORIZON_STEPS, MAX_NEIGHBOURS, default_context
 
 __all__ = [
     "NEIGHBOUR_RADIUS",
@@ -54,6 +54,8 @@ class PreprocessConfig:
         min_target_future: future steps (1..25) a target must be observed on.
         neighbour_radius: [m]; ``None`` takes :data:`NEIGHBOUR_RADIUS` of the dataset.
         max_neighbours: at most this many neighbours per scene.
+        context: road context of the scenes (:data:`mtpgo.scene.DATASET_CONTEXTS`); ``None`` takes
+            the data set's paper context.
     """
 
     dataset: str
@@ -64,6 +66,7 @@ class PreprocessConfig:
     neighbour_radius: float | None = None
     max_neighbours: int = MAX_NEIGHBOURS
     version: int = field(default=PREPROCESS_VERSION)
+    context: str | None = None
 
     def __post_init__(self) -> None:
         if self.dataset not in DATASETS:
@@ -77,6 +80,7 @@ class PreprocessConfig:
         if self.max_neighbours < 0:
             raise ValueError(f"max_neighbours must be >= 0, got {self.max_neighbours}")
         object.__setattr__(self, "split", tuple(float(f) for f in self.split))
+        object.__setattr__(self, "context", default_context(self.dataset, self.context))
 
     @property
     def radius(self) -> float:
@@ -185,6 +189,7 @@ def recording_scenes(recording: Recording, config: PreprocessConfig) -> list[Dat
                 target=0,
                 recording_id=recording.recording_id,
                 frame=f0 + g * factor,
+                context=config.context,
             )
             scenes.append(data)
     return scenes

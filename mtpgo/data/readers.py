@@ -11,7 +11,9 @@ Conversions (see :mod:`mtpgo.data.formats` for the native layouts):
   radians, wrapped to (-pi, pi]. Length and width from tracksMeta. The roundabout centre comes from,
   in order: the ``centre`` argument, a ``locations.json`` next to the recordings mapping ``locationId``
   to ``{"centre": [x, y]}``, or an estimate from the recording's own trajectories
-  (:func:`mtpgo.data.centre.estimate_centre`).
+  (:func:`mtpgo.data.centre.estimate_centre`). The ring (``innerRadius``, ``outerRadius``) comes
+  from the same ``locations.json`` entry (the SUMO generator writes it), else from the vehicles that
+  circle the centre (:func:`mtpgo.data.centre.estimate_ring`); rounD's lanelet2 maps are not read.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import re
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,11 +29,11 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from mtpgo.data.centre import estimate_centre
+from mtpgo.data.centre import estimate_centre, estimate_ring
 from mtpgo.data.csvio import check_frames_in_order, parse_floats, read_table
 from mtpgo.data.errors import DataFormatError
 from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, wrap_angle
-from mtpgo.data.formats import BACKGROUND_SUFFIX, FILE_SUFFIX, REQUIRED
+from mtpgo.data.formats import BACKGROUND_SUFFIX, FILE_SUFFIX, REQUIRED, VEHICLE_CLASSES
 from mtpgo.scene import AGENT_CLASSES, DATASETS
 
 __all__ = [
@@ -48,6 +50,7 @@ log = logging.getLogger(__name__)
 
 LOCATIONS_FILE = "locations.json"
 _CLASS_ALIASES = {"truck_bus": "truck"}  # inD-style spelling
+_MIN_RING_SAMPLES = 20  # circling samples a recording needs for its own ring estimate
 _MIN_HEADING_SPEED = 0.5  # m/s, below it highD yaw falls back to the driving direction
 
 
@@ -205,7 +208,10 @@ def _highway_roads(files: RecordingFiles, rec: pd.DataFrame) -> dict[int, Road]:
     return roads
 
 
-def _location_centre(files: RecordingFiles, location_id: int | None) -> tuple[float, float] | None:
+def _location(
+    files: RecordingFiles, location_id: int | None
+) -> tuple[tuple[float, float], tuple[float, float] | None] | None:
+    """``(centre, (inner, outer) or None)`` of the location in ``locations.json``, if it has one."""
     path = files.tracks.parent / LOCATIONS_FILE
     if location_id is None or not path.is_file():
         return None
@@ -214,9 +220,46 @@ def _location_centre(files: RecordingFiles, location_id: int | None) -> tuple[fl
         if entry is None:
             return None
         cx, cy = (float(v) for v in entry["centre"])
+        ring = None
+        if "innerRadius" in entry or "outerRadius" in entry:
+            ring = (float(entry["innerRadius"]), float(entry["outerRadius"]))
     except (ValueError, TypeError, KeyError, AttributeError) as exc:
-        raise DataFormatError(path, f'expected {{"<locationId>": {{"centre": [x, y]}}}}: {exc}') from None
-    return cx, cy
+        raise DataFormatError(
+            path,
+            f'expected {{"<locationId>": {{"centre": [x, y], "innerRadius": r, "outerRadius": R}}}}: {exc}',
+        ) from None
+    return (cx, cy), ring
+
+
+def _roundabout_road(
+    files: RecordingFiles,
+    location_id: int | None,
+    tracks: Sequence[Track],
+    frame_rate: float,
+    centre: tuple[float, float] | None,
+) -> RoundaboutRoad:
+    """The centre from ``centre``, ``locations.json`` or the tracks; the ring from the file or the tracks."""
+    known = _location(files, location_id)
+    ring = known[1] if known is not None and centre is None else None
+    xy = (
+        centre
+        or (known[0] if known is not None else None)
+        or estimate_centre(tracks, frame_rate, files.tracks)
+    )
+    if ring is None:
+        states = np.concatenate(
+            [t.states for t in tracks if t.agent_class in VEHICLE_CLASSES] or [np.empty((0, 7))]
+        )
+        inner, outer, found = estimate_ring(states[:, 0:2], states[:, 2:4], xy, min_samples=_MIN_RING_SAMPLES)
+        if not found:
+            log.warning(
+                "%s: too few circling samples for the ring; taking a %.0f m ring", files.tracks.name, outer
+            )
+        ring = (inner, outer)
+    try:
+        return RoundaboutRoad(xy, *ring)
+    except ValueError as exc:
+        raise DataFormatError(files.tracks.parent / LOCATIONS_FILE, str(exc)) from None
 
 
 def read_recording(
@@ -283,12 +326,7 @@ def read_recording(
     if dataset == "highd":
         roads = _highway_roads(files, rec)
     else:
-        xy = (
-            centre
-            or _location_centre(files, location_id)
-            or estimate_centre(tracks, frame_rate, files.tracks)
-        )
-        roads = {0: RoundaboutRoad(xy)}
+        roads = {0: _roundabout_road(files, location_id, tracks, frame_rate, centre)}
     return Recording(
         dataset, rec_id, location_id, frame_rate, tuple(tracks), roads, files.csvs, files.background
     )

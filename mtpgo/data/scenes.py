@@ -11,8 +11,10 @@ Frames.
     on highways with driving direction 1, rotated by 180 degrees (x -> -x and y -> -y of the world
     frame, which is x -> -x alone of highD's y-down image frame). In the scene frame the target always
     travels along +x with its left side towards +y; the rotation keeps the frame right-handed, so left
-    stays left. On roundabouts the scene frame is only translated. With ``s = -1`` if flipped else
-    ``+1`` and origin ``o``:
+    stays left. On roundabouts the scene frame is only translated, except in the ``ring`` road
+    context, where it is also rotated so that counter-clockwise travel at the target's bearing from
+    the centre is +x and the centre lies towards +y (:class:`SceneFrame` ``rotation``). Without a
+    rotation, with ``s = -1`` if flipped else ``+1`` and origin ``o``:
 
     .. math::
         p_{scene} = s (p_{world} - o), \quad v_{scene} = s\, v_{world}, \quad
@@ -34,7 +36,15 @@ from numpy.typing import ArrayLike, NDArray
 from torch_geometric.data import Data
 
 from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, road_features, wrap_angle
-from mtpgo.scene import AGENT_CLASSES, DATASETS, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS, KINEMATICS
+from mtpgo.scene import (
+    AGENT_CLASSES,
+    DATASETS,
+    FEATURE_DIM,
+    HISTORY_STEPS,
+    HORIZON_STEPS,
+    KINEMATICS,
+    default_context,
+)
 
 __all__ = ["AgentHistory", "SceneFrame", "build_scene", "class_index"]
 
@@ -85,57 +95,88 @@ class AgentHistory:
 
 @dataclass(frozen=True)
 class SceneFrame:
-    """The scene frame of one scene: ``p_scene = s (p_world - origin)``, ``s = -1 if flip else 1``.
+    r"""The scene frame of one scene: :math:`p_{scene} = R(-h)(p_{world} - o)`.
+
+    ``h`` is the heading of the scene's +x axis in the world: pi where ``flip`` (highway driving
+    direction 1), ``rotation`` otherwise (0 but for the roundabout ``ring`` context).
 
     Args:
         origin: world (x, y) [m] of the target at t0.
         flip: True where the frame is rotated by 180 degrees (highway driving direction 1).
+        rotation: heading [rad] of the scene's +x axis in the world when not flipped.
     """
 
     origin: tuple[float, float]
     flip: bool
+    rotation: float = 0.0
 
     @property
     def sign(self) -> float:
         """``s``: -1.0 if flipped else 1.0."""
         return -1.0 if self.flip else 1.0
 
+    @property
+    def heading(self) -> float:
+        """``h``: heading [rad] of the scene's +x axis in the world frame."""
+        return float(np.pi) if self.flip else self.rotation
+
     @classmethod
     def from_data(cls, data: Data, index: int = 0) -> SceneFrame:
-        """The frame of scene ``index`` of a :class:`Data` or a PyG ``Batch`` (``origin``, ``flip``)."""
+        """The frame of scene ``index`` of a :class:`Data` or a PyG ``Batch`` (``origin``, ``flip``).
+
+        Scenes do not store the ``ring`` context's rotation; this frame has none.
+        """
         origin = data.origin[index].tolist()
         return cls(origin=(float(origin[0]), float(origin[1])), flip=bool(data.flip[index]))
 
-    def to_scene(self, xy: ArrayT) -> ArrayT:
-        """World positions (..., 2) -> scene positions (..., 2); numpy or torch, dtype kept."""
-        origin = _like(self.origin, xy)
-        return (xy - origin) * self.sign
+    def _rotate(self, v: ArrayT, angle: float) -> ArrayT:
+        """Vectors (..., 2) turned counter-clockwise by ``angle`` (exact for 0 and the flip)."""
+        if angle == 0.0:
+            return v
+        c, s = float(np.cos(angle)), float(np.sin(angle))
+        x, y = v[..., 0], v[..., 1]
+        if isinstance(v, torch.Tensor):
+            return torch.stack([c * x - s * y, s * x + c * y], dim=-1)
+        return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
-    def to_world(self, xy: ArrayT) -> ArrayT:
-        """Scene positions (..., 2) -> world positions (..., 2); numpy or torch, dtype kept."""
-        origin = _like(self.origin, xy)
-        return xy * self.sign + origin
+    def vec_to_scene(self, v: ArrayT) -> ArrayT:
+        """World vectors (velocities, accelerations) (..., 2) -> scene vectors."""
+        return v * self.sign if self.rotation == 0.0 or self.flip else self._rotate(v, -self.rotation)
 
     def vec_to_world(self, v: ArrayT) -> ArrayT:
         """Scene vectors (velocities, accelerations) (..., 2) -> world vectors."""
-        return v * self.sign
+        return v * self.sign if self.rotation == 0.0 or self.flip else self._rotate(v, self.rotation)
+
+    def to_scene(self, xy: ArrayT) -> ArrayT:
+        """World positions (..., 2) -> scene positions (..., 2); numpy or torch, dtype kept."""
+        return self.vec_to_scene(xy - _like(self.origin, xy))
+
+    def to_world(self, xy: ArrayT) -> ArrayT:
+        """Scene positions (..., 2) -> world positions (..., 2); numpy or torch, dtype kept."""
+        return self.vec_to_world(xy) + _like(self.origin, xy)
 
     def cov_to_world(self, cov: ArrayT) -> ArrayT:
-        r"""Scene position covariances (..., 2, 2) -> world: :math:`R \Sigma R^T` with :math:`R = sI`.
+        r"""Scene position covariances (..., 2, 2) -> world: :math:`R \Sigma R^T`.
 
-        A rotation by 180 degrees leaves a covariance unchanged, so this returns a copy of ``cov``;
-        it exists so that callers do not rely on that fact.
+        A rotation by 180 degrees leaves a covariance unchanged (a copy is returned).
         """
-        return cov * (self.sign * self.sign)
+        if self.rotation == 0.0 or self.flip:
+            return cov * (self.sign * self.sign)
+        c, s = float(np.cos(self.rotation)), float(np.sin(self.rotation))
+        rot = np.array([[c, -s], [s, c]])
+        if isinstance(cov, torch.Tensor):
+            r = torch.as_tensor(rot, dtype=cov.dtype, device=cov.device)
+            return r @ cov @ r.T
+        return (rot @ cov @ rot.T).astype(cov.dtype, copy=False)
 
     def angle_to_world(self, psi: ArrayT) -> ArrayT:
         """Scene yaw angles [rad] -> world yaw angles, wrapped to (-pi, pi]."""
-        if not self.flip:
+        if self.heading == 0.0:
             return psi
         if isinstance(psi, torch.Tensor):
-            wrapped = torch.remainder(psi, 2 * np.pi) - np.pi  # = wrap(psi + pi) in [-pi, pi)
+            wrapped = torch.remainder(psi + self.heading + np.pi, 2 * np.pi) - np.pi
             return torch.where(wrapped == -np.pi, torch.full_like(wrapped, np.pi), wrapped)
-        return wrap_angle(psi + np.pi).astype(psi.dtype)
+        return wrap_angle(psi + self.heading).astype(psi.dtype)
 
 
 def _like(values: tuple[float, float], ref: ArrayT) -> ArrayT:
@@ -203,8 +244,9 @@ def _to_scene_kinematics(states: NDArray[np.float64], frame: SceneFrame) -> NDAr
     """World (..., 7) kinematics -> scene frame (positions, velocities, accelerations, yaw)."""
     out = np.empty_like(states)
     out[..., 0:2] = frame.to_scene(states[..., 0:2])
-    out[..., 2:6] = states[..., 2:6] * frame.sign
-    out[..., 6] = wrap_angle(states[..., 6] + (np.pi if frame.flip else 0.0))
+    out[..., 2:4] = frame.vec_to_scene(states[..., 2:4])
+    out[..., 4:6] = frame.vec_to_scene(states[..., 4:6])
+    out[..., 6] = wrap_angle(states[..., 6] - frame.heading)
     return out + 0.0  # no negative zeros
 
 
@@ -216,6 +258,7 @@ def build_scene(
     *,
     recording_id: int = 0,
     frame: int = 0,
+    context: str | None = None,
 ) -> tuple[Data, SceneFrame]:
     """Build the :mod:`mtpgo.scene` layout of one scene.
 
@@ -227,6 +270,8 @@ def build_scene(
         target: index of the target agent in ``agents``.
         recording_id: stored as the graph-level ``recording_id``.
         frame: frame of t0 in the 25 Hz recording, stored as the graph-level ``frame``.
+        context: road context (:data:`mtpgo.scene.ROAD_CONTEXTS`); ``None`` takes the data set's
+            paper context. ``ring`` needs the roundabout's ring radii.
 
     Returns:
         ``(data, scene_frame)``: the scene (node attributes ``x`` (n, T, 9), ``hist_mask`` (n, T),
@@ -239,6 +284,7 @@ def build_scene(
             non-finite present values, or an agent absent at t0.
     """
     _check_dataset_road(dataset, road)
+    context = default_context(dataset, context)
     if not agents:
         raise ValueError("a scene needs at least one agent")
     if not 0 <= target < len(agents):
@@ -256,11 +302,16 @@ def build_scene(
 
     origin = (float(hist[target, -1, 0]), float(hist[target, -1, 1]))
     flip = isinstance(road, HighwayRoad) and road.driving_direction == 1
-    scene_frame = SceneFrame(origin=origin, flip=flip)
+    rotation = 0.0
+    if context == "ring" and isinstance(road, RoundaboutRoad):
+        # +x along counter-clockwise travel at the target's bearing, the centre towards +y
+        bearing = np.arctan2(origin[1] - road.centre[1], origin[0] - road.centre[0])
+        rotation = float(wrap_angle(bearing + 0.5 * np.pi))
+    scene_frame = SceneFrame(origin=origin, flip=flip, rotation=rotation)
 
     x = np.zeros((n, steps, FEATURE_DIM))
     x[..., :_K] = _to_scene_kinematics(hist, scene_frame)
-    x[..., _K:] = road_features(hist[..., 0:2], road) + 0.0
+    x[..., _K:] = road_features(hist[..., 0:2], road, context) + 0.0
     x[~hist_mask] = 0.0
     y = _to_scene_kinematics(fut, scene_frame)
     y[~fut_mask] = 0.0

@@ -14,16 +14,18 @@ from typing import Any, Final
 from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import JACOBIANS, MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
-from mtpgo.scene import DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS
+from mtpgo.scene import DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS, default_context
 
 __all__ = ["DEFAULT_FEATURE_SCALE", "ModelConfig"]
 
 # Fixed divisors applied to the node features before the network sees them, in FEATURES order
 # (x, y [m], vx, vy [m/s], ax, ay [m/s^2], psi [rad], then the two road features). They bring raw SI
 # features to order one so that the tanh/sigmoid gates of the graph-GRU do not saturate at init.
+# Keyed by road context (mtpgo.scene.ROAD_CONTEXTS).
 DEFAULT_FEATURE_SCALE: Final[dict[str, tuple[float, ...]]] = {
-    "highd": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 1.0, 1.0),  # d_y, d_r already in [-1, 1]
-    "round": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 20.0, 1.0),  # r [m], theta [rad]
+    "lanes": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 1.0, 1.0),  # d_y, d_r already in [-1, 1]
+    "centre": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 20.0, 1.0),  # r [m], theta [rad]
+    "ring": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 20.0, 10.0),  # r [m], d_ring [m]
 }
 
 _SolverOption = float | int | str | bool
@@ -61,7 +63,7 @@ class ModelConfig:
             inputs).
         dropout: dropout probability inside the decoder (training only).
         feature_scale: divisors of the ``FEATURE_DIM`` node features; ``None`` takes
-            :data:`DEFAULT_FEATURE_SCALE` of the dataset.
+            :data:`DEFAULT_FEATURE_SCALE` of the road context.
         solver_options: keyword options of :func:`mtpgo.models.solvers.get_solver` (e.g. ``rtol``).
         gnn: how the GAT+ layers run, one of :data:`mtpgo.models.dense.GNN_BACKENDS`: ``"dense"``
             (over padded scenes, no scatter; every shipped checkpoint) or ``"pyg"`` (PyG's GATv2Conv
@@ -86,6 +88,9 @@ class ModelConfig:
             model on a highway otherwise has to output 30 m/s to 0.1 %. A deviation from the paper's
             parametrisation; checkpoints written before the field existed read as ``False``
             (:func:`mtpgo.models.build.with_legacy_defaults`).
+        context: road context of the node features (:data:`mtpgo.scene.DATASET_CONTEXTS`): the
+            cache the model is trained on decides it; ``None`` is the data set's paper context
+            (``lanes``, ``centre``), as checkpoints written before the field existed read.
 
     Stored configs may name ``node_origin`` (a removed field): ``"frame"``, what every model does, is
     accepted and dropped by :meth:`from_dict`; any other value is an error.
@@ -112,9 +117,11 @@ class ModelConfig:
     scale_inputs: bool = True
     node_output_scale: float | None = None
     input_offset: bool = True
+    context: str | None = None
 
     def __post_init__(self) -> None:
         _check_choice("dataset", self.dataset, DATASETS)
+        default_context(self.dataset, self.context)
         _check_choice("motion model", self.motion, list(MOTION_MODELS))
         _check_choice("solver", self.solver, SOLVERS)
         _check_choice("jacobian", self.jacobian, JACOBIANS)
@@ -164,7 +171,19 @@ class ModelConfig:
     @property
     def scale(self) -> tuple[float, ...]:
         """The feature divisors actually used."""
-        return self.feature_scale if self.feature_scale is not None else DEFAULT_FEATURE_SCALE[self.dataset]
+        return (
+            self.feature_scale if self.feature_scale is not None else DEFAULT_FEATURE_SCALE[self.road_context]
+        )
+
+    @property
+    def reads_context(self) -> str | None:
+        """The road context whose features the model reads; ``None`` for the baselines (they read none)."""
+        return self.road_context if self.learnable else None
+
+    @property
+    def road_context(self) -> str:
+        """The road context actually used (``context``, else the data set's paper context)."""
+        return default_context(self.dataset, self.context)
 
     @property
     def model_id(self) -> str:

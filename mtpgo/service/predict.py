@@ -87,7 +87,7 @@ def _prepare(
         loc = ("scenes", i)
         try:
             model = registry.resolve(scene.model or request.model, road, loc)
-            ready = prepare_scene(scene, i, model.info.dataset, model.steps)
+            ready = prepare_scene(scene, i, model.info.dataset, model.steps, model.context)
         except InvalidInput as exc:
             problems.extend(exc.errors)
             continue
@@ -164,6 +164,7 @@ async def run_predict(
                 "timestamps": future_times(scene.t0, out.mean.shape[2], options.decimals),
                 "agents": agent_predictions(scene, out, options, wanted),
                 "calibrated": calibration is not None,
+                "estimated": list(scene.estimated),
                 "timing": _timing(batch, total_ms).model_dump(),
             }
         )

@@ -6,10 +6,11 @@ mirrors a y-down client frame into the world frame and calls :func:`mtpgo.data.b
 path that preprocesses training data. :func:`agent_predictions` maps a model's scene-frame mixture back:
 
 .. math::
-    \mu_{client} = M (s\,\mu_{scene} + o), \qquad \Sigma_{client} = M \Sigma_{world} M^T,
+    \mu_{client} = M (R\,\mu_{scene} + o), \qquad \Sigma_{client} = M R \Sigma_{scene} R^T M^T,
     \qquad M = \mathrm{diag}(1, \pm 1)
 
-with the scene frame's sign ``s`` and origin ``o`` (:class:`mtpgo.data.SceneFrame`) and ``M`` the y
+with the scene frame's rotation ``R`` (the identity, the highway flip -I or the ``ring`` context's
+rotation) and origin ``o`` (:class:`mtpgo.data.SceneFrame`) and ``M`` the y
 mirror of a y-down client frame.
 """
 
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 from torch_geometric.data import Data
 
 from mtpgo.data import AgentHistory, HighwayRoad, Road, RoundaboutRoad, SceneFrame, build_scene
+from mtpgo.data.centre import estimate_ring
 from mtpgo.scene import DT
 from mtpgo.service.errors import InvalidInput, detail
 from mtpgo.service.history import resample_history
@@ -74,6 +76,7 @@ class PreparedScene:
     t0: float
     agent_ids: list[AgentId]
     scene_id: str | None
+    estimated: tuple[str, ...] = ()
 
     @property
     def agents(self) -> int:
@@ -85,11 +88,21 @@ def _road(scene: SceneInput, y_sign: float) -> Road:
     road = scene.road
     if isinstance(road, WireHighway):
         return HighwayRoad([y_sign * m for m in road.lane_markings], road.driving_direction)
-    return RoundaboutRoad((road.centre[0], y_sign * road.centre[1]))
+    return RoundaboutRoad((road.centre[0], y_sign * road.centre[1]), road.inner_radius, road.outer_radius)
 
 
-def prepare_scene(scene: SceneInput, index: int, dataset: str, steps: int) -> PreparedScene:
-    """Validate and convert scene ``index`` of a request for a model of ``dataset`` reading ``steps``.
+def _with_ring(road: RoundaboutRoad, histories: list[AgentHistory]) -> RoundaboutRoad:
+    """``road`` with the ring estimated from the present history steps of every agent."""
+    states = np.concatenate([h.states[h.present] for h in histories])
+    inner, outer, _ = estimate_ring(states[:, 0:2], states[:, 2:4], road.centre)
+    return road.with_ring(inner, outer)
+
+
+def prepare_scene(
+    scene: SceneInput, index: int, dataset: str, steps: int, context: str | None = None
+) -> PreparedScene:
+    """Validate and convert scene ``index`` of a request for a model of ``dataset`` reading ``steps``
+    in road ``context`` (``None``: the data set's paper context).
 
     Raises:
         InvalidInput: every problem found in the scene, each with its JSON path.
@@ -141,10 +154,13 @@ def prepare_scene(scene: SceneInput, index: int, dataset: str, steps: int) -> Pr
         histories.append(AgentHistory(states, present, agent.length, agent.width, agent.agent_class, j))
     if problems:
         raise InvalidInput(problems[0].message, problems)
-    data, frame = build_scene(histories, road, dataset, target)
+    estimated: tuple[str, ...] = ()
+    if context == "ring" and isinstance(road, RoundaboutRoad) and road.ring_radius is None:
+        road, estimated = _with_ring(road, histories), ("ring",)
+    data, frame = build_scene(histories, road, dataset, target, context=context)
     if data.x.shape[1] != steps:  # a model reading fewer steps than the data layout: keep the last ones
         data.x, data.hist_mask = data.x[:, -steps:], data.hist_mask[:, -steps:]
-    return PreparedScene(data, frame, y_sign, t0, ids, scene.id)
+    return PreparedScene(data, frame, y_sign, t0, ids, scene.id, estimated)
 
 
 def future_times(t0: float, steps: int, decimals: int) -> list[float]:

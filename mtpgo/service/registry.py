@@ -38,6 +38,7 @@ class LoadedModel:
     batcher: Batcher[PreparedScene, SceneOutput]
     metrics_verified: bool = True
     calibration: Calibration | None = None
+    context: str | None = None
 
     @property
     def id(self) -> str:
@@ -63,7 +64,10 @@ def _rank(model: LoadedModel) -> tuple[float, int, str]:
 def _pick_default(candidates: list[LoadedModel]) -> LoadedModel:
     """Automatic default of one road type: the best test ADE, but an ONNX-served model whose ADE is
     within :data:`DEFAULT_ADE_MARGIN` of the best one beats a torch-served one (it answers several
-    times faster); then :func:`_rank`."""
+    times faster); then :func:`_rank`. Models tested on sites their training never saw are preferred
+    to models tested on their own training sites: the two ADEs do not compare."""
+    unseen = [m for m in candidates if m.info.tested_on == "unseen sites" and math.isfinite(_ade(m))]
+    candidates = unseen or candidates
     best = min(_ade(m) for m in candidates)
     close = [m for m in candidates if _ade(m) <= best * (1.0 + DEFAULT_ADE_MARGIN)]
     onnx = [m for m in close if m.info.backend == "onnx"]

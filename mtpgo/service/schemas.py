@@ -189,6 +189,7 @@ class AgentInput(_Wire):
 
 
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+MAX_RING_RADIUS: Final = 500.0  # m, the largest roundabout ring a scene may describe
 MAX_MARKINGS: Final = 32  # lane markings of one carriageway at most
 
 # Narrowest lane a highway road context may describe [m]: narrower gaps are typing errors, and
@@ -231,6 +232,29 @@ class RoundaboutRoad(_Wire):
     centre: tuple[Coordinate, Coordinate] = Field(
         description="Roundabout centre [x, y] in metres, client's frame."
     )
+    inner_radius: float | None = Field(
+        default=None,
+        ge=0.0,
+        le=MAX_RING_RADIUS,
+        description="Radius [m] of the ring's inner edge (the central island). Models in the `ring` road "
+        "context need the ring; without it, it is estimated from the agents that circle the centre and the "
+        "scene's prediction lists `ring` under `estimated`.",
+    )
+    outer_radius: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=MAX_RING_RADIUS,
+        description="Radius [m] of the ring's outer edge; given together with `inner_radius`.",
+    )
+
+    @model_validator(mode="after")
+    def _ring(self) -> RoundaboutRoad:
+        if (self.inner_radius is None) != (self.outer_radius is None):
+            raise ValueError("inner_radius and outer_radius go together: give both or neither")
+        inner, outer = self.inner_radius, self.outer_radius
+        if inner is not None and outer is not None and not inner < outer:
+            raise ValueError(f"inner_radius ({inner}) must be smaller than outer_radius ({outer})")
+        return self
 
 
 RoadContext = Annotated[
@@ -351,6 +375,11 @@ class ScenePrediction(BaseModel):
         description="Whether a fitted calibration was applied (false: asked for the raw mixture, or the "
         "model has none).",
     )
+    estimated: list[str] = Field(
+        default_factory=list,
+        description="Road geometry the model needed that the scene did not give, estimated from the "
+        "agents' histories instead (`ring`: the roundabout's inner and outer radius).",
+    )
     timing: Timing
 
 
@@ -376,12 +405,21 @@ class ModelInfo(BaseModel):
     backend: Backend = Field(description="Runtime serving it: onnx when its rollout exports, else torch.")
     default: bool = Field(description="Whether it is the default model for its road type.")
     components: int = Field(description="Mixture components M.")
+    road_context: str = Field(
+        description="Road context of its features: `lanes` (highway), `centre` (the paper's roundabout "
+        "features about the centre) or `ring` (about the ring: needs or estimates the ring radii)."
+    )
     history_steps: int = Field(description="History steps at 0.2 s the model reads.")
     horizon_steps: int = Field(description="Predicted steps at 0.2 s.")
     input_bounds: dict[str, float] = Field(description="Symmetric clamp of each motion-model input.")
     parameters: int = Field(description="Trainable parameter count.")
     training: dict[str, Any] = Field(description="Training data and run facts from the checkpoint.")
     metrics: dict[str, float] = Field(description="Test metrics from the checkpoint (ADE, FDE, ...).")
+    tested_on: Literal["unseen sites", "own sites"] = Field(
+        default="own sites",
+        description="What `metrics` were measured on: `unseen sites` (sites that training never saw) or "
+        "`own sites` (held-out recordings of the training sites).",
+    )
     checkpoint: str = Field(description="Checkpoint file name inside the model store.")
     sha256: str = Field(description="SHA-256 of the checkpoint file.")
     calibration: dict[str, Any] | None = Field(

@@ -99,6 +99,11 @@ def _floats(value: Any) -> dict[str, float]:
     }
 
 
+def _data_facts(training: dict[str, Any]) -> dict[str, Any]:
+    data = training.get("data")
+    return data if isinstance(data, dict) else {}
+
+
 def model_info(model: MTPGO, meta: dict[str, Any], checkpoint: str, sha256: str, backend: str) -> ModelInfo:
     """The :class:`ModelInfo` of a loaded model (``meta``: its verified sidecar, else the checkpoint's
     metadata).
@@ -121,12 +126,14 @@ def model_info(model: MTPGO, meta: dict[str, Any], checkpoint: str, sha256: str,
         backend=backend,  # type: ignore[arg-type]
         default=False,
         components=cfg.components,
+        road_context=cfg.road_context,
         history_steps=cfg.num_history,
         horizon_steps=cfg.horizon,
         input_bounds=dict(zip(model.motion.input_names, bounds, strict=True)),
         parameters=sum(p.numel() for p in model.parameters() if p.requires_grad),
         training=strip_absolute_paths(training),
         metrics=_floats(meta.get("metrics")),
+        tested_on="unseen sites" if _data_facts(training).get("test_set") == "unseen" else "own sites",
         checkpoint=checkpoint,
         sha256=sha256,
         calibration=_calibration_block(model, meta),
@@ -211,7 +218,9 @@ def load_model(path: Path, settings: Settings, metrics: ServiceMetrics) -> Loade
     model, meta = load_checkpoint(raw.rel, data=raw.data)
     check_place(raw.rel, model.config.model_id, sidecar)
     road = DATASET_ROAD[model.config.dataset]
-    probe = prepare_scene(WARMUP_SCENES[road], 0, model.config.dataset, model.config.num_history)
+    probe = prepare_scene(
+        WARMUP_SCENES[road], 0, model.config.dataset, model.config.num_history, model.config.road_context
+    )
     runner = _runner(model, raw.sha256, settings, probe)
     backend = "onnx" if isinstance(runner, OnnxRunner) else "torch"
     info = model_info(model, sidecar if sidecar is not None else meta, raw.rel, raw.sha256, backend)
@@ -240,6 +249,7 @@ def load_model(path: Path, settings: Settings, metrics: ServiceMetrics) -> Loade
         batcher=batcher,
         metrics_verified=sidecar is not None,
         calibration=calibration,
+        context=model.config.road_context,
     )
 
 

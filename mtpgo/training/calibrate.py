@@ -76,7 +76,9 @@ def calibrate_checkpoint(path: Path, cache: Path, split: str = "val", out: Path 
     from mtpgo.data.cache import load_split
 
     model, meta = load_checkpoint(path)
-    model.calibration = fit_model_calibration(model, load_split(cache, model.config.dataset, split), split)
+    model.calibration = fit_model_calibration(
+        model, load_split(cache, model.config.dataset, split, model.config.reads_context), split
+    )
     save_checkpoint(out or path, model, meta)
     return model.calibration
 
@@ -100,7 +102,9 @@ def calibrate_store_entry(store: Path, model_id: str, cache: Path, split: str = 
         raise ValueError(f"no store entry {model_id!r} in {store}")
     pt, _ = entry_paths(store, model_id)
     model, _ = load_checkpoint(pt)
-    model.calibration = fit_model_calibration(model, load_split(cache, model.config.dataset, split), split)
+    model.calibration = fit_model_calibration(
+        model, load_split(cache, model.config.dataset, split, model.config.reads_context), split
+    )
     result = full_evaluation(model, cache, "test", timing_scenes=0)
     result.pop("inference")
     meta = {k: v for k, v in sidecar.items() if k not in _WRITER_KEYS} | result

@@ -197,6 +197,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         input_offset=args.input_offset,
         epochs=args.epochs,
         corpus=None if args.corpus is None else Path(args.corpus),
+        train_corpus=args.train_corpus,
     )
     return reproduce(options)
 
@@ -302,6 +303,11 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "--corpus",
         default=None,
         help="also score every entry on this corpus's unseen and out-of-range sites (docs/corpus.md)",
+    )
+    p.add_argument(
+        "--train-corpus",
+        action="store_true",
+        help="train every entry on the --corpus training sites and test it on the unseen sites",
     )
     p.add_argument("--entry", action="append", help="only this model id (repeatable)")
     p.add_argument("--docs", default=str(Path(__file__).resolve().parents[2] / "docs"), help="report folder")

@@ -223,7 +223,7 @@ def full_evaluation(
     from mtpgo.data.cache import load_split  # the data package is only needed here
     from mtpgo.training.timing import inference_times
 
-    data = load_split(cache, model.config.dataset, split)
+    data = load_split(cache, model.config.dataset, split, model.config.reads_context)
     metrics = evaluate_model(model, data, batch_size, uncertainty=True)
     timing = inference_times(model, data, timing_scenes) if timing_scenes > 0 else None
     unc = metrics["uncertainty"]

@@ -54,7 +54,7 @@ def evaluate_test_sets(
         cache = corpus_cache(corpus, name)
         if (name == "heldout" and not heldout) or not (cache / dataset / "test.pt").is_file():
             continue
-        data = load_split(cache, dataset, "test")
+        data = load_split(cache, dataset, "test", model.config.reads_context)
         metrics = evaluate_model(model, data, batch_size)
         out[name] = {"metrics": metrics["all"], "metrics_target": metrics["target"], "scenes": len(data)}
     if not out:

@@ -5,6 +5,11 @@ skipped, so the store grows across sessions. Each learned entry is one ``mtpgo t
 (one thread) with the per-model wall-clock budget, run ``jobs`` at a time; when it ends, its best
 checkpoint is evaluated on the test split and written to the store, and ``docs/results.md`` and its
 figures are regenerated.
+
+With ``train_corpus`` (``--train-corpus``) every entry trains on the corpus's training sites instead
+(:mod:`mtpgo.data.corpus`, prepared in :data:`mtpgo.data.corpus.CORPUS_CONTEXT`), its test split is
+the corpus's ``unseen`` set, and an entry counts as done only when its sidecar says it was trained on
+the corpus: a store of standard-data entries is retrained entry by entry.
 """
 
 from __future__ import annotations
@@ -63,7 +68,47 @@ class ReproduceOptions:
     input_offset: bool = True  # ModelConfig.input_offset of the trainings
     epochs: int = 100  # epochs of epoch_scenes scenes each training plans at most (the budget may cut it)
     corpus: Path | None = None  # score each entry on this corpus's unseen and out-of-range test sets
+    train_corpus: bool = False  # train on the corpus's training sites; test on its unseen sites
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Data:
+    """Where the entries of one run train and are tested, and the facts their sidecars record."""
+
+    train: Path  # cache root with the train/val splits
+    test: Path  # cache root whose test split is the entry's test split
+    facts: dict[str, Any]  # data set -> the data facts of the sidecar
+    corpus: bool
+
+    def done(self, store: Path, model_id: str) -> bool:
+        """Whether the store holds ``model_id`` trained on this run's data."""
+        sidecar = read_entry(store, model_id)
+        if sidecar is None:
+            return False
+        source = ((sidecar.get("training") or {}).get("data") or {}).get("source")
+        return not self.corpus or source == "corpus"
+
+
+def _corpus_data(corpus: Path) -> _Data:
+    from mtpgo.data.corpus import CORPUS_CONTEXT, corpus_cache
+
+    path = Path(corpus) / "corpus.json"
+    if not path.is_file():
+        raise ValueError(f"{corpus}: no corpus.json; build the corpus with `mtpgo data corpus` first")
+    built = json.loads(path.read_text())
+    facts = {
+        dataset: {
+            "source": "corpus",
+            "generator": "mtpgo data corpus",
+            "context": CORPUS_CONTEXT[dataset],
+            "train": parts.get("train"),
+            "test_set": "unseen",
+            "test": parts.get("unseen"),
+        }
+        for dataset, parts in built.items()
+    }
+    return _Data(corpus_cache(corpus, "train"), corpus_cache(corpus, "unseen"), facts, True)
 
 
 def _recipe(opts: ReproduceOptions) -> dict[str, Any]:
@@ -71,16 +116,16 @@ def _recipe(opts: ReproduceOptions) -> dict[str, Any]:
     return {k: getattr(opts, k) for k in keys}
 
 
-def _add_baseline(entry: GridEntry, opts: ReproduceOptions, cache: Path, standard: dict[str, Any]) -> None:
+def _add_baseline(entry: GridEntry, opts: ReproduceOptions, data: _Data) -> None:
     config = ModelConfig(dataset=entry.dataset, motion=entry.motion, solver=entry.solver)
     start = time.perf_counter()
-    sigma, record = fit_baseline_noise(config, load_split(cache, entry.dataset, "train"))
+    sigma, record = fit_baseline_noise(config, load_split(data.train, entry.dataset, "train"))
     model = baseline_model(config, sigma)
     fit_s = time.perf_counter() - start
-    result = full_evaluation(model, cache, "test", timing_scenes=opts.timing_scenes)
-    if opts.corpus is not None:  # trained on the standard data: its held-out recordings are the test split
-        result["test_sets"] = evaluate_test_sets(model, opts.corpus)
-    training = {"data": standard.get(entry.dataset), "seconds": round(fit_s, 2), "baseline_noise": record}
+    result = full_evaluation(model, data.test, "test", timing_scenes=opts.timing_scenes)
+    if opts.corpus is not None:  # on the standard data its held-out recordings are the test split
+        result["test_sets"] = evaluate_test_sets(model, opts.corpus, heldout=data.corpus)
+    training = {"data": data.facts.get(entry.dataset), "seconds": round(fit_s, 2), "baseline_noise": record}
     write_entry(opts.store, model, {**result, "training": training, "history": []})
     log.info("store: %s (ADE %.3f)", entry.id, result["metrics"]["ade"])
 
@@ -133,9 +178,7 @@ def _claim(run: Path) -> bool:
     return True
 
 
-def _finish(
-    entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Path, standard: dict[str, Any]
-) -> bool:
+def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) -> bool:
     summary_path, best = run / "train.json", run / "best.pt"
     if not (summary_path.is_file() and best.is_file()):
         log.error("%s: training left no best checkpoint (see %s)", entry.id, run / "train.log")
@@ -144,17 +187,18 @@ def _finish(
     model, _ = load_checkpoint(best)
     torch.set_num_threads(1)
     if not model.calibration.fitted:  # `mtpgo train` fits it; a run from older code did not
-        model.calibration = fit_model_calibration(model, load_split(cache, entry.dataset, "val"))
-    result = full_evaluation(model, cache, "test", timing_scenes=opts.timing_scenes)
+        val = load_split(data.train, entry.dataset, "val", model.config.reads_context)
+        model.calibration = fit_model_calibration(model, val)
+    result = full_evaluation(model, data.test, "test", timing_scenes=opts.timing_scenes)
     if opts.corpus is not None:
-        result["test_sets"] = evaluate_test_sets(model, opts.corpus)
+        result["test_sets"] = evaluate_test_sets(model, opts.corpus, heldout=data.corpus)
     history = summary.pop("history", [])
     training = {k: summary[k] for k in ("epochs", "planned_epochs", "steps", "seconds", "best_epoch",
                                         "best_val_ade", "finished", "stopped", "world_size")}  # fmt: skip
     training |= {
         "recipe": _recipe(opts),
         "train_config": summary["train_config"],
-        "data": standard.get(entry.dataset),
+        "data": data.facts.get(entry.dataset),
     }
     keep = ("epoch", "steps", "wall_s", "val_ade", "val_fde", "val_anll", "train_loss")
     write_entry(
@@ -168,18 +212,23 @@ def _finish(
 
 def reproduce(opts: ReproduceOptions) -> int:
     """Run the grid (see the module docstring); returns 0 when every selected entry is in the store."""
-    cache = cache_dir(opts.data_root)
     if opts.report_only:
         write_report(opts.store, opts.docs, opts.data_root)
         return 0
-    standard = ensure_standard(root=opts.data_root)
-    todo = [e for e in grid(opts.only) if read_entry(opts.store, e.id) is None]
+    if opts.train_corpus:
+        if opts.corpus is None:
+            raise ValueError("training on the corpus needs --corpus")
+        data = _corpus_data(opts.corpus)
+    else:
+        standard = ensure_standard(root=opts.data_root)
+        data = _Data(cache_dir(opts.data_root), cache_dir(opts.data_root), standard, False)
+    todo = [e for e in grid(opts.only) if not data.done(opts.store, e.id)]
     if opts.entries:
         todo = [e for e in todo if e.id in opts.entries]
     log.info("reproduce: %d entries to do: %s", len(todo), ", ".join(e.id for e in todo))
     baselines = [e for e in todo if not e.learned]
     for entry in baselines:
-        _add_baseline(entry, opts, cache, standard)
+        _add_baseline(entry, opts, data)
     queue = [e for e in todo if e.learned]
     if baselines or not queue:  # else written after each training (it evaluates checkpoints: ~1 min)
         write_report(opts.store, opts.docs, opts.data_root)
@@ -190,12 +239,12 @@ def reproduce(opts: ReproduceOptions) -> int:
             entry = queue.pop(0)
             run = opts.runs / entry.dataset / f"{entry.motion}-{entry.solver}"
             run.mkdir(parents=True, exist_ok=True)
-            if read_entry(opts.store, entry.id) is not None or not _claim(run):
+            if data.done(opts.store, entry.id) or not _claim(run):
                 log.info("%s: in the store or claimed by another reproduce process; skipped", entry.id)
                 continue
             with (run / "train.log").open("ab") as logf:
                 proc = subprocess.Popen(
-                    _train_command(entry, opts, cache, run), stdout=logf, stderr=subprocess.STDOUT
+                    _train_command(entry, opts, data.train, run), stdout=logf, stderr=subprocess.STDOUT
                 )
             log.info("training %s (pid %d, budget %.1f min)", entry.id, proc.pid, opts.budget_minutes)
             running.append((entry, proc, run))
@@ -205,7 +254,7 @@ def reproduce(opts: ReproduceOptions) -> int:
             if proc.poll() is None:
                 continue
             running.remove(item)
-            if proc.returncode != 0 or not _finish(entry, opts, cache, run, standard):
+            if proc.returncode != 0 or not _finish(entry, opts, data, run):
                 failed += 1
                 log.error("%s failed (exit %s)", entry.id, proc.returncode)
             write_report(opts.store, opts.docs, opts.data_root)

@@ -2,11 +2,12 @@
 
 Per epoch ``e`` of ``E`` planned: learning rate :meth:`TrainConfig.lr_at`, loss weights from
 :meth:`TrainConfig.schedule` (EWTA warm-up, then mixture NLL + speed/yaw supervision, teacher forcing
-decaying early), Adam steps with gradient-norm clipping, then validation (ADE/FDE/MR/ANLL/FNLL over the
-first ``val_scenes`` validation scenes), a row of ``metrics.csv``, ``best.pt`` when the validation ADE
-improves (the selection criterion) and ``last.pt`` (weights, optimizer, RNG states, progress), from
-which ``resume=True`` continues bit-for-bit. Shuffling is a seeded permutation per epoch
-(``DistributedSampler(seed=seed)`` + ``set_epoch``), so a resumed run sees the same batches.
+decaying early), Adam steps with gradient-norm clipping, then validation (ADE/FDE/MR/ANLL/FNLL over
+``val_scenes`` validation scenes spread evenly over the split, so over all its recordings or sites),
+a row of ``metrics.csv``, ``best.pt`` when the validation ADE improves (the selection criterion) and
+``last.pt`` (weights, optimizer, RNG states, progress), from which ``resume=True`` continues
+bit-for-bit. Shuffling is a seeded permutation per epoch (``DistributedSampler(seed=seed)`` +
+``set_epoch``), so a resumed run sees the same batches.
 
 :func:`train` is four steps around one typed state, :class:`Session` (its resumable part is
 :class:`Progress`): :func:`start_session` (data, bounds, model, optimizer, or ``last.pt``),
@@ -37,6 +38,7 @@ from mtpgo.data.cache import load_manifest, load_split
 from mtpgo.models.build import build_model, save_checkpoint, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import training_loss
+from mtpgo.scene import default_context
 from mtpgo.training.bounds import input_bounds
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.distributed import setup_world
@@ -99,6 +101,24 @@ def _data_facts(cfg: TrainConfig, sizes: dict[str, int]) -> dict[str, Any]:
     return facts
 
 
+def _spread(total: int, n: int) -> list[int]:
+    """``n`` indices spread evenly over ``range(total)`` (the split is ordered by recording)."""
+    return sorted({(i * total) // n for i in range(n)}) if n else []
+
+
+def cache_context(cache: Path, dataset: str, wanted: str | None) -> str | None:
+    """The road context of the scenes in ``cache`` as a model config names it (``None``: paper's).
+
+    Raises:
+        ValueError: ``wanted`` names another context than the cache holds.
+    """
+    manifest = load_manifest(Path(cache), dataset) or {}
+    held = default_context(dataset, manifest.get("context"))
+    if wanted is not None and default_context(dataset, wanted) != held:
+        raise ValueError(f"the model wants road context {wanted!r} but {cache} holds {held!r} scenes")
+    return None if held == default_context(dataset) else held
+
+
 def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
     """Load the data and build the model and optimizer, fresh or from ``out/last.pt``.
 
@@ -124,7 +144,8 @@ def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
         bounds = cfg.model.input_bounds
         if bounds is None:
             bounds = input_bounds(train_ds, cfg.model.motion, cfg.bound_percentile)
-        model_config = dataclasses.replace(cfg.model, input_bounds=bounds)
+        context = cache_context(Path(cfg.data), cfg.model.dataset, cfg.model.context)
+        model_config = dataclasses.replace(cfg.model, input_bounds=bounds, context=context)
     torch.manual_seed(cfg.seed)
     model = build_model(model_config)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -149,7 +170,7 @@ def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
         requested=cfg,
         world=world,
         train_ds=train_ds,
-        val_ds=Subset(val_full, range(n_val)),
+        val_ds=Subset(val_full, _spread(len(val_full), n_val)),
         sizes=sizes,
         model=model,
         net=net,

@@ -78,7 +78,13 @@ def road_json(road: Road) -> dict[str, Any]:
             "driving_direction": road.driving_direction,
         }
     if isinstance(road, RoundaboutRoad):
-        return {"type": "roundabout", "centre": [round(c, _ROUND) for c in road.centre]}
+        out: dict[str, Any] = {"type": "roundabout", "centre": [round(c, _ROUND) for c in road.centre]}
+        if road.inner_radius is not None and road.outer_radius is not None:
+            out |= {
+                "inner_radius": round(road.inner_radius, _ROUND),
+                "outer_radius": round(road.outer_radius, _ROUND),
+            }
+        return out
     raise ValueError(f"unknown road context {type(road).__name__}; valid: HighwayRoad, RoundaboutRoad")
 
 

@@ -8,6 +8,7 @@ fields), so the page, the CLI and :func:`split_request` strip it before posting:
         "ground_truth": [{"id": 7, "future": [[t, x, y], ...]}, ...],  # observed future per agent
         "background": {"image": "round.png", "extent": [xmin, xmax, ymin, ymax]},  # client frame [m]
         "ring": [r_inner, r_outer],            # roundabout: radii [m] of the central island and the ring
+                                                # (else the road's inner_radius and outer_radius)
         "source": {...}                         # where the scene was taken from (free-form)
     }
 
@@ -199,7 +200,10 @@ def scene_view(doc: Mapping[str, Any], index: int = 0) -> SceneView:
     agents = tuple(_track(a, truths.get(agent_key(a["id"]))) for a in scene["agents"])
     target = scene.get("target")
     background = extra.get("background")
+    road = scene["road"]
     ring = extra.get("ring")
+    if not ring and road.get("inner_radius") is not None:  # the ring the request itself gives
+        ring = (road["inner_radius"], road["outer_radius"])
     return SceneView(
         id=scene.get("id"),
         road=dict(scene["road"]),

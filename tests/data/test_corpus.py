@@ -11,7 +11,18 @@ import torch
 from mtpgo.cli import main
 from mtpgo.data import corpus as corpus_mod
 from mtpgo.data.cache import load_manifest, split_recordings
-from mtpgo.data.corpus import CORPUS, CORPUS_SETS, TRAIN_SPLIT, CorpusPart, build_corpus, corpus_cache
+from mtpgo.data.corpus import (
+    CORPUS,
+    CORPUS_CONTEXT,
+    CORPUS_SETS,
+    TRAIN_SPLIT,
+    CorpusPart,
+    build_corpus,
+    corpus_cache,
+)
+from mtpgo.models.build import load_checkpoint
+from mtpgo.training.reproduce import ReproduceOptions, reproduce
+from mtpgo.training.store import read_entry
 
 
 def test_standard_corpus_size_and_seeds() -> None:
@@ -97,3 +108,34 @@ def test_tiny_corpus_end_to_end(
     assert set(result["test_sets"]) == {"heldout", "unseen", "ood"}
     assert result["test_sets"]["unseen"]["scenes"] == samples["test"]
     assert all(v["metrics"]["ade"] > 0 for v in result["test_sets"].values())
+    # the corpus's roundabouts are in the ring context, their ring from the generator's site
+    manifest = load_manifest(corpus_cache(tmp_path, "unseen"), "round") or {}
+    assert manifest["context"] == CORPUS_CONTEXT["round"] == "ring"
+    for rid, road in manifest["roads"].items():
+        site = json.loads((corpus_cache(tmp_path, "unseen") / "round" / "sites.json").read_text())[rid]
+        assert road["0"]["inner_radius"] == pytest.approx(site["innerRadius"])
+    # reproduce --train-corpus: trained on the training sites, tested on the unseen ones
+    store = tmp_path / "store"
+    opts = ReproduceOptions(
+        store=store,
+        runs=tmp_path / "runs",
+        docs=tmp_path / "docs",
+        data_root=tmp_path / "standard",
+        corpus=tmp_path,
+        train_corpus=True,
+        entries=("round/cv-rk4", "round/2xi-rk4"),
+        max_steps=2,
+        val_scenes=16,
+        epoch_scenes=32,
+        timing_scenes=0,
+    )
+    assert reproduce(opts) == 0
+    for model_id in opts.entries:
+        sidecar = read_entry(store, model_id) or {}
+        assert sidecar["training"]["data"]["source"] == "corpus"
+        assert sidecar["evaluation"]["scenes"] == samples["test"]  # the unseen sites are its test split
+        assert set(sidecar["test_sets"]) == {"heldout", "unseen", "ood"}
+    learned, _ = load_checkpoint(store / "round" / "2xi-rk4.pt")
+    assert learned.config.road_context == "ring"
+    assert not (tmp_path / "standard").exists()  # the standard data sets were not needed
+    assert reproduce(opts) == 0  # and a second run finds both done

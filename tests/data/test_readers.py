@@ -56,7 +56,7 @@ def test_round_heading_degrees_to_radians_and_classes(tmp_path: Path) -> None:
     t = rec.tracks[0]
     np.testing.assert_allclose(t.states[0], [5.0, 6.0, 0.0, -2.0, 0.0, 0.0, -np.pi / 2], atol=1e-12)
     assert rec.tracks[1].agent_class == "pedestrian" and rec.tracks[1].driving_direction == 0
-    assert rec.roads == {0: RoundaboutRoad((1.0, 2.0))}
+    assert list(rec.roads) == [0] and rec.roads[0].centre == (1.0, 2.0)  # type: ignore[union-attr]
 
 
 def _circling(n_cars: int = 8) -> list:
@@ -70,15 +70,27 @@ def test_round_centre_is_estimated_from_circling_traffic(tmp_path: Path) -> None
     road = rec.roads[0]
     assert isinstance(road, RoundaboutRoad)
     np.testing.assert_allclose(road.centre, (40.0, -25.0), atol=0.2)
+    assert road.ring_radius == pytest.approx(15.0, abs=0.3)  # the circling cars' radius
 
 
 def test_round_centre_from_locations_json(tmp_path: Path) -> None:
     write_round(tmp_path, 1, [straight_round(1, 0, 10, 0.0, 0.0, 3.0, 0.0)], location_id=4)
     (tmp_path / "locations.json").write_text(json.dumps({"4": {"centre": [12.5, -3.0]}}))
     [rec] = read_recordings(tmp_path, "round")
-    assert rec.roads[0] == RoundaboutRoad((12.5, -3.0))
+    assert rec.roads[0] == RoundaboutRoad((12.5, -3.0), 16.6, 21.4)  # no ring given, none circles
     [rec] = read_recordings(tmp_path, "round", centre=(1.0, 1.0))  # the argument wins
-    assert rec.roads[0] == RoundaboutRoad((1.0, 1.0))
+    assert rec.roads[0].centre == (1.0, 1.0)  # type: ignore[union-attr]
+
+
+def test_round_ring_from_locations_json(tmp_path: Path) -> None:
+    write_round(tmp_path, 1, [straight_round(1, 0, 10, 0.0, 0.0, 3.0, 0.0)], location_id=4)
+    entry = {"centre": [12.5, -3.0], "innerRadius": 10.0, "outerRadius": 14.5}
+    (tmp_path / "locations.json").write_text(json.dumps({"4": entry}))
+    [rec] = read_recordings(tmp_path, "round")
+    assert rec.roads[0] == RoundaboutRoad((12.5, -3.0), 10.0, 14.5)
+    (tmp_path / "locations.json").write_text(json.dumps({"4": entry | {"innerRadius": 20.0}}))
+    with pytest.raises(DataFormatError, match="inner < outer"):
+        list(read_recordings(tmp_path, "round"))
 
 
 def test_round_centre_not_estimable_says_what_to_do(tmp_path: Path) -> None:

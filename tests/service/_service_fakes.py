@@ -23,7 +23,7 @@ import numpy as np
 from fastapi import FastAPI
 
 from mtpgo.models.config import ModelConfig
-from mtpgo.scene import DT, HISTORY_STEPS, HORIZON_STEPS
+from mtpgo.scene import DT, HISTORY_STEPS, HORIZON_STEPS, default_context
 from mtpgo.service.batcher import Batcher
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.prepare import DATASET_ROAD, PreparedScene, SceneOutput
@@ -87,6 +87,7 @@ def fake_info(model_id: str, **update: object) -> ModelInfo:
         backend="torch",
         default=False,
         components=2,
+        road_context=default_context(dataset),
         history_steps=HISTORY_STEPS[dataset],
         horizon_steps=HORIZON_STEPS,
         input_bounds={"ax": 8.0, "ay": 10.0},

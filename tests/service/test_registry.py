@@ -12,7 +12,7 @@ from mtpgo.service.schemas import ModelInfo
 from mtpgo.service.settings import Settings
 
 
-def _model(model_id: str, ade: float, backend: str) -> LoadedModel:
+def _model(model_id: str, ade: float, backend: str, tested_on: str = "own sites") -> LoadedModel:
     dataset, name = model_id.split("/")
     motion, solver = name.split("-")
     info = ModelInfo(
@@ -24,12 +24,14 @@ def _model(model_id: str, ade: float, backend: str) -> LoadedModel:
         backend=cast(Any, backend),
         default=False,
         components=8,
+        road_context="centre" if dataset == "round" else "lanes",
         history_steps=16,
         horizon_steps=25,
         input_bounds={},
         parameters=1,
         training={},
         metrics={"ade": ade},
+        tested_on=cast(Any, tested_on),
         checkpoint=f"{model_id}.pt",
         sha256="0" * 64,
     )
@@ -67,3 +69,11 @@ def test_models_without_metrics_rank_last_and_no_model_gives_none() -> None:
     unknown = _model("round/st-rk4", float("nan"), "onnx")
     known = _model("round/ct-rk4", 3.0, "torch")
     assert _defaults(unknown, known) == {"roundabout": "round/ct-rk4", "highway": None}
+
+
+def test_a_model_tested_on_unseen_sites_beats_one_tested_on_its_own_sites() -> None:
+    own = _model("round/2xi-heun", 0.8, "onnx")
+    unseen = _model("round/2xi-rk4", 1.3, "onnx", tested_on="unseen sites")
+    worse = _model("round/st-rk4", 1.5, "onnx", tested_on="unseen sites")
+    assert _defaults(own, unseen, worse)["roundabout"] == "round/2xi-rk4"
+    assert _defaults(own)["roundabout"] == "round/2xi-heun"  # none tested elsewhere: as before

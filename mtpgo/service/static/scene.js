@@ -79,7 +79,7 @@ export function sceneView(doc, index = 0) {
     target: agentKey(target),
     t0: Math.max(...agents.map((a) => a.t[a.t.length - 1])),
     background: extra.background || null,
-    ring: extra.ring || null,
+    ring: extra.ring || (scene.road.inner_radius != null ? [scene.road.inner_radius, scene.road.outer_radius] : null),
     source: extra.source || {},
     hasGroundTruth: agents.some((a) => a.future && a.future.t.length > 0),
     scene,

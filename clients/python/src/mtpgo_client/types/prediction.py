@@ -84,6 +84,11 @@ class ScenePrediction(BaseModel):
     timestamps: list[float] = Field(description="Time [s] of each of the 25 future steps, client's base.")
     agents: list[AgentPrediction] = Field(description="One entry per returned agent, in request order.")
     calibrated: bool = Field(default=False, description="Whether a fitted calibration was applied.")
+    estimated: list[str] = Field(
+        default_factory=list,
+        description="Road geometry the model needed that the scene did not give, estimated from the "
+        "agents' histories instead (`ring`: the roundabout's inner and outer radius).",
+    )
     timing: Timing
 
     def agent(self, agent_id: int | str) -> AgentPrediction:

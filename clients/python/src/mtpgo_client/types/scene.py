@@ -76,6 +76,7 @@ class AgentInput(_Request):
 
 
 MIN_LANE_WIDTH = 0.5  # narrowest lane the server accepts [m]
+MAX_RING_RADIUS = 500.0  # largest roundabout ring the server accepts [m]
 
 
 class HighwayRoad(_Request):
@@ -110,6 +111,29 @@ class RoundaboutRoad(_Request):
     centre: tuple[Coordinate, Coordinate] = Field(
         description="Roundabout centre [x, y] in metres, client's frame."
     )
+    inner_radius: float | None = Field(
+        default=None,
+        ge=0.0,
+        le=MAX_RING_RADIUS,
+        description="Radius [m] of the ring's inner edge (the central island). Models in the `ring` road "
+        "context need the ring; without it, it is estimated from the agents that circle the centre and the "
+        "scene's prediction lists `ring` under `estimated`.",
+    )
+    outer_radius: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=MAX_RING_RADIUS,
+        description="Radius [m] of the ring's outer edge; given together with `inner_radius`.",
+    )
+
+    @model_validator(mode="after")
+    def _ring(self) -> RoundaboutRoad:
+        if (self.inner_radius is None) != (self.outer_radius is None):
+            raise ValueError("inner_radius and outer_radius go together: give both or neither")
+        inner, outer = self.inner_radius, self.outer_radius
+        if inner is not None and outer is not None and not inner < outer:
+            raise ValueError(f"inner_radius ({inner}) must be smaller than outer_radius ({outer})")
+        return self
 
 
 RoadContext = Annotated[

@@ -24,12 +24,21 @@ class ModelInfo(BaseModel):
     backend: Backend = Field(description="Runtime serving it: onnx when its rollout exports, else torch.")
     default: bool = Field(description="Whether it is the default model for its road type.")
     components: int = Field(description="Mixture components M.")
+    road_context: str = Field(
+        description="Road context of its features: `lanes` (highway), `centre` (the paper's roundabout "
+        "features about the centre) or `ring` (about the ring: needs or estimates the ring radii)."
+    )
     history_steps: int = Field(description="History steps at 0.2 s the model reads.")
     horizon_steps: int = Field(description="Predicted steps at 0.2 s.")
     input_bounds: dict[str, float] = Field(description="Symmetric clamp of each motion-model input.")
     parameters: int = Field(description="Trainable parameter count.")
     training: dict[str, Any] = Field(description="Training data and run facts from the checkpoint.")
     metrics: dict[str, float] = Field(description="Test metrics from the checkpoint (ADE, FDE, ...).")
+    tested_on: Literal["unseen sites", "own sites"] = Field(
+        default="own sites",
+        description="What `metrics` were measured on: `unseen sites` (sites that training never saw) or "
+        "`own sites` (held-out recordings of the training sites).",
+    )
     checkpoint: str = Field(description="Checkpoint file name inside the model store.")
     sha256: str = Field(description="SHA-256 of the checkpoint file.")
     calibration: dict[str, Any] | None = Field(
