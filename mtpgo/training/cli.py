@@ -181,6 +181,15 @@ def _evaluate_corpus(model: MTPGO, args: argparse.Namespace, fitted: dict[str, A
 def _reproduce(args: argparse.Namespace) -> int:
     from mtpgo.training.reproduce import ReproduceOptions, reproduce
 
+    if args.score_corpus:
+        from mtpgo.training.generalisation import score_store
+
+        if args.corpus is None:
+            print("mtpgo reproduce --score-corpus needs --corpus DIR", file=sys.stderr)
+            return 2
+        scored = score_store(Path(args.store), Path(args.corpus), tuple(args.entry or ()))
+        print(f"scored {len(scored)} entries: {', '.join(scored) or 'none'}")
+        return 0
     options = ReproduceOptions(
         budget_minutes=args.budget,
         only=args.only,
@@ -308,6 +317,11 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "--train-corpus",
         action="store_true",
         help="train every entry on the --corpus training sites and test it on the unseen sites",
+    )
+    p.add_argument(
+        "--score-corpus",
+        action="store_true",
+        help="only score the store's entries (or --entry) on the --corpus test sets into their sidecars",
     )
     p.add_argument("--entry", action="append", help="only this model id (repeatable)")
     p.add_argument("--docs", default=str(Path(__file__).resolve().parents[2] / "docs"), help="report folder")

@@ -10,6 +10,7 @@ loop at the same step.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +18,8 @@ import torch
 import torch.distributed as dist
 
 __all__ = ["World", "setup_world"]
+
+_RELEASE_PAUSE_S = 0.2  # s the GIL is left free before the process group is destroyed
 
 
 @dataclass(frozen=True)
@@ -66,8 +69,16 @@ class World:
             dist.barrier()
 
     def close(self) -> None:
-        """Destroy the process group (if this module created one)."""
+        """Wait for every rank, then destroy the process group (if this module created one).
+
+        Gloo's worker threads release a finished collective's tensors after the caller has seen it
+        finish, and that takes the GIL; destroying the group joins those threads while holding the
+        GIL. The pause (the GIL released) lets them finish first: without it a rank could hang in
+        ``~ProcessGroupGloo`` for good (seen as a torchrun test that hung in 1 of ~8 runs).
+        """
         if self.distributed and dist.is_initialized():
+            dist.barrier()
+            time.sleep(_RELEASE_PAUSE_S)
             dist.destroy_process_group()
 
 

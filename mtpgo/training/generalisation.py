@@ -10,13 +10,17 @@ recordings of the standard data's one site).
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Final
 
 from mtpgo.models.predictor import MTPGO
 
-__all__ = ["TEST_SETS", "evaluate_test_sets", "generalisation_section"]
+__all__ = ["TEST_SETS", "evaluate_test_sets", "generalisation_section", "score_store"]
+
+log = logging.getLogger(__name__)
 
 # corpus set -> what it measures (the corpus's non-training parts, see mtpgo.data.corpus)
 TEST_SETS: Final[dict[str, str]] = {
@@ -60,6 +64,38 @@ def evaluate_test_sets(
     if not out:
         raise ValueError(f"{corpus}: no corpus test set of {dataset} is built; run `mtpgo data corpus`")
     return out
+
+
+def score_store(store: Path, corpus: Path, model_ids: Sequence[str] = ()) -> list[str]:
+    """Score store entries (``model_ids``, else every one) on the corpus's test sets into their sidecars.
+
+    An entry whose features are in another road context than the corpus's scenes is skipped (the
+    paper-context roundabout models on a ring corpus), as is one whose sidecar already has results.
+
+    Returns:
+        The ids scored.
+    """
+    from mtpgo.data.cache import load_manifest
+    from mtpgo.data.corpus import corpus_cache
+    from mtpgo.models.build import load_checkpoint
+    from mtpgo.scene import default_context
+    from mtpgo.training.store import entry_paths, read_entries, update_sidecar
+
+    scored = []
+    for model_id, sidecar in read_entries(store).items():
+        if (model_ids and model_id not in model_ids) or sidecar.get("test_sets"):
+            continue
+        model, _ = load_checkpoint(entry_paths(store, model_id)[0])
+        dataset, wanted = model.config.dataset, model.config.reads_context
+        held = (load_manifest(corpus_cache(corpus, "unseen"), dataset) or {}).get("context")
+        if wanted is not None and default_context(dataset, held) != wanted:
+            log.info("%s: reads %s features, the corpus holds %s scenes; not scored", model_id, wanted, held)
+            continue
+        heldout = ((sidecar.get("training") or {}).get("data") or {}).get("source") == "corpus"
+        update_sidecar(store, model_id, {"test_sets": evaluate_test_sets(model, corpus, heldout=heldout)})
+        log.info("%s: scored on %s", model_id, corpus)
+        scored.append(model_id)
+    return scored
 
 
 def _ade(block: dict[str, Any] | None) -> float:

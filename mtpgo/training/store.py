@@ -49,6 +49,7 @@ __all__ = [
     "read_entry",
     "scrub_sidecars",
     "store_size",
+    "update_sidecar",
     "write_entry",
 ]
 
@@ -111,6 +112,13 @@ def _write_sidecar(side: Path, content: Mapping[str, Any]) -> None:
     tmp = side.with_name(side.name + ".tmp")
     tmp.write_text(json.dumps(content, indent=1, sort_keys=False) + "\n")
     tmp.replace(side)
+
+
+def update_sidecar(store: Path, model_id: str, extra: Mapping[str, Any]) -> None:
+    """Add or replace top-level keys of an entry's sidecar (the checkpoint and its sha256 stay)."""
+    _, side = entry_paths(store, model_id)
+    content = json.loads(side.read_text())
+    _write_sidecar(side, content | strip_absolute_paths(_plain(dict(extra))))
 
 
 def scrub_sidecars(store: Path) -> list[Path]:

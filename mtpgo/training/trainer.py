@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import gc
 import json
 import logging
 import math
@@ -307,7 +308,10 @@ def finish(session: Session) -> TrainResult:
         (session.out / "train.json").write_text(json.dumps(summary, indent=2, default=float))
     if session.writer is not None:
         session.writer.close()
-    session.world.barrier()
+    # The DDP wrapper's reducer holds the process group: drop it first, so that the group is not
+    # torn down by a garbage collection at some later point, racing gloo's worker threads.
+    session.net = session.model
+    gc.collect()
     session.world.close()
     best = session.out / "best.pt"
     return TrainResult(

@@ -20,9 +20,11 @@ from mtpgo.data.corpus import (
     build_corpus,
     corpus_cache,
 )
-from mtpgo.models.build import load_checkpoint
+from mtpgo.models.build import build_model, load_checkpoint
+from mtpgo.models.config import ModelConfig
+from mtpgo.training.generalisation import score_store
 from mtpgo.training.reproduce import ReproduceOptions, reproduce
-from mtpgo.training.store import read_entry
+from mtpgo.training.store import read_entry, update_sidecar, write_entry
 
 
 def test_standard_corpus_size_and_seeds() -> None:
@@ -139,3 +141,10 @@ def test_tiny_corpus_end_to_end(
     assert learned.config.road_context == "ring"
     assert not (tmp_path / "standard").exists()  # the standard data sets were not needed
     assert reproduce(opts) == 0  # and a second run finds both done
+    # --score-corpus: an entry without results is scored; a paper-context roundabout model is not
+    update_sidecar(store, "round/cv-rk4", {"test_sets": None})
+    paper = build_model(ModelConfig(dataset="round", motion="2xi", solver="heun", hidden=8, components=2))
+    write_entry(store, paper, {"metrics": {"ade": 1.0}})
+    assert score_store(store, tmp_path) == ["round/cv-rk4"]
+    assert set((read_entry(store, "round/cv-rk4") or {})["test_sets"]) == {"heldout", "unseen", "ood"}
+    assert "test_sets" not in (read_entry(store, "round/2xi-heun") or {})
