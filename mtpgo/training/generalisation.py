@@ -18,7 +18,13 @@ from typing import Any, Final
 
 from mtpgo.models.predictor import MTPGO
 
-__all__ = ["TEST_SETS", "evaluate_test_sets", "generalisation_section", "score_store"]
+__all__ = [
+    "TEST_SETS",
+    "evaluate_test_sets",
+    "generalisation_section",
+    "generalisation_targets",
+    "score_store",
+]
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +112,59 @@ def _fmt(value: float) -> str:
     return "—" if not math.isfinite(value) else f"{value:.2f}"
 
 
+def _metric(entry: dict[str, Any] | None, test_set: str, key: str) -> float:
+    block = (entry or {}).get("test_sets", {}).get(test_set) if entry else None
+    return math.nan if not block else float(block["metrics"][key])
+
+
+def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
+    """The corpus issue's targets per data set, as Markdown bullets (all agents, RK4 entries):
+
+    1. on unseen sites every learned model beats CTRA on ADE, FDE and MR;
+    2. on unseen sites the best learned ADE is at most a third of CV's;
+    3. on out-of-range sites every learned model beats CV and CA on ADE, FDE and MR.
+    """
+    from mtpgo.models.motion import LEARNED_MOTION_MODELS
+
+    lines = []
+    for ds in sorted({mid.split("/")[0] for mid in entries}):
+        learned = {m: entries.get(f"{ds}/{m}-rk4") for m in LEARNED_MOTION_MODELS}
+        scored = {
+            m: e for m, e in learned.items() if e is not None and "unseen" in (e.get("test_sets") or {})
+        }
+        base = {b: entries.get(f"{ds}/{b}-rk4") for b in ("cv", "ca", "ctra")}
+        if not scored or any(math.isnan(_metric(b, "unseen", "ade")) for b in base.values()):
+            lines.append(
+                f"- {ds}: not checkable yet (leave-site-out results of the baselines or models missing)"
+            )
+            continue
+        missing = sorted(m for m in learned if m not in scored)
+        tail = f" ({len(missing)} learned RK4 models not scored: {', '.join(missing)})" if missing else ""
+        checks = (("unseen", ("ctra",)), ("ood", ("cv", "ca")))
+        for test_set, against in checks:
+            bad = [
+                f"{m.upper()} {k.upper()} {_metric(e, test_set, k):.2f} ≥ "
+                f"{b.upper()} {_metric(base[b], test_set, k):.2f}"
+                for m, e in scored.items()
+                for b in against
+                for k in ("ade", "fde", "mr")
+                if not _metric(e, test_set, k) < _metric(base[b], test_set, k)
+            ]
+            names = " and ".join(b.upper() for b in against)
+            verdict = "met" if not bad else "NOT met: " + "; ".join(bad)
+            lines.append(
+                f"- {ds}, {TEST_SETS[test_set]}: every scored learned RK4 model beats {names} "
+                f"on ADE, FDE, MR: {verdict}{tail}"
+            )
+        best = min(scored, key=lambda m: _metric(scored[m], "unseen", "ade"))
+        ade, cv = _metric(scored[best], "unseen", "ade"), _metric(base["cv"], "unseen", "ade")
+        lines.append(
+            f"- {ds}, unseen sites: best learned ADE {ade:.3f} ({best.upper()}) vs CV {cv:.3f} (ratio "
+            f"{ade / cv:.3f}, target ≤ 0.333): {'met' if ade <= cv / 3.0 else 'NOT met'}"
+        )
+    return lines
+
+
 def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
     """The results' Markdown section: per store entry the ADE (all agents) on held-out recordings of
     its training sites, on unseen sites, their ratio (the generalisation gap) and on out-of-range sites."""
@@ -119,18 +178,26 @@ def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
             "",
         ]
     rows = [
-        "| model | held-out recordings ADE | unseen sites ADE | gap (unseen / held-out) | out-of-range ADE |",
-        "|---|---|---|---|---|",
+        "| model | trained on | held-out recordings ADE | unseen sites ADE / FDE / MR "
+        "| gap (unseen / held-out) | out-of-range ADE / FDE / MR |",
+        "|---|---|---|---|---|---|",
     ]
     for mid, e in scored.items():
         sets = e["test_sets"]
         held = _ade(sets["heldout"]) if "heldout" in sets else float(e["metrics"]["ade"])
-        unseen, ood = _ade(sets.get("unseen")), _ade(sets.get("ood"))
+        unseen = _ade(sets.get("unseen"))
         gap = unseen / held if math.isfinite(unseen) and held > 0 else math.nan
-        rows.append(f"| {mid} | {_fmt(held)} | {_fmt(unseen)} | {_fmt(gap)} | {_fmt(ood)} |")
+        source = ((e.get("training") or {}).get("data") or {}).get("source") == "corpus"
+        where = "corpus (51 sites)" if source else "standard (1 site)"
+        triple = {
+            s: " / ".join(_fmt(_metric(e, s, k)) for k in ("ade", "fde", "mr")) for s in ("unseen", "ood")
+        }
+        rows.append(
+            f"| {mid} | {where} | {_fmt(held)} | {triple['unseen']} | {_fmt(gap)} | {triple['ood']} |"
+        )
     note = (
         "Held-out recordings: the corpus's `heldout` set for a model trained on the corpus, else the "
         "entry's own test split (other recordings of the sites it was trained on). A gap above 1 is "
         "the ADE lost on roads the model has never seen."
     )
-    return [*head, note, "", *rows, ""]
+    return [*head, note, "", *generalisation_targets(entries), "", *rows, ""]

@@ -32,6 +32,7 @@ from mtpgo.models.metrics import agent_metrics
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURES
 from mtpgo.training.paper import BASELINES
+from mtpgo.training.store import entry_context
 
 __all__ = ["PHASES", "RING_MARGIN", "STILL", "classify_phases", "phase_ade", "phase_section"]
 
@@ -101,14 +102,19 @@ def phase_ade(
 
 def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -> list[str]:
     """The results' Markdown section: rounD test ADE by phase for the baselines in the store and the best
-    learned entry."""
+    learned entry of the paper's road context (the standard test split's)."""
     from mtpgo.data.cache import load_split
     from mtpgo.data.synth.scenarios import RoundaboutScenario, get_scenario
     from mtpgo.models.build import load_checkpoint
     from mtpgo.training.standard import STANDARD, cache_dir
 
     head = ["## rounD (synthetic): where the error lies", ""]
-    learned = {k: v for k, v in entries.items() if v["dataset"] == "round" and v["motion"] not in BASELINES}
+    # models that read the standard test split's features (the paper's context)
+    learned = {
+        k: v
+        for k, v in entries.items()
+        if v["dataset"] == "round" and v["motion"] not in BASELINES and entry_context(v) == "centre"
+    }
     ids = [f"round/{b}-rk4" for b in BASELINES if f"round/{b}-rk4" in entries]
     if not learned or not ids:
         return [*head, "Not available: the store lacks the rounD baselines or learned models.", ""]

@@ -29,6 +29,7 @@ from torch_geometric.data import Batch
 
 from mtpgo.models.build import load_checkpoint
 from mtpgo.training.paper import TABLE3_MOTIONS, TABLE3_SOLVERS
+from mtpgo.training.store import entry_context
 
 __all__ = ["write_figures"]
 
@@ -104,7 +105,13 @@ def _pick_scene(cache: Path) -> Any:
 
 
 def _example(entries: dict[str, dict[str, Any]], store: Path, root: Path, path: Path) -> bool:
-    models = [mid for mid in sorted(entries) if mid.startswith("round/") and mid.endswith("-rk4")]
+    models = [
+        mid
+        for mid in sorted(entries)
+        if mid.startswith("round/")
+        and mid.endswith("-rk4")
+        and entry_context(entries[mid]) in (None, "centre")
+    ]
     if not models:
         return False
     scene = _pick_scene(Path(root) / "cache")

@@ -33,7 +33,7 @@ from mtpgo.training.phases import phase_section
 from mtpgo.training.standard import STANDARD, standard_facts
 from mtpgo.training.store import read_entries, store_size
 
-__all__ = ["check_targets", "results_markdown", "write_report"]
+__all__ = ["check_targets", "results_markdown", "tested_on_unseen", "write_report"]
 
 _NAMES = {"highd": "highD (synthetic)", "round": "rounD (synthetic)"}
 # the baselines the targets name (CTRV and CTRA are in the tables, not in these targets)
@@ -45,7 +45,22 @@ def _cell(ours: float | None, paper: float | None) -> str:
     return f"{mine} ({'—' if paper is None else f'{paper:.2f}'})"
 
 
+def tested_on_unseen(entry: dict[str, Any]) -> bool:
+    """Whether the entry's test split is sites its training never saw (trained on the corpus)."""
+    return ((entry.get("training") or {}).get("data") or {}).get("test_set") == "unseen"
+
+
+_UNSEEN_MARK = "†"
+_UNSEEN_NOTE = (
+    f"{_UNSEEN_MARK} trained on the corpus's training sites and tested on its unseen sites "
+    "(docs/corpus.md); the other rows are trained on the standard data set's one site and tested on "
+    "held-out recordings of it, so the two kinds of row do not compare."
+)
+
+
 def _row(label: str, entry: dict[str, Any] | None, paper: Row | None) -> str:
+    if entry is not None and tested_on_unseen(entry):
+        label += f" {_UNSEEN_MARK}"
     if entry is None:
         cells = [
             f"not trained ({'—' if paper is None or paper[i] is None else f'{paper[i]:.2f}'})"
@@ -66,14 +81,24 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
 
     1. every learned model beats both CV and CA on ADE, FDE and MR;
     2. the best learned model's ADE is at most a third of CV's.
+
+    Learned models are compared with the baselines tested on the same kind of test split (unseen
+    sites, or held-out recordings of the training site): the learned models whose split differs from
+    the baselines' are left out and counted.
     """
     lines = []
     for ds in ("highd", "round"):
         base = {b: entries.get(f"{ds}/{b}-rk4") for b in _TARGET_BASELINES}
+        known = [v for v in base.values() if v is not None]
+        unseen = bool(known) and all(tested_on_unseen(v) for v in known)
         learned = {k: v for k, v in entries.items() if v["dataset"] == ds and v["motion"] not in BASELINES}
+        other = sorted(k for k, v in learned.items() if tested_on_unseen(v) != unseen)
+        learned = {k: v for k, v in learned.items() if k not in other}
         if any(v is None for v in base.values()) or not learned:
             lines.append(f"- {_NAMES[ds]}: not checkable yet (baselines or learned models missing)")
             continue
+        where = "unseen sites" if unseen else "held-out recordings of the training site"
+        left = f"; {len(other)} entries tested on the other kind of split left out" if other else ""
         bad = []
         for mid, e in sorted(learned.items()):
             for k in ("ade", "fde", "mr"):
@@ -83,7 +108,8 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
         verdict = "met" if not bad else "NOT met: " + "; ".join(bad)
         n = len(learned)
         lines.append(
-            f"- {_NAMES[ds]}: all {n} learned models in the store beat CV and CA on ADE, FDE, MR: {verdict}"
+            f"- {_NAMES[ds]}: all {n} learned models in the store beat CV and CA on ADE, FDE, MR "
+            f"(tested on {where}{left}): {verdict}"
         )
         best_id, best = min(learned.items(), key=lambda kv: kv[1]["metrics"]["ade"])
         cv = base["cv"]["metrics"]["ade"] if base["cv"] is not None else math.nan
@@ -206,11 +232,15 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
         for m in (*BASELINES[::-1], *LEARNED_MOTION_MODELS):
             lines.append(_row(m.upper(), entries.get(f"{ds}/{m}-rk4"), PAPER_TABLE2.get((ds, m))))
         lines.append("")
+        if any(tested_on_unseen(e) for e in entries.values() if e["dataset"] == ds):
+            lines += [_UNSEEN_NOTE, ""]
     lines += ["## Table III — rounD (synthetic), solvers", "", *_header("model / solver")]
     for m in TABLE3_MOTIONS:
         for s in TABLE3_SOLVERS:
             lines.append(_row(f"{m.upper()} {s}", entries.get(f"round/{m}-{s}"), PAPER_TABLE3.get((m, s))))
     lines.append("")
+    if any(tested_on_unseen(e) for e in entries.values() if e["dataset"] == "round"):
+        lines += [_UNSEEN_NOTE, ""]
     lines += phase_section(entries, Path(store), Path(root))
     lines += _training_section(entries, Path(store))
     lines += calibration_section(entries)

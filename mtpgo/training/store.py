@@ -38,12 +38,16 @@ from pathlib import Path
 from typing import Any
 
 from mtpgo.metadata import strip_absolute_paths
-from mtpgo.models.build import load_checkpoint, save_checkpoint
+from mtpgo.models.build import load_checkpoint, save_checkpoint, with_legacy_defaults
+from mtpgo.models.config import ModelConfig
+from mtpgo.models.motion import BASELINE_MOTION_MODELS
 from mtpgo.models.predictor import MTPGO
 from mtpgo.paths import DEFAULT_STORE
+from mtpgo.scene import default_context
 
 __all__ = [
     "DEFAULT_STORE",
+    "entry_context",
     "entry_paths",
     "read_entries",
     "read_entry",
@@ -112,6 +116,14 @@ def _write_sidecar(side: Path, content: Mapping[str, Any]) -> None:
     tmp = side.with_name(side.name + ".tmp")
     tmp.write_text(json.dumps(content, indent=1, sort_keys=False) + "\n")
     tmp.replace(side)
+
+
+def entry_context(entry: Mapping[str, Any]) -> str | None:
+    """The road context an entry's model reads (``None``: a baseline, it reads none)."""
+    config = entry.get("model_config")
+    if config is None:  # sidecars written before they held the config: the paper's context
+        return None if entry.get("motion") in BASELINE_MOTION_MODELS else default_context(entry["dataset"])
+    return ModelConfig.from_dict(with_legacy_defaults(dict(config))).reads_context
 
 
 def update_sidecar(store: Path, model_id: str, extra: Mapping[str, Any]) -> None:

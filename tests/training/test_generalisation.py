@@ -9,8 +9,9 @@ import pytest
 from mtpgo.training.generalisation import generalisation_section
 
 
-def _block(ade: float) -> dict[str, Any]:
-    return {"metrics": {"ade": ade}, "metrics_target": {"ade": ade}, "scenes": 10}
+def _block(ade: float, fde: float | None = None, mr: float = 0.5) -> dict[str, Any]:
+    metrics = {"ade": ade, "fde": 3 * ade if fde is None else fde, "mr": mr}
+    return {"metrics": metrics, "metrics_target": metrics, "scenes": 10}
 
 
 def test_gap_table_uses_the_heldout_set_or_the_entrys_own_test_split() -> None:
@@ -25,9 +26,40 @@ def test_gap_table_uses_the_heldout_set_or_the_entrys_own_test_split() -> None:
         "round/uc-rk4": {"metrics": {"ade": 1.0}},  # not scored on the corpus: no row
     }
     lines = generalisation_section(entries)
-    assert "| round/2xi-rk4 | 0.80 | 2.00 | 2.50 | 3.00 |" in lines
-    assert "| round/st-rk4 | 1.00 | 1.50 | 1.50 | — |" in lines
+    assert (
+        "| round/2xi-rk4 | standard (1 site) | 0.80 | 2.00 / 6.00 / 0.50 | 2.50 | 3.00 / 9.00 / 0.50 |"
+        in lines
+    )
+    assert "| round/st-rk4 | standard (1 site) | 1.00 | 1.50 / 4.50 / 0.50 | 1.50 | — / — / — |" in lines
     assert not any("uc-rk4" in line for line in lines)
+
+
+def _scored(motion: str, unseen: float, ood: float, mr: float = 0.5) -> dict[str, Any]:
+    return {
+        "dataset": "round",
+        "metrics": {"ade": unseen},
+        "test_sets": {"unseen": _block(unseen, mr=mr), "ood": _block(ood, mr=mr)},
+    }
+
+
+def test_leave_site_out_targets_pass_and_fail_with_numbers() -> None:
+    from mtpgo.models.motion import LEARNED_MOTION_MODELS
+    from mtpgo.training.generalisation import generalisation_targets
+
+    entries = {
+        "round/cv-rk4": _scored("cv", 3.0, 4.0, 0.9),
+        "round/ca-rk4": _scored("ca", 3.5, 4.5, 0.9),
+        "round/ctra-rk4": _scored("ctra", 2.0, 3.0, 0.8),
+        "round/2xi-rk4": _scored("2xi", 0.9, 2.0, 0.4),
+        "round/st-rk4": _scored("st", 2.5, 3.9, 0.6),  # loses to CTRA on unseen sites
+    }
+    lines = generalisation_targets(entries)
+    assert lines[0].startswith("- round, unseen sites drawn from the training ranges: every scored")
+    assert "NOT met: ST ADE 2.50 ≥ CTRA 2.00; ST FDE 7.50 ≥ CTRA 6.00" in lines[0]
+    assert f"({len(LEARNED_MOTION_MODELS) - 2} learned RK4 models not scored" in lines[0]
+    assert "beats CV and CA on ADE, FDE, MR: met" in lines[1]  # out-of-range: both beat CV and CA
+    assert "best learned ADE 0.900 (2XI) vs CV 3.000 (ratio 0.300, target ≤ 0.333): met" in lines[2]
+    assert generalisation_targets({"round/2xi-rk4": _scored("2xi", 1.0, 1.0)})[0].endswith("missing)")
 
 
 def test_gap_table_says_when_nothing_was_scored() -> None:

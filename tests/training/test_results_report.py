@@ -53,12 +53,26 @@ def _store(learned_ade: float, learned_mr: float) -> dict[str, dict[str, Any]]:
 
 def test_targets_pass_and_fail_with_numbers() -> None:
     ok = check_targets(_store(0.9, 0.3))
-    assert "rounD (synthetic): all 2 learned models in the store beat CV and CA on ADE, FDE, MR: met" in ok[1]
+    assert (
+        "rounD (synthetic): all 2 learned models in the store beat CV and CA on ADE, FDE, MR "
+        "(tested on held-out recordings of the training site): met" in ok[1]
+    )
     assert "best learned ADE 0.900 (round/2xi-rk4) vs CV 3.000 (ratio 0.300, target ≤ 0.333): met" in ok[2]
     assert ok[0].startswith("- highD (synthetic): not checkable yet")
     bad = check_targets(_store(1.1, 0.95))
     assert "NOT met: round/2xi-rk4 MR 0.950 ≥ 0.900" in bad[1]
     assert "ratio 0.367" in bad[2] and bad[2].endswith("NOT met")
+
+
+def test_targets_compare_only_entries_tested_on_the_same_kind_of_split() -> None:
+    store = _store(0.9, 0.3)
+    corpus = {"training": {"data": {"source": "corpus", "test_set": "unseen"}}}
+    for mid in ("round/cv-rk4", "round/ca-rk4", "round/2xi-rk4"):
+        store[mid] |= corpus
+    store["round/2xi-rk4"]["metrics"] = store["round/2xi-rk4"]["metrics"] | {"ade": 2.0}
+    lines = check_targets(store)
+    assert "all 1 learned models" in lines[1] and "(tested on unseen sites; 1 entries" in lines[1]
+    assert "best learned ADE 2.000 (round/2xi-rk4)" in lines[2]  # st (own site, ADE 1.5) left out
 
 
 def test_summarize_times() -> None:
