@@ -10,7 +10,9 @@ Per agent i and observed future step k (``fut_mask``), with mixture :math:`p_{ik
   weight, then a Gaussian draw; the same draws for every step of the agent) from a
   ``torch.Generator`` seeded with :data:`HPD_SEED` when the accumulator is created, so a rerun over the
   same batches gives the same numbers. ``hpd_coverage[k][l]`` is the share of agents observed at step
-  k with :math:`\lambda_{ik} \le` ``levels[l]``; a calibrated model has coverage = level.
+  k with :math:`\lambda_{ik} \le` ``levels[l]``; a calibrated model has coverage = level. With
+  ``coverage_fraction`` < 1 the coverages are estimated on a seeded Bernoulli sample of the agents
+  (the same agents for two accumulators fed the same batches); the other metrics use every agent.
 * **Top component's coverage.** The same with the exact level of the largest-weight component alone.
 * **minADE_k / minFDE_k** (k = 1, 6, 8; all components if the model has fewer), the Argoverse 2
   convention: among the k largest-weight components, minFDE_k is the smallest final error and minADE_k
@@ -32,15 +34,20 @@ from torch import Tensor
 
 __all__ = [
     "COVERAGE_LEVELS",
+    "COVERAGE_SCENES",
     "ECE_BINS",
     "HPD_SAMPLES",
     "HPD_SEED",
     "MIN_K",
     "UncertaintyAccumulator",
+    "coverage_fraction",
     "coverage_summary",
     "hpd_levels",
 ]
 
+# scenes whose agents the coverage of an evaluation is estimated on (a seeded share of larger sets):
+# the mixture's Monte Carlo HPD levels cost about 40 ms per agent on one core
+COVERAGE_SCENES: Final[int] = 2000
 COVERAGE_LEVELS: Final[tuple[float, ...]] = (*(round(0.05 * i, 2) for i in range(1, 20)), 0.99)
 HPD_SAMPLES: Final[int] = 256
 HPD_SEED: Final[int] = 0
@@ -79,6 +86,11 @@ def hpd_levels(
         sl = slice(lo, lo + _CHUNK)
         out.append(_mc_levels(pi[sl], mean[sl], cov[sl], target[sl], generator, samples))
     return torch.cat(out)
+
+
+def coverage_fraction(scenes: int) -> float:
+    """The share of agents whose coverage an evaluation over ``scenes`` scenes estimates."""
+    return 1.0 if scenes <= COVERAGE_SCENES else COVERAGE_SCENES / scenes
 
 
 def coverage_summary(uncertainty: dict[str, Any]) -> dict[str, float]:
@@ -134,8 +146,12 @@ class UncertaintyAccumulator:
         samples: Monte Carlo draws per agent (:data:`HPD_SAMPLES`).
     """
 
-    def __init__(self, seed: int = HPD_SEED, samples: int = HPD_SAMPLES) -> None:
-        self.seed, self.samples = seed, samples
+    def __init__(
+        self, seed: int = HPD_SEED, samples: int = HPD_SAMPLES, coverage_fraction: float = 1.0
+    ) -> None:
+        if not 0.0 < coverage_fraction <= 1.0:
+            raise ValueError(f"coverage_fraction must lie in (0, 1], got {coverage_fraction}")
+        self.seed, self.samples, self.coverage_fraction = seed, samples, coverage_fraction
         self.generator = torch.Generator().manual_seed(seed)
         self.levels = torch.tensor(COVERAGE_LEVELS, dtype=torch.float64)
         self._hpd: Tensor | None = None  # (H, L) counts
@@ -172,7 +188,12 @@ class UncertaintyAccumulator:
         assert self._hpd is not None and self._top is not None
         if n == 0:
             return
-        self._coverage(pi, mean, cov, target, mask)
+        if self.coverage_fraction < 1.0:
+            sel = torch.rand(n, generator=self.generator, dtype=torch.float64) < self.coverage_fraction
+            if sel.any():
+                self._coverage(pi[sel], mean[sel], cov[sel], target[sel], mask[sel])
+        else:
+            self._coverage(pi, mean, cov, target, mask)
         self._displacement(pi, mean, target, mask)
         self.agents += n
         self.final_agents += int(mask[:, -1].sum())

@@ -26,7 +26,7 @@ from mtpgo.data.dataset import make_loader
 from mtpgo.models.build import load_checkpoint, save_checkpoint
 from mtpgo.models.calibration import Calibration, apply_calibration, fit_calibration
 from mtpgo.models.predictor import MTPGO
-from mtpgo.models.uncertainty import UncertaintyAccumulator, coverage_summary
+from mtpgo.models.uncertainty import UncertaintyAccumulator, coverage_fraction, coverage_summary
 from mtpgo.training.evaluate import EVAL_BATCH_SIZE
 
 __all__ = ["calibrate_checkpoint", "calibrate_store_entry", "fit_model_calibration", "register"]
@@ -54,7 +54,11 @@ def fit_model_calibration(
     scenes = len(dataset)  # type: ignore[arg-type]
     with torch.enable_grad():
         fitted = fit_calibration(batches, {"split": split, "scenes": scenes})
-    before, after = UncertaintyAccumulator(), UncertaintyAccumulator()
+    share = coverage_fraction(scenes)
+    before, after = (
+        UncertaintyAccumulator(coverage_fraction=share),
+        UncertaintyAccumulator(coverage_fraction=share),
+    )
     for pi, mean, cov, y, mask in batches:
         before.update(pi, mean, cov, y, mask)
         cal_pi, cal_cov = apply_calibration(fitted, pi, cov)  # what MTPGO.predict applies

@@ -32,7 +32,7 @@ from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import mixture_nll
 from mtpgo.models.metrics import METRICS, MetricAccumulator
 from mtpgo.models.predictor import MTPGO
-from mtpgo.models.uncertainty import UncertaintyAccumulator, coverage_summary
+from mtpgo.models.uncertainty import UncertaintyAccumulator, coverage_fraction, coverage_summary
 
 __all__ = [
     "EVAL_BATCH_SIZE",
@@ -78,7 +78,8 @@ def evaluate_model(
     if double:
         model = copy.deepcopy(model).double()
     every, target, raw = MetricAccumulator(), MetricAccumulator(), MetricAccumulator()
-    unc = {"calibrated": UncertaintyAccumulator(), "uncalibrated": UncertaintyAccumulator()}
+    share = coverage_fraction(len(dataset))  # type: ignore[arg-type]
+    unc = {k: UncertaintyAccumulator(coverage_fraction=share) for k in ("calibrated", "uncalibrated")}
     for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):
         if double:
             batch = _as_double(batch)

@@ -37,7 +37,11 @@ TEST_SETS: Final[dict[str, str]] = {
 
 
 def evaluate_test_sets(
-    model: MTPGO, corpus: Path, heldout: bool = False, batch_size: int = 128
+    model: MTPGO,
+    corpus: Path,
+    heldout: bool = False,
+    batch_size: int = 128,
+    known: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """The metrics of ``model`` on the test split of every corpus test set that is built.
 
@@ -47,6 +51,7 @@ def evaluate_test_sets(
         heldout: also score the ``heldout`` set; only meaningful for a model trained on the corpus's
             ``train`` set (its sites are those).
         batch_size: scenes per forward pass.
+        known: blocks of sets the caller has scored already (taken as they are).
 
     Returns:
         ``{set: {"metrics", "metrics_target", "scenes"}}`` for the sets whose cache exists.
@@ -63,6 +68,9 @@ def evaluate_test_sets(
     for name in TEST_SETS:
         cache = corpus_cache(corpus, name)
         if (name == "heldout" and not heldout) or not (cache / dataset / "test.pt").is_file():
+            continue
+        if known and name in known:  # already scored by the caller (the entry's own test split)
+            out[name] = known[name]
             continue
         data = load_split(cache, dataset, "test", model.config.reads_context)
         metrics = evaluate_model(model, data, batch_size)

@@ -111,6 +111,16 @@ def _corpus_data(corpus: Path) -> _Data:
     return _Data(corpus_cache(corpus, "train"), corpus_cache(corpus, "unseen"), facts, True)
 
 
+def _known(data: _Data, result: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The unseen-site block of a corpus entry, from its own test-split evaluation (no second pass)."""
+    if not data.corpus:
+        return {}
+    scenes = result["evaluation"]["scenes"]
+    return {
+        "unseen": {"metrics": result["metrics"], "metrics_target": result["metrics_target"], "scenes": scenes}
+    }
+
+
 def _recipe(opts: ReproduceOptions) -> dict[str, Any]:
     keys = ("budget_minutes", "epochs", "batch_size", "lr", "epoch_scenes", "val_scenes")
     return {k: getattr(opts, k) for k in keys}
@@ -124,7 +134,7 @@ def _add_baseline(entry: GridEntry, opts: ReproduceOptions, data: _Data) -> None
     fit_s = time.perf_counter() - start
     result = full_evaluation(model, data.test, "test", timing_scenes=opts.timing_scenes)
     if opts.corpus is not None:  # on the standard data its held-out recordings are the test split
-        result["test_sets"] = evaluate_test_sets(model, opts.corpus, heldout=data.corpus)
+        result["test_sets"] = evaluate_test_sets(model, opts.corpus, data.corpus, known=_known(data, result))
     training = {"data": data.facts.get(entry.dataset), "seconds": round(fit_s, 2), "baseline_noise": record}
     write_entry(opts.store, model, {**result, "training": training, "history": []})
     log.info("store: %s (ADE %.3f)", entry.id, result["metrics"]["ade"])
@@ -191,7 +201,7 @@ def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) ->
         model.calibration = fit_model_calibration(model, val)
     result = full_evaluation(model, data.test, "test", timing_scenes=opts.timing_scenes)
     if opts.corpus is not None:
-        result["test_sets"] = evaluate_test_sets(model, opts.corpus, heldout=data.corpus)
+        result["test_sets"] = evaluate_test_sets(model, opts.corpus, data.corpus, known=_known(data, result))
     history = summary.pop("history", [])
     training = {k: summary[k] for k in ("epochs", "planned_epochs", "steps", "seconds", "best_epoch",
                                         "best_val_ade", "finished", "stopped", "world_size")}  # fmt: skip

@@ -100,3 +100,25 @@ def test_masks_select_agents_and_steps() -> None:
     assert (out["agents"], out["final_agents"]) == (4, 3)
     assert out["steps"] == [4, 4, 3]
     assert UncertaintyAccumulator().compute()["hpd_coverage"] == []
+
+
+def test_coverage_on_a_share_of_the_agents_keeps_the_other_metrics() -> None:
+    from mtpgo.models.uncertainty import COVERAGE_SCENES, UncertaintyAccumulator, coverage_fraction
+
+    gen = torch.Generator().manual_seed(3)
+    n, m, h = 400, 2, 5
+    pi = torch.softmax(torch.randn(n, m, generator=gen), 1)
+    mean = torch.randn(n, m, h, 2, generator=gen)
+    cov = torch.eye(2).expand(n, m, h, 2, 2).clone()
+    target = mean[:, 0] + torch.randn(n, h, 2, generator=gen)
+    mask = torch.ones(n, h, dtype=torch.bool)
+    full, half = UncertaintyAccumulator(), UncertaintyAccumulator(coverage_fraction=0.5)
+    for acc in (full, half):
+        acc.update(pi, mean, cov, target, mask)
+    a, b = full.compute(), half.compute()
+    assert 150 < b["steps"][0] < 250 and a["steps"][0] == n  # coverage on about half the agents
+    assert b["min_ade_1"] == a["min_ade_1"] and b["brier_min_fde_6"] == a["brier_min_fde_6"]
+    assert abs(b["hpd95"] - a["hpd95"]) < 0.06
+    assert coverage_fraction(COVERAGE_SCENES) == 1.0 and coverage_fraction(4 * COVERAGE_SCENES) == 0.25
+    with pytest.raises(ValueError, match="coverage_fraction"):
+        UncertaintyAccumulator(coverage_fraction=0.0)
