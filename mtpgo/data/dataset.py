@@ -28,6 +28,7 @@ __all__ = [
     "concat_collated",
     "empty_collated",
     "make_loader",
+    "spread",
 ]
 
 NODE_KEYS: tuple[str, ...] = (
@@ -140,6 +141,14 @@ class SceneDataset(Dataset[Data]):
 
     def __repr__(self) -> str:
         return f"SceneDataset({self.dataset!r}, scenes={len(self)}, agents={self.num_agents})"
+
+
+def spread(total: int, n: int) -> list[int]:
+    """``n`` indices spread evenly over ``range(total)`` (all of them when ``n >= total``): a sample of
+    a split over all its recordings (splits are ordered by recording)."""
+    if n >= total:
+        return list(range(total))
+    return [(i * total) // n for i in range(n)] if n > 0 else []
 
 
 def make_loader(

@@ -26,7 +26,7 @@ import torch
 from torch.utils.data import Dataset, Subset
 from torch_geometric.data import Batch, Data
 
-from mtpgo.data.dataset import make_loader
+from mtpgo.data.dataset import make_loader, spread
 from mtpgo.models.build import build_model
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import mixture_nll
@@ -167,7 +167,8 @@ def fit_baseline_noise(
     Args:
         config: a baseline's config (``cv``, ``ca``, ``ctrv``, ``ctra``).
         train: the training split.
-        scenes: how many of its first scenes to use.
+        scenes: how many of its scenes to use, spread evenly over the split (so over all its
+            recordings or sites: the split is ordered by recording).
 
     Returns:
         The fitted sigmas and a record ``{"method", "scenes", "anll"}`` for the metadata.
@@ -183,7 +184,8 @@ def fit_baseline_noise(
             f"the training split has no scenes, so the process noise of {config.motion} cannot be fitted; "
             "fit it on a cache with training scenes (mtpgo evaluate --fit-data)"
         )
-    batch = Batch.from_data_list([Subset(train, range(n))[i] for i in range(n)])
+    picked = Subset(train, spread(len(train), n))  # type: ignore[arg-type]
+    batch = Batch.from_data_list([picked[i] for i in range(n)])
     basis = _NoiseBasis(build_model(config).eval(), batch)
     best, best_val = (1.0, 1.0), math.inf
     grid = np.logspace(-2, 2, 17)

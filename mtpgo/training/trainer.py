@@ -36,6 +36,7 @@ from torch_geometric.loader import DataLoader
 from tqdm import tqdm
 
 from mtpgo.data.cache import load_manifest, load_split
+from mtpgo.data.dataset import spread
 from mtpgo.models.build import build_model, save_checkpoint, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import training_loss
@@ -102,11 +103,6 @@ def _data_facts(cfg: TrainConfig, sizes: dict[str, int]) -> dict[str, Any]:
     return facts
 
 
-def _spread(total: int, n: int) -> list[int]:
-    """``n`` indices spread evenly over ``range(total)`` (the split is ordered by recording)."""
-    return sorted({(i * total) // n for i in range(n)}) if n else []
-
-
 def cache_context(cache: Path, dataset: str, wanted: str | None) -> str | None:
     """The road context of the scenes in ``cache`` as a model config names it (``None``: paper's).
 
@@ -171,7 +167,7 @@ def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
         requested=cfg,
         world=world,
         train_ds=train_ds,
-        val_ds=Subset(val_full, _spread(len(val_full), n_val)),
+        val_ds=Subset(val_full, spread(len(val_full), n_val)),
         sizes=sizes,
         model=model,
         net=net,

@@ -137,3 +137,11 @@ def test_prepare_in_parallel_equals_serial(tmp_path: Path) -> None:
         for key in a:
             torch.testing.assert_close(a[key], b[key])
     shutil.rmtree(tmp_path / "raw")
+
+
+def test_spread_samples_the_whole_split() -> None:
+    from mtpgo.data.dataset import spread
+
+    assert spread(10, 3) == [0, 3, 6] and spread(3, 5) == [0, 1, 2] and spread(0, 4) == spread(5, 0) == []
+    picked = spread(74610, 512)
+    assert len(set(picked)) == 512 and picked[-1] > 74000  # reaches the last recordings too
