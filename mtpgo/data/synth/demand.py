@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mtpgo.data.synth.ramps import ROADS, road_plan
 from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, Scenario, VehicleType
 
 __all__ = ["DrawnType", "draw_types", "routes_xml"]
@@ -83,7 +84,9 @@ def _flow_xml(fid: str, edges: str, rate_per_h: float, end: float, lane: str) ->
 def routes_xml(scn: Scenario, types: list[DrawnType], end: float) -> str:
     """The SUMO route file of ``scn``: vTypes, their distribution ``mix`` and the flows until ``end`` s.
 
-    Highway: one flow per road over lead-in, recorded and lead-out edges, random departure lane.
+    Highway: per road a through flow over lead-in, recorded and lead-out edges (random departure
+    lane), an exiting flow to its off-ramp (the off-ramp's share of the road's demand) and a flow from
+    its on-ramp through to the lead-out.
     Roundabout: one flow per (entry arm, exit arm) pair; SUMO routes it around the ring.
     """
     rows = ["<routes>"]
@@ -92,14 +95,30 @@ def routes_xml(scn: Scenario, types: list[DrawnType], end: float) -> str:
     probs = " ".join(f"{d.probability:.6f}" for d in types)
     rows.append(f'  <vTypeDistribution id="mix" vTypes="{ids}" probabilities="{probs}"/>')
     if isinstance(scn, HighwayScenario):
-        for road, rate in zip(("upper", "lower"), scn.flow, strict=True):
-            edges = f'route="{road}"'
-            rows.append(f'  <route id="{road}" edges="{road}_in {road}_rec {road}_out"/>')
-            rows.append(_flow_xml(road, edges, rate, end, "random"))
+        rows += _highway_flows(scn, end)
     else:
         rows += _roundabout_flows(scn, end)
     rows.append("</routes>\n")
     return "\n".join(r for r in rows if r)
+
+
+def _highway_flows(scn: HighwayScenario, end: float) -> list[str]:
+    rows = []
+    for road, name in enumerate(ROADS):
+        routes = road_plan(scn, road).routes
+        on, off = scn.on_ramps[road], scn.off_ramps[road]
+        share = 0.0 if off is None else off.share
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"off_ramps[{road}].share must lie in [0, 1], got {share}")
+        flows = [(name, scn.flow[road] * (1.0 - share), "random")]
+        if off is not None:
+            flows.append((f"{name}_exit", scn.flow[road] * share, "random"))
+        if on is not None:
+            flows.append((f"{name}_ramp", on.flow, "0"))
+        for route, rate, lane in flows:
+            rows.append(f'  <route id="{route}" edges="{" ".join(routes[route])}"/>')
+            rows.append(_flow_xml(route, f'route="{route}"', rate, end, lane))
+    return rows
 
 
 def _roundabout_flows(scn: RoundaboutScenario, end: float) -> list[str]:

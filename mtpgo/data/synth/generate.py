@@ -32,8 +32,9 @@ from mtpgo.data.readers import LOCATIONS_FILE
 from mtpgo.data.synth.highd_writer import highd_recording, highway_geometry, write_highd
 from mtpgo.data.synth.images import HIGHD_METERS_PER_PIXEL, highway_image, roundabout_image
 from mtpgo.data.synth.kinematics import to_trajectories
+from mtpgo.data.synth.ramps import ROADS
 from mtpgo.data.synth.round_writer import round_recording, write_round
-from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, Scenario
+from mtpgo.data.synth.scenarios import HighwayScenario, OffRamp, OnRamp, RoundaboutScenario, Scenario
 from mtpgo.data.synth.simulate import FRAME_RATE, simulate
 from mtpgo.data.synth.sites import SITE_FAMILIES, draw_site, site_rngs
 
@@ -83,6 +84,10 @@ def recording_seeds(seed: int, count: int) -> list[int]:
     return [int(s.generate_state(1)[0] % 2**31) for s in states]
 
 
+def _asdict(ramp: OnRamp | OffRamp | None) -> dict[str, Any] | None:
+    return None if ramp is None else dataclasses.asdict(ramp)
+
+
 def site_info(scn: Scenario) -> dict[str, Any]:
     """Geometry of the recorded site in the recordings' own frame (written to ``synth.json``)."""
     if isinstance(scn, HighwayScenario):
@@ -97,6 +102,16 @@ def site_info(scn: Scenario) -> dict[str, Any]:
             "speedLimit": -1.0 if scn.speed_limit is None else scn.speed_limit,
             "upperLaneMarkings": list(geo.upper_markings),
             "lowerLaneMarkings": list(geo.lower_markings),
+            # per road: its ramps (None: none) and the image-x spans of its auxiliary lane(s), which
+            # the markings list as one more lane outside the slow lane
+            "ramps": {
+                road: {
+                    "onRamp": _asdict(scn.on_ramps[k]),
+                    "offRamp": _asdict(scn.off_ramps[k]),
+                    "auxLanes": [list(span) for span in geo.aux_spans[k]],
+                }
+                for k, road in enumerate(ROADS)
+            },
         }
     h = scn.half_extent
     return {

@@ -5,7 +5,10 @@ the upper-left corner of the recorded section; ``x, y`` of a track row are the u
 axis-aligned bounding box, ``width`` is the box extent along x (the vehicle length) and ``height`` along
 y (the vehicle width); velocities and accelerations are in the image frame (``xVelocity < 0`` for
 driving direction 1, the upper road moving -x); frames count from 1; lane ids count the regions
-between the lane markings from the top (3 + 3 lanes: 2, 3, 4 upper, 6, 7, 8 lower).
+between the lane markings from the top (3 + 3 lanes: 2, 3, 4 upper, 6, 7, 8 lower). A road with a ramp
+lists its auxiliary lane as one more lane (3 + 3 lanes and a lower on-ramp: 2, 3, 4 upper, 6, 7, 8, 9
+lower); a vehicle on a ramp road outside the outer marking gets the id of the region beyond it (1 on
+the upper road, 2 + all lanes + 1 on the lower one) and no left or right lane.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import pandas as pd
 
 from mtpgo.data.synth.kinematics import crop_tracks
 from mtpgo.data.synth.neighbours import NEIGHBOUR_COLUMNS, neighbours
+from mtpgo.data.synth.ramps import ROADS, aux_lanes
 from mtpgo.data.synth.scenarios import HighwayScenario
 
 __all__ = [
@@ -53,12 +57,17 @@ _WEEKDAYS = ("Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun")
 class HighwayGeometry:
     """Where the highway of a scenario lies in the highD image frame [m].
 
+    A road with an on- or off-ramp has one lane more in its markings: the auxiliary lane (acceleration,
+    deceleration or weaving lane) outside its slow lane, listed over the whole image as a recording's
+    markings are, although the lane exists only between ``aux_spans``.
+
     Attributes:
         y_top: world y of the image's top edge (image y = ``y_top - world y``).
         length: image extent along x.
         height: image extent along y.
         upper_markings: image y of the upper road's lane markings, top to bottom.
         lower_markings: image y of the lower road's lane markings, top to bottom.
+        aux_spans: per road (upper, lower) the image-x spans ``(x0, x1)`` of its auxiliary lanes.
     """
 
     y_top: float
@@ -66,6 +75,12 @@ class HighwayGeometry:
     height: float
     upper_markings: tuple[float, ...]
     lower_markings: tuple[float, ...]
+    aux_spans: tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float], ...]] = ((), ())
+
+    @property
+    def lanes(self) -> tuple[int, int]:
+        """Lanes (regions between markings) of the upper and the lower road."""
+        return len(self.upper_markings) - 1, len(self.lower_markings) - 1
 
     def lane_ids(self, y_image: np.ndarray) -> np.ndarray:
         """highD ``laneId`` of image ``y`` values: 1 + the number of markings at or above them."""
@@ -74,12 +89,21 @@ class HighwayGeometry:
 
 
 def highway_geometry(scn: HighwayScenario) -> HighwayGeometry:
-    """The image frame of ``scn``: road, median and verges, matching the SUMO network's lanes."""
-    inner = scn.median / 2.0
-    y_top = inner + scn.lanes * scn.lane_width + scn.verge
-    up = tuple(y_top - (inner + k * scn.lane_width) for k in range(scn.lanes, -1, -1))
-    low = tuple(y_top + inner + k * scn.lane_width for k in range(scn.lanes + 1))
-    return HighwayGeometry(y_top, scn.length, 2.0 * y_top, up, low)
+    """The image frame of ``scn``: road, median and verges, matching the SUMO network's lanes.
+
+    A road with ramps gets its auxiliary lane's outer marking and ``ramp_offset`` more verge, so that
+    the ramps' lanes lie inside the image.
+    """
+    inner, w = scn.median / 2.0, scn.lane_width
+    spans = tuple(tuple((a.start, a.end) for a in aux_lanes(scn, road)) for road in range(len(ROADS)))
+    n_up, n_low = (scn.lanes + (1 if sp else 0) for sp in spans)
+    room_up, room_low = (scn.ramp_offset if sp else 0.0 for sp in spans)
+    y_top = inner + n_up * w + room_up + scn.verge
+    up = tuple(y_top - (inner + k * w) for k in range(n_up, -1, -1))
+    low = tuple(y_top + inner + k * w for k in range(n_low + 1))
+    height = y_top + inner + n_low * w + room_low + scn.verge
+    image_x = (tuple(sorted((scn.length - b, scn.length - a) for a, b in spans[0])), spans[1])
+    return HighwayGeometry(y_top, scn.length, height, up, low, image_x)
 
 
 @dataclass
@@ -91,11 +115,14 @@ class HighdRecording:
     recording_meta: pd.DataFrame
 
 
-def _side_lanes(lane: np.ndarray, direction: np.ndarray, lanes: int) -> tuple[np.ndarray, np.ndarray]:
-    # upper road lanes 2..lanes+1 (direction 1, left = towards the median = larger id);
-    # lower road lanes lanes+3..2*lanes+2 (direction 2, left = smaller id)
-    lo = np.where(direction == 1, 2, lanes + 3)
-    hi = lo + lanes - 1
+def _side_lanes(
+    lane: np.ndarray, direction: np.ndarray, lanes: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    # upper road lanes 2..n_up+1 (direction 1, left = towards the median = larger id);
+    # lower road lanes n_up+3..n_up+n_low+2 (direction 2, left = smaller id)
+    n_up, n_low = lanes
+    lo = np.where(direction == 1, 2, n_up + 3)
+    hi = lo + np.where(direction == 1, n_up, n_low) - 1
     left = np.where(direction == 1, lane + 1, lane - 1)
     right = np.where(direction == 1, lane - 1, lane + 1)
     valid = (lane >= lo) & (lane <= hi)
@@ -136,7 +163,7 @@ def highd_recording(
     direction = np.where(t["y"].to_numpy() > 0.0, 1, 2)[first][np.cumsum(first) - 1]  # per track
     sign = np.where(direction == 2, 1.0, -1.0)
     lane = geo.lane_ids(yc)
-    left, right = _side_lanes(lane, direction, scn.lanes)
+    left, right = _side_lanes(lane, direction, geo.lanes)
     s = sign * xc
     nb = neighbours(frame, lane, s, length, track, left, right)
 

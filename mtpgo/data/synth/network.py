@@ -16,18 +16,17 @@ from pathlib import Path
 import numpy as np
 import sumo
 
+from mtpgo.data.synth.ramps import ROADS, road_plan
 from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, Scenario
 
 __all__ = [
-    "HIGHWAY_RECORDED_EDGES",
     "build_network",
     "highway_plain_xml",
+    "highway_recorded_edges",
     "roundabout_plain_xml",
     "sumo_binary",
 ]
 
-# the edges whose vehicles can be inside the recorded highway section (FCD is filtered to them)
-HIGHWAY_RECORDED_EDGES: tuple[str, ...] = ("lower_rec", "upper_rec")
 # polyline resolution of the ring arcs [deg] and points per entry/exit curve: fine enough that SUMO's
 # piecewise-linear lane geometry does not show up as acceleration spikes
 _RING_STEP_DEG: float = 1.0
@@ -35,9 +34,6 @@ _CURVE_POINTS: int = 48
 # half length [m] of the junction between an arm's curve and its straight, and the square's corners
 _JOINT_HALF_LENGTH: float = 0.75
 _SQUARE: tuple[tuple[float, float], ...] = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
-# extra length of the recorded highway edges beyond the image, so that a vehicle whose centre is in the
-# image always has its front (SUMO's reference point) on a recorded edge: > half the longest vehicle
-_HIGHWAY_EDGE_MARGIN: float = 15.0
 
 
 def sumo_binary(name: str) -> str:
@@ -57,36 +53,24 @@ def _xml_nodes(nodes: list[tuple[str, float, float]], shapes: dict[str, np.ndarr
     return "<nodes>\n" + "".join(rows) + "</nodes>\n"
 
 
-def highway_plain_xml(scn: HighwayScenario) -> tuple[str, str]:
-    """Plain-XML ``(nodes, edges)`` of the two-road highway of ``scn``.
+def highway_plain_xml(scn: HighwayScenario) -> tuple[str, str, str]:
+    """Plain-XML ``(nodes, edges, connections)`` of the two-road highway of ``scn``.
 
-    Each road is three consecutive edges (lead-in, recorded, lead-out) with ``scn.lanes`` lanes drawn
-    to the right of the edge line (``spreadType="right"``), so the inner lane marking lies exactly at
-    ``y = -+median / 2``.
+    Each road is a lead-in, the recorded section and a lead-out, with ``scn.lanes`` lanes drawn to the
+    right of the edge line (``spreadType="right"``), so the inner lane marking lies exactly at
+    ``y = -+median / 2``; the recorded section is cut where auxiliary lanes begin and end, and the
+    ramps join there (:func:`mtpgo.data.synth.ramps.road_plan`).
     """
-    m = _HIGHWAY_EDGE_MARGIN
-    lower_xs = (-scn.lead_in, -m, scn.length + m, scn.length + scn.lead_out)  # moving +x
-    upper_xs = (scn.length + scn.lead_in, scn.length + m, -m, -scn.lead_out)  # moving -x
-    y_low, y_up = -scn.median / 2.0, scn.median / 2.0
-    nodes = [(f"l{i}", x, y_low) for i, x in enumerate(lower_xs)]
-    nodes += [(f"u{i}", x, y_up) for i, x in enumerate(upper_xs)]
+    plans = [road_plan(scn, road) for road in reversed(range(len(ROADS)))]  # lower road first
+    nodes = [n for plan in plans for n in plan.nodes]
+    edges = ["<edges>", *(e for plan in plans for e in plan.edges), "</edges>\n"]
+    connections = ["<connections>", *(c for plan in plans for c in plan.connections), "</connections>\n"]
+    return _xml_nodes(nodes), "\n".join(edges), "\n".join(connections)
 
-    def attrs(lanes: int) -> str:
-        return (
-            f'numLanes="{lanes}" speed="{scn.road_speed:.4f}" width="{scn.lane_width:.4f}" spreadType="right"'
-        )
 
-    out_lanes = scn.lanes if scn.lead_out_lanes is None else scn.lead_out_lanes
-    if not 1 <= out_lanes <= scn.lanes:
-        raise ValueError(f"lead_out_lanes must lie in 1..lanes ({scn.lanes}), got {scn.lead_out_lanes}")
-    edges = ["<edges>"]
-    for road in ("lower", "upper"):
-        p = road[0]
-        for i, part in enumerate(("in", "rec", "out")):
-            lanes = out_lanes if part == "out" else scn.lanes
-            edges.append(f'  <edge id="{road}_{part}" from="{p}{i}" to="{p}{i + 1}" {attrs(lanes)}/>')
-    edges.append("</edges>\n")
-    return _xml_nodes(nodes), "\n".join(edges)
+def highway_recorded_edges(scn: HighwayScenario) -> list[str]:
+    """The edges whose vehicles can be inside the recorded section (the FCD is filtered to them)."""
+    return [e for road in reversed(range(len(ROADS))) for e in road_plan(scn, road).recorded]
 
 
 def _bezier(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, n: int) -> np.ndarray:
@@ -191,15 +175,19 @@ def build_network(scn: Scenario, workdir: Path) -> Path:
     Raises:
         RuntimeError: ``netconvert`` failed (its output is in the message).
     """
-    nodes, edges = highway_plain_xml(scn) if isinstance(scn, HighwayScenario) else roundabout_plain_xml(scn)
+    if isinstance(scn, HighwayScenario):
+        nodes, edges, connections = highway_plain_xml(scn)
+    else:
+        (nodes, edges), connections = roundabout_plain_xml(scn), "<connections>\n</connections>\n"
     workdir.mkdir(parents=True, exist_ok=True)
-    (workdir / "net.nod.xml").write_text(nodes)
-    (workdir / "net.edg.xml").write_text(edges)
+    for suffix, text in (("nod", nodes), ("edg", edges), ("con", connections)):
+        (workdir / f"net.{suffix}.xml").write_text(text)
     net = workdir / "net.net.xml"
     cmd = [
         sumo_binary("netconvert"),
         "--node-files", str(workdir / "net.nod.xml"),
         "--edge-files", str(workdir / "net.edg.xml"),
+        "--connection-files", str(workdir / "net.con.xml"),
         "--output-file", str(net),
         "--offset.disable-normalization", "true",
         "--precision", "4",

@@ -17,11 +17,45 @@ __all__ = [
     "ROUNDABOUT_TYPES",
     "SCENARIOS",
     "HighwayScenario",
+    "OffRamp",
+    "OnRamp",
     "RoundaboutScenario",
     "Scenario",
     "VehicleType",
     "get_scenario",
 ]
+
+
+@dataclass(frozen=True)
+class OnRamp:
+    """An on-ramp that joins a road through an acceleration lane inside the recorded section.
+
+    Positions are along the driving direction, from where the road enters the recorded section.
+
+    Args:
+        start: where the acceleration lane begins (the ramp joins) [m].
+        length: acceleration lane length [m]; at its end the lane stops and its vehicles must merge.
+        flow: ramp demand [veh/h].
+    """
+
+    start: float
+    length: float
+    flow: float
+
+
+@dataclass(frozen=True)
+class OffRamp:
+    """An off-ramp that leaves a road from a deceleration lane inside the recorded section.
+
+    Args:
+        end: where the deceleration lane ends (the ramp leaves), along the driving direction [m].
+        length: deceleration lane length [m].
+        share: fraction of the road's demand that takes the off-ramp.
+    """
+
+    end: float
+    length: float
+    share: float
 
 
 @dataclass(frozen=True)
@@ -50,6 +84,15 @@ class HighwayScenario:
         location_id: highD ``locationId`` written to the recording meta.
         warmup: simulated seconds before recording starts (fills the road).
         lateral_resolution: SUMO sublane resolution [m].
+        on_ramps: per road (upper, lower) its on-ramp or ``None``.
+        off_ramps: per road (upper, lower) its off-ramp or ``None``. An on-ramp's acceleration lane and
+            an off-ramp's deceleration lane closer than ``weave_gap`` become one auxiliary lane.
+        ramp_speed: SUMO speed of the ramp roads [m/s] (the auxiliary lanes have ``road_speed``).
+        ramp_offset: lateral distance between a ramp and its auxiliary lane where the ramp curve
+            starts (on-ramp) or ends (off-ramp) [m].
+        ramp_curve: length along the road of the S-curve between ramp and auxiliary lane [m].
+        ramp_lead: straight ramp road before an on-ramp's curve and after an off-ramp's [m].
+        weave_gap: smallest road length between an acceleration and a deceleration lane [m].
     """
 
     kind: Literal["highway"] = "highway"
@@ -68,6 +111,13 @@ class HighwayScenario:
     location_id: int = 1
     warmup: float = 60.0
     lateral_resolution: float = 0.5
+    on_ramps: tuple[OnRamp | None, OnRamp | None] = (None, None)
+    off_ramps: tuple[OffRamp | None, OffRamp | None] = (None, None)
+    ramp_speed: float = 70.0 / 3.6
+    ramp_offset: float = 6.0
+    ramp_curve: float = 90.0
+    ramp_lead: float = 200.0
+    weave_gap: float = 40.0
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from mtpgo.data.synth.demand import DrawnType, draw_types, routes_xml
-from mtpgo.data.synth.network import HIGHWAY_RECORDED_EDGES, build_network, sumo_binary
+from mtpgo.data.synth.network import build_network, highway_recorded_edges, sumo_binary
 from mtpgo.data.synth.scenarios import HighwayScenario, Scenario
 
 __all__ = ["FRAME_RATE", "SimulationResult", "simulate"]
@@ -108,7 +108,7 @@ def simulate(scn: Scenario, num_frames: int, seed: int, workdir: Path | None = N
         cmd += ["--lateral-resolution", f"{scn.lateral_resolution}"]
     if isinstance(scn, HighwayScenario):
         filt = workdir / "fcd_edges.txt"
-        filt.write_text("\n".join(HIGHWAY_RECORDED_EDGES) + "\n")
+        filt.write_text("\n".join(highway_recorded_edges(scn)) + "\n")
         cmd += ["--fcd-output.filter-edges.input-file", str(filt)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:

@@ -7,9 +7,9 @@ lie outside the training ranges (more arms, bigger rings, more lanes, lower spee
 test sets of the leave-site-out protocol (``docs/corpus.md``).
 
 Ranges are ``(low, high)`` for uniform draws and tuples of choices for discrete ones. What the
-generator cannot build yet (two-lane or flared entries, on- and off-ramps) is not in the tables; the
-highway's stop-and-go waves come from a lane drop just downstream of the recorded section (a merge
-bottleneck that queues back into it when the demand exceeds its capacity).
+generator cannot build yet (two-lane or flared entries, incidents) is not in the tables; the highway's
+stop-and-go waves come from a lane drop just downstream of the recorded section (a merge bottleneck
+that queues back into it when the demand exceeds its capacity) and from the merges at on-ramps.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Final
 
 import numpy as np
 
-from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, Scenario
+from mtpgo.data.synth.scenarios import HighwayScenario, OffRamp, OnRamp, RoundaboutScenario, Scenario
 from mtpgo.data.synth.vehicles import HIGHWAY_TYPES, ROUNDABOUT_TYPES, VehicleType
 
 __all__ = [
@@ -71,6 +71,17 @@ class HighwayRanges:
         bottleneck_probability: probability that the site has a lane drop downstream of the recorded
             section (fewer lanes on the lead-out edges of both roads).
         lanes_dropped: how many lanes such a drop removes (choices; at least one lane stays).
+        on_ramp_probability: probability that a road (each direction on its own) has an on-ramp.
+        off_ramp_probability: probability that a road has an off-ramp.
+        acceleration_start: where an on-ramp's acceleration lane begins, after the road enters the
+            recorded section [m].
+        acceleration_length: acceleration lane length [m].
+        deceleration_end: where an off-ramp's deceleration lane ends, before the road leaves the
+            recorded section [m].
+        deceleration_length: deceleration lane length [m].
+        ramp_lane_flow: on-ramp demand [veh/h].
+        exit_share: fraction of a road's demand that takes its off-ramp.
+        ramp_speed_kmh: ramp road speed [km/h] (at most the speed limit).
         drivers: per-site driver heterogeneity.
         warmup: simulated seconds before recording (fixed; the 400 m lead-in fills in about 20 s).
     """
@@ -82,6 +93,15 @@ class HighwayRanges:
     lane_flow: Range = (450.0, 950.0)
     bottleneck_probability: float = 0.5
     lanes_dropped: tuple[int, ...] = (1, 2)
+    on_ramp_probability: float = 0.5
+    off_ramp_probability: float = 0.5
+    acceleration_start: Range = (20.0, 80.0)
+    acceleration_length: Range = (120.0, 250.0)
+    deceleration_end: Range = (20.0, 80.0)
+    deceleration_length: Range = (80.0, 200.0)
+    ramp_lane_flow: Range = (200.0, 800.0)
+    exit_share: Range = (0.05, 0.25)
+    ramp_speed_kmh: Range = (60.0, 90.0)
     drivers: DriverRanges = DriverRanges()
     warmup: float = 45.0
 
@@ -200,16 +220,37 @@ def _highway(r: HighwayRanges, rng: np.random.Generator, location_id: int) -> Hi
     flow = (round(lanes * _u(rng, r.lane_flow, 1), 1), round(lanes * _u(rng, r.lane_flow, 1), 1))
     bottleneck = bool(rng.random() < r.bottleneck_probability)
     dropped = int(rng.choice(r.lanes_dropped))
-    return HighwayScenario(
+    width = _u(rng, r.lane_width)
+    drivers = _drivers(types, r.drivers, rng)
+    # the ramps are drawn last, so that the other values are those of a site without them
+    scn = HighwayScenario(
         lanes=lanes,
-        lane_width=_u(rng, r.lane_width),
+        lane_width=width,
         road_speed=round(limit, 4),
         speed_limit=round(limit, 4),
         flow=flow,
         lead_out_lanes=max(1, lanes - dropped) if bottleneck else None,
-        vehicle_types=_drivers(types, r.drivers, rng),
+        vehicle_types=drivers,
         location_id=location_id,
         warmup=r.warmup,
+    )
+    on: list[OnRamp | None] = []
+    off: list[OffRamp | None] = []
+    for _ in range(2):  # upper road, lower road
+        has_on, has_off = (
+            bool(rng.random() < r.on_ramp_probability),
+            bool(rng.random() < r.off_ramp_probability),
+        )
+        on_ramp = OnRamp(
+            _u(rng, r.acceleration_start, 1), _u(rng, r.acceleration_length, 1), _u(rng, r.ramp_lane_flow, 1)
+        )
+        end = round(scn.length - _u(rng, r.deceleration_end, 1), 1)
+        off_ramp = OffRamp(end, _u(rng, r.deceleration_length, 1), _u(rng, r.exit_share))
+        on.append(on_ramp if has_on else None)
+        off.append(off_ramp if has_off else None)
+    ramp_speed = min(_u(rng, r.ramp_speed_kmh, 1) / 3.6, limit)
+    return dataclasses.replace(
+        scn, on_ramps=(on[0], on[1]), off_ramps=(off[0], off[1]), ramp_speed=round(ramp_speed, 4)
     )
 
 

@@ -12,7 +12,7 @@ import pytest
 from _synth_cli import run_synth, tree_bytes
 
 from mtpgo.data.synth.generate import site_info
-from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario
+from mtpgo.data.synth.scenarios import HighwayScenario, OffRamp, OnRamp, RoundaboutScenario
 from mtpgo.data.synth.sites import (
     SITE_FAMILIES,
     DriverRanges,
@@ -144,6 +144,9 @@ def test_sites_cli_is_seeded_parallel_and_writes_every_drawn_value(
         kwargs = {
             k: tuple(v) if isinstance(v, list) else v for k, v in params.items() if k != "vehicle_types"
         }
+        if cls is HighwayScenario:
+            for key, ramp in (("on_ramps", OnRamp), ("off_ramps", OffRamp)):
+                kwargs[key] = tuple(None if d is None else ramp(**d) for d in kwargs[key])
         assert rec["site"] == json.loads(json.dumps(site_info(cls(**kwargs))))
     if family == "roundabout":
         locations = json.loads(runs["a"]["data/locations.json"])
@@ -171,7 +174,7 @@ def test_lane_drop_bottleneck_in_the_network() -> None:
     from mtpgo.data.synth.network import highway_plain_xml
 
     scn = HighwayScenario(lanes=3, lead_out_lanes=2)
-    _, edges = highway_plain_xml(scn)
+    _, edges, _ = highway_plain_xml(scn)
     lanes = {
         line.split('id="')[1].split('"')[0]: line.split('numLanes="')[1][0]
         for line in edges.splitlines()[1:-1]

@@ -12,7 +12,7 @@ from _synth_runs import HighwayRun, RoundaboutRun
 from mtpgo.data.readers import read_recordings
 from mtpgo.data.report import RecordingStats, recording_stats
 from mtpgo.data.synth.highd_writer import highway_geometry
-from mtpgo.data.synth.network import HIGHWAY_RECORDED_EDGES
+from mtpgo.data.synth.network import highway_recorded_edges
 
 FRAME_RATE = 25.0
 
@@ -97,7 +97,7 @@ def test_highway_lanes_match_the_sumo_network(highway_run: HighwayRun, tmp_path:
     path.write_text(highway_run.sim.net_file)
     net = sumolib.net.readNet(str(path))
     centres = []
-    for edge_id in HIGHWAY_RECORDED_EDGES:
+    for edge_id in highway_recorded_edges(highway_run.scn):
         for lane in net.getEdge(edge_id).getLanes():
             (_, y0), (_, y1) = lane.getShape()[0], lane.getShape()[-1]
             assert y0 == pytest.approx(y1)
