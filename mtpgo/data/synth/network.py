@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 from pathlib import Path
 
@@ -68,9 +69,21 @@ def highway_plain_xml(scn: HighwayScenario) -> tuple[str, str, str]:
     return _xml_nodes(nodes), "\n".join(edges), "\n".join(connections)
 
 
-def highway_recorded_edges(scn: HighwayScenario) -> list[str]:
-    """The edges whose vehicles can be inside the recorded section (the FCD is filtered to them)."""
-    return [e for road in reversed(range(len(ROADS))) for e in road_plan(scn, road).recorded]
+def highway_recorded_edges(scn: HighwayScenario, net_xml: str) -> list[str]:
+    """The edges whose vehicles can be inside the recorded section (the FCD is filtered to them).
+
+    ``net_xml`` is the compiled network: the internal lanes of the junctions between recorded edges
+    (where auxiliary lanes begin and end, ramps join and leave) are recorded too, so that no vehicle
+    drops out of the FCD while it crosses one.
+    """
+    plans = [road_plan(scn, road) for road in reversed(range(len(ROADS)))]
+    nodes = {n for plan in plans for n in plan.junctions}
+    internal = [
+        eid
+        for eid in re.findall(r'<edge id="(:[^"]+)" function="internal"', net_xml)
+        if eid[1:].rsplit("_", 1)[0] in nodes
+    ]
+    return [e for plan in plans for e in plan.recorded] + internal
 
 
 def _bezier(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, n: int) -> np.ndarray:

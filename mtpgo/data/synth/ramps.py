@@ -51,6 +51,7 @@ class RoadPlan:
         edges: ``<edge>`` elements.
         connections: ``<connection>`` elements (the lanes at the ends of the auxiliary lanes).
         recorded: edges whose vehicles can be inside the recorded section.
+        junctions: nodes between recorded edges (their internal lanes are recorded too).
         routes: route id -> edge ids: ``{road}`` (through), ``{road}_exit`` (to the off-ramp),
             ``{road}_ramp`` (from the on-ramp), the last two where the road has such a ramp.
     """
@@ -59,6 +60,7 @@ class RoadPlan:
     edges: list[str] = field(default_factory=list)
     connections: list[str] = field(default_factory=list)
     recorded: list[str] = field(default_factory=list)
+    junctions: list[str] = field(default_factory=list)
     routes: dict[str, list[str]] = field(default_factory=dict)
 
 
@@ -147,6 +149,7 @@ def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
     for i, (eid, n) in enumerate(zip(names, lanes, strict=True)):
         plan.edges.append(edge(eid, f"{p}{i}", f"{p}{i + 1}", n, scn.road_speed))
     plan.recorded = names[1:-1]
+    plan.junctions = [f"{p}{i}" for i in range(2, len(names) - 1)]
     through = list(names)
     plan.routes[name] = through
     n, d_aux = scn.lanes, scn.lanes * scn.lane_width + scn.lane_width / 2.0
@@ -167,6 +170,7 @@ def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
             connect(ramp, lane, [(0, 0)])
             connect(before, lane, shifted)
             plan.recorded += [lead, ramp]
+            plan.junctions.append(f"{p}on1")
             plan.routes[f"{name}_ramp"] = [lead, ramp, *through[i:]]
         else:  # a deceleration lane opens: the slow lane forks
             connect(before, lane, [(0, 0), *shifted])
@@ -182,6 +186,7 @@ def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
             plan.edges.append(edge(lead, f"{p}off0", f"{p}off1", 1, scn.ramp_speed))
             connect(lane, ramp, [(0, 0)])
             plan.recorded += [ramp, lead]
+            plan.junctions.append(f"{p}off0")
             plan.routes[f"{name}_exit"] = [*through[: i + 1], ramp, lead]
         # an acceleration lane's lane 0 ends: no connection, its vehicles must merge before
         connect(lane, after, [(j + 1, j) for j in range(n)])

@@ -108,7 +108,7 @@ def simulate(scn: Scenario, num_frames: int, seed: int, workdir: Path | None = N
         cmd += ["--lateral-resolution", f"{scn.lateral_resolution}"]
     if isinstance(scn, HighwayScenario):
         filt = workdir / "fcd_edges.txt"
-        filt.write_text("\n".join(highway_recorded_edges(scn)) + "\n")
+        filt.write_text("\n".join(highway_recorded_edges(scn, net.read_text())) + "\n")
         cmd += ["--fcd-output.filter-edges.input-file", str(filt)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:

@@ -97,7 +97,7 @@ def test_highway_lanes_match_the_sumo_network(highway_run: HighwayRun, tmp_path:
     path.write_text(highway_run.sim.net_file)
     net = sumolib.net.readNet(str(path))
     centres = []
-    for edge_id in highway_recorded_edges(highway_run.scn):
+    for edge_id in highway_recorded_edges(highway_run.scn, highway_run.sim.net_file):
         for lane in net.getEdge(edge_id).getLanes():
             (_, y0), (_, y1) = lane.getShape()[0], lane.getShape()[-1]
             assert y0 == pytest.approx(y1)
