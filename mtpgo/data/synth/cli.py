@@ -19,7 +19,7 @@ from mtpgo.data.synth.sites import SITE_FAMILIES
 
 __all__ = ["apply_overrides", "register_synth", "run_synth"]
 
-_NOT_SETTABLE = ("kind", "vehicle_types", "on_ramps", "off_ramps")
+_NOT_SETTABLE = ("kind", "vehicle_types", "on_ramps", "off_ramps", "incident")
 
 
 def _convert(name: str, current: object, text: str, integer: bool = False) -> object:

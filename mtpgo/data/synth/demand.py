@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mtpgo.data.synth.ramps import ROADS, road_plan
-from mtpgo.data.synth.scenarios import HighwayScenario, RoundaboutScenario, Scenario, VehicleType
+from mtpgo.data.synth.ramps import ROADS, road_plan, stop_edge
+from mtpgo.data.synth.scenarios import HighwayScenario, Incident, RoundaboutScenario, Scenario, VehicleType
 
 __all__ = ["DrawnType", "draw_types", "routes_xml"]
 
@@ -86,7 +86,7 @@ def routes_xml(scn: Scenario, types: list[DrawnType], end: float) -> str:
 
     Highway: per road a through flow over lead-in, recorded and lead-out edges (random departure
     lane), an exiting flow to its off-ramp (the off-ramp's share of the road's demand) and a flow from
-    its on-ramp through to the lead-out.
+    its on-ramp through to the lead-out; a scenario's incident is one more vehicle (a car) with a stop.
     Roundabout: one flow per (entry arm, exit arm) pair; SUMO routes it around the ring.
     """
     rows = ["<routes>"]
@@ -95,14 +95,14 @@ def routes_xml(scn: Scenario, types: list[DrawnType], end: float) -> str:
     probs = " ".join(f"{d.probability:.6f}" for d in types)
     rows.append(f'  <vTypeDistribution id="mix" vTypes="{ids}" probabilities="{probs}"/>')
     if isinstance(scn, HighwayScenario):
-        rows += _highway_flows(scn, end)
+        rows += _highway_flows(scn, end, next(d.sumo_id for d in types if d.cls.vclass == "passenger"))
     else:
         rows += _roundabout_flows(scn, end)
     rows.append("</routes>\n")
     return "\n".join(r for r in rows if r)
 
 
-def _highway_flows(scn: HighwayScenario, end: float) -> list[str]:
+def _highway_flows(scn: HighwayScenario, end: float, car: str) -> list[str]:
     rows = []
     for road, name in enumerate(ROADS):
         routes = road_plan(scn, road).routes
@@ -118,7 +118,27 @@ def _highway_flows(scn: HighwayScenario, end: float) -> list[str]:
         for route, rate, lane in flows:
             rows.append(f'  <route id="{route}" edges="{" ".join(routes[route])}"/>')
             rows.append(_flow_xml(route, f'route="{route}"', rate, end, lane))
+    if scn.incident is not None:
+        rows.append(_incident_xml(scn, scn.incident, car))
     return rows
+
+
+def _incident_xml(scn: HighwayScenario, inc: Incident, vtype: str) -> str:
+    """The broken-down vehicle: the road's through route, a stop on its lane for ``duration`` s."""
+    if inc.road not in (0, 1) or not 0 <= inc.lane < scn.lanes or inc.duration <= 0:
+        raise ValueError(
+            f"incident: road must be 0 or 1, lane in 0..{scn.lanes - 1} and duration > 0, got {inc!r}"
+        )
+    edge, offset, extra = stop_edge(scn, inc.road, inc.position)
+    depart = scn.warmup + inc.depart
+    if depart < 0:
+        raise ValueError(f"incident: depart = {inc.depart} s lies before the warm-up ({scn.warmup} s) starts")
+    return (
+        f'  <vehicle id="incident" type="{vtype}" depart="{depart:.2f}" route="{ROADS[inc.road]}"'
+        f' departLane="best" departSpeed="desired">\n'
+        f'    <stop lane="{edge}_{inc.lane + extra}" endPos="{offset:.2f}" duration="{inc.duration:.2f}"/>\n'
+        "  </vehicle>"
+    )
 
 
 def _roundabout_flows(scn: RoundaboutScenario, end: float) -> list[str]:

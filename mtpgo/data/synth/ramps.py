@@ -21,7 +21,7 @@ import numpy as np
 
 from mtpgo.data.synth.scenarios import HighwayScenario
 
-__all__ = ["ROADS", "AuxLane", "RoadPlan", "aux_lanes", "road_plan"]
+__all__ = ["ROADS", "AuxLane", "RoadPlan", "aux_lanes", "road_plan", "stop_edge"]
 
 # the roads in the order of ``flow``, ``on_ramps`` and ``off_ramps``
 ROADS: tuple[str, str] = ("upper", "lower")
@@ -29,6 +29,8 @@ ROADS: tuple[str, str] = ("upper", "lower")
 # always has its front (SUMO's reference point) on a recorded edge: > half the longest vehicle
 EDGE_MARGIN: float = 15.0
 _CURVE_POINTS: int = 24
+# smallest distance of a stop from the ends of its edge [m]
+_STOP_CLEARANCE: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -191,3 +193,23 @@ def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
         # an acceleration lane's lane 0 ends: no connection, its vehicles must merge before
         connect(lane, after, [(j + 1, j) for j in range(n)])
     return plan
+
+
+def stop_edge(scn: HighwayScenario, road: int, position: float) -> tuple[str, float, int]:
+    """The recorded edge of road ``road`` at ``position`` (``s``): ``(edge id, position on it, lanes
+    added on its right)``; the last is 1 on an auxiliary lane's edge, whose main lanes shift by one.
+
+    Raises:
+        ValueError: ``position`` is not inside the recorded section.
+    """
+    if not 0.0 < position < scn.length:
+        raise ValueError(f"position {position:g} m is not inside the recorded section (0, {scn.length:g})")
+    aux = aux_lanes(scn, road)
+    if not aux:
+        return f"{ROADS[road]}_rec", position + EDGE_MARGIN, 0
+    cuts = [-EDGE_MARGIN, *(s for a in aux for s in (a.start, a.end)), scn.length + EDGE_MARGIN]
+    k = int(np.searchsorted(cuts, position, side="right")) - 1
+    kind = f"aux{k // 2}" if k % 2 == 1 else f"rec{k // 2}"
+    # netconvert shortens an edge by its junctions' internal lanes (a few metres): keep clear of its ends
+    offset = min(max(position - cuts[k], _STOP_CLEARANCE), cuts[k + 1] - cuts[k] - _STOP_CLEARANCE)
+    return f"{ROADS[road]}_{kind}", offset, k % 2

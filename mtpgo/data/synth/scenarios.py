@@ -17,6 +17,7 @@ __all__ = [
     "ROUNDABOUT_TYPES",
     "SCENARIOS",
     "HighwayScenario",
+    "Incident",
     "OffRamp",
     "OnRamp",
     "RoundaboutScenario",
@@ -59,6 +60,30 @@ class OffRamp:
 
 
 @dataclass(frozen=True)
+class Incident:
+    """A vehicle that breaks down on a lane of the recorded section and stands there for a while.
+
+    It enters the lead-in like any other vehicle, moves to its lane and stops (a SUMO ``<stop>``), so
+    that the traffic behind it must merge around it: a moving bottleneck that becomes a fixed one.
+
+    Args:
+        road: 0 upper road, 1 lower road.
+        lane: main lane counted from the slow lane (0) towards the median.
+        position: where it stops, along the driving direction from where the road enters the recorded
+            section [m].
+        depart: when it enters the lead-in, in seconds after recording starts (negative: during the
+            warm-up).
+        duration: how long it stands [s].
+    """
+
+    road: int
+    lane: int
+    position: float
+    depart: float
+    duration: float
+
+
+@dataclass(frozen=True)
 class HighwayScenario:
     """A straight highway with ``lanes`` lanes per direction, both directions, as in highD.
 
@@ -93,6 +118,7 @@ class HighwayScenario:
         ramp_curve: length along the road of the S-curve between ramp and auxiliary lane [m].
         ramp_lead: straight ramp road before an on-ramp's curve and after an off-ramp's [m].
         weave_gap: smallest road length between an acceleration and a deceleration lane [m].
+        incident: a broken-down vehicle, or ``None``.
     """
 
     kind: Literal["highway"] = "highway"
@@ -118,6 +144,7 @@ class HighwayScenario:
     ramp_curve: float = 90.0
     ramp_lead: float = 200.0
     weave_gap: float = 40.0
+    incident: Incident | None = None
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,10 @@ lie outside the training ranges (more arms, bigger rings, more lanes, lower spee
 test sets of the leave-site-out protocol (``docs/corpus.md``).
 
 Ranges are ``(low, high)`` for uniform draws and tuples of choices for discrete ones. What the
-generator cannot build yet (two-lane or flared entries, incidents) is not in the tables; the highway's
-stop-and-go waves come from a lane drop just downstream of the recorded section (a merge bottleneck
-that queues back into it when the demand exceeds its capacity) and from the merges at on-ramps.
+generator cannot build yet (two-lane or flared entries) is not in the tables; the highway's stop-and-go
+waves come from a lane drop just downstream of the recorded section (a merge bottleneck that queues
+back into it when the demand exceeds its capacity), from the merges at on-ramps and from incidents (a
+broken-down vehicle blocking a lane for a while).
 """
 
 from __future__ import annotations
@@ -21,7 +22,14 @@ from typing import Final
 
 import numpy as np
 
-from mtpgo.data.synth.scenarios import HighwayScenario, OffRamp, OnRamp, RoundaboutScenario, Scenario
+from mtpgo.data.synth.scenarios import (
+    HighwayScenario,
+    Incident,
+    OffRamp,
+    OnRamp,
+    RoundaboutScenario,
+    Scenario,
+)
 from mtpgo.data.synth.vehicles import HIGHWAY_TYPES, ROUNDABOUT_TYPES, VehicleType
 
 __all__ = [
@@ -82,6 +90,12 @@ class HighwayRanges:
         ramp_lane_flow: on-ramp demand [veh/h].
         exit_share: fraction of a road's demand that takes its off-ramp.
         ramp_speed_kmh: ramp road speed [km/h] (at most the speed limit).
+        incident_probability: probability that a broken-down vehicle blocks a lane of the site (road
+            and lane uniform).
+        incident_position: where it stops, along the driving direction [m].
+        incident_depart: when it enters the lead-in, after recording starts [s] (it reaches the
+            recorded section about 15 s later).
+        incident_duration: how long it blocks the lane [s].
         drivers: per-site driver heterogeneity.
         warmup: simulated seconds before recording (fixed; the 400 m lead-in fills in about 20 s).
     """
@@ -102,6 +116,10 @@ class HighwayRanges:
     ramp_lane_flow: Range = (200.0, 800.0)
     exit_share: Range = (0.05, 0.25)
     ramp_speed_kmh: Range = (60.0, 90.0)
+    incident_probability: float = 0.25
+    incident_position: Range = (100.0, 380.0)
+    incident_depart: Range = (-30.0, 30.0)
+    incident_duration: Range = (30.0, 120.0)
     drivers: DriverRanges = DriverRanges()
     warmup: float = 45.0
 
@@ -249,8 +267,20 @@ def _highway(r: HighwayRanges, rng: np.random.Generator, location_id: int) -> Hi
         on.append(on_ramp if has_on else None)
         off.append(off_ramp if has_off else None)
     ramp_speed = min(_u(rng, r.ramp_speed_kmh, 1) / 3.6, limit)
+    has_incident = bool(rng.random() < r.incident_probability)
+    incident = Incident(
+        road=int(rng.integers(0, 2)),
+        lane=int(rng.integers(0, lanes)),
+        position=_u(rng, r.incident_position, 1),
+        depart=_u(rng, r.incident_depart, 1),
+        duration=_u(rng, r.incident_duration, 1),
+    )
     return dataclasses.replace(
-        scn, on_ramps=(on[0], on[1]), off_ramps=(off[0], off[1]), ramp_speed=round(ramp_speed, 4)
+        scn,
+        on_ramps=(on[0], on[1]),
+        off_ramps=(off[0], off[1]),
+        ramp_speed=round(ramp_speed, 4),
+        incident=incident if has_incident else None,
     )
 
 
