@@ -102,7 +102,10 @@ def highway_geometry(scn: HighwayScenario) -> HighwayGeometry:
     up = tuple(y_top - (inner + k * w) for k in range(n_up, -1, -1))
     low = tuple(y_top + inner + k * w for k in range(n_low + 1))
     height = y_top + inner + n_low * w + room_low + scn.verge
-    image_x = (tuple(sorted((scn.length - b, scn.length - a) for a, b in spans[0])), spans[1])
+    image_x = (
+        tuple(sorted((round(scn.length - b, 4), round(scn.length - a, 4)) for a, b in spans[0])),
+        spans[1],
+    )
     return HighwayGeometry(y_top, scn.length, height, up, low, image_x)
 
 

@@ -109,9 +109,9 @@ class HighwayRanges:
     lanes_dropped: tuple[int, ...] = (1, 2)
     on_ramp_probability: float = 0.5
     off_ramp_probability: float = 0.5
-    acceleration_start: Range = (20.0, 80.0)
+    acceleration_start: Range = (40.0, 120.0)
     acceleration_length: Range = (120.0, 250.0)
-    deceleration_end: Range = (20.0, 80.0)
+    deceleration_end: Range = (40.0, 120.0)
     deceleration_length: Range = (80.0, 200.0)
     ramp_lane_flow: Range = (200.0, 800.0)
     exit_share: Range = (0.05, 0.25)
