@@ -29,27 +29,55 @@ _DASH, _GAP = 6.0, 12.0
 
 
 def highway_image(geo: HighwayGeometry) -> Image.Image:
-    """The highD background: two roads with solid edge lines and dashed lane dividers."""
+    """The highD background: two roads with solid edge lines and dashed lane dividers.
+
+    An auxiliary lane is drawn only along its spans (``geo.aux_spans``); elsewhere the slow lane's
+    outer marking is the road's edge line. The ramp roads are not drawn.
+    """
     mpp = HIGHD_METERS_PER_PIXEL
     w, h = round(geo.length / mpp), round(geo.height / mpp)
     img = Image.new("RGB", (w, h), _GRASS)
     draw = ImageDraw.Draw(img)
-    for marks in (geo.upper_markings, geo.lower_markings):
-        top, bottom = marks[0] / mpp, marks[-1] / mpp
+
+    def dashed(v: int, x0: float, x1: float) -> None:
+        x = x0
+        while x < x1:
+            draw.line((round(x / mpp), v, round(min(x + _DASH, x1) / mpp), v), fill=_MARKING, width=1)
+            x += _DASH + _GAP
+
+    for k, (marks, spans) in enumerate(
+        zip((geo.upper_markings, geo.lower_markings), geo.aux_spans, strict=True)
+    ):
+        # the auxiliary lane is the outermost one: above the upper road, below the lower road
+        aux, main = (marks[:2], marks[1:]) if k == 0 else (marks[-2:], marks[:-1])
+        if not spans:
+            main = marks
+        top, bottom = main[0] / mpp, main[-1] / mpp
         draw.rectangle((0, top - 1.5 / mpp, w, top), fill=_SHOULDER)
         draw.rectangle((0, bottom, w, bottom + 1.5 / mpp), fill=_SHOULDER)
         draw.rectangle((0, top, w, bottom), fill=_ASPHALT)
-        for k, y in enumerate(marks):
+        for x0, x1 in spans:
+            draw.rectangle((x0 / mpp, aux[0] / mpp, x1 / mpp, aux[1] / mpp), fill=_ASPHALT)
+            v = round((aux[0] if k == 0 else aux[1]) / mpp)
+            draw.line((round(x0 / mpp), v, round(x1 / mpp), v), fill=_MARKING, width=1)
+        for j, y in enumerate(main):
             v = round(y / mpp)
-            if k in (0, len(marks) - 1):
-                draw.line((0, v, w, v), fill=_MARKING, width=1)
+            if j in (0, len(main) - 1):
+                edge = spans and ((k == 0 and j == 0) or (k == 1 and j == len(main) - 1))
+                if not edge:
+                    draw.line((0, v, w, v), fill=_MARKING, width=1)
+                    continue
+                # the slow lane's outer line: solid, dashed where the auxiliary lane runs beside it
+                cuts = [0.0, *(x for span in spans for x in span), geo.length]
+                for i in range(len(cuts) - 1):
+                    if i % 2 == 1:
+                        dashed(v, cuts[i], cuts[i + 1])
+                    else:
+                        draw.line(
+                            (round(cuts[i] / mpp), v, round(cuts[i + 1] / mpp), v), fill=_MARKING, width=1
+                        )
                 continue
-            x = 0.0
-            while x < geo.length:
-                draw.line(
-                    (round(x / mpp), v, round(min(x + _DASH, geo.length) / mpp), v), fill=_MARKING, width=1
-                )
-                x += _DASH + _GAP
+            dashed(v, 0.0, geo.length)
     return img
 
 

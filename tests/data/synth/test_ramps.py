@@ -16,6 +16,7 @@ from mtpgo.cli import main
 from mtpgo.data.readers import read_recordings
 from mtpgo.data.synth.generate import synthesize
 from mtpgo.data.synth.highd_writer import highway_geometry
+from mtpgo.data.synth.images import HIGHD_METERS_PER_PIXEL, highway_image
 from mtpgo.data.synth.network import build_network, highway_plain_xml, highway_recorded_edges
 from mtpgo.data.synth.ramps import AuxLane, aux_lanes
 from mtpgo.data.synth.scenarios import HighwayScenario, OffRamp, OnRamp
@@ -132,6 +133,11 @@ def test_markings_list_the_auxiliary_lane(tmp_path: Path) -> None:
         9,
     ]
     assert geo.height >= geo.lower_markings[-1] + RAMPS.ramp_offset  # the ramps lie inside the image
+    # the image shows the auxiliary lane only along its spans: asphalt at x = 100 m, grass at 400 m
+    image = np.asarray(highway_image(geo).convert("RGB")).astype(int)
+    v = round((geo.lower_markings[-2] + geo.lower_markings[-1]) / 2.0 / HIGHD_METERS_PER_PIXEL)
+    grey = lambda u: abs(image[v, u, 0] - image[v, u, 1]) < 10  # noqa: E731
+    assert grey(round(100.0 / HIGHD_METERS_PER_PIXEL)) and not grey(round(400.0 / HIGHD_METERS_PER_PIXEL))
 
 
 @pytest.fixture(scope="module")
