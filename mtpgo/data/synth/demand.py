@@ -85,8 +85,10 @@ def routes_xml(scn: Scenario, types: list[DrawnType], end: float) -> str:
     """The SUMO route file of ``scn``: vTypes, their distribution ``mix`` and the flows until ``end`` s.
 
     Highway: per road a through flow over lead-in, recorded and lead-out edges (random departure
-    lane), an exiting flow to its off-ramp (the off-ramp's share of the road's demand) and a flow from
-    its on-ramp through to the lead-out; a scenario's incident is one more vehicle (a car) with a stop.
+    lane), an exiting flow to its off-ramp (the off-ramp's share of the road's demand, departing on the
+    slow lane: from a random lane, dense traffic leaves them too little room to reach the deceleration
+    lane, and they crawl sideways in a queue) and a flow from its on-ramp through to the lead-out; a
+    scenario's incident is one more vehicle (a car) with a stop.
     Roundabout: one flow per (entry arm, exit arm) pair; SUMO routes it around the ring.
     """
     rows = ["<routes>"]
@@ -112,7 +114,7 @@ def _highway_flows(scn: HighwayScenario, end: float, car: str) -> list[str]:
             raise ValueError(f"off_ramps[{road}].share must lie in [0, 1], got {share}")
         flows = [(name, scn.flow[road] * (1.0 - share), "random")]
         if off is not None:
-            flows.append((f"{name}_exit", scn.flow[road] * share, "random"))
+            flows.append((f"{name}_exit", scn.flow[road] * share, "0"))  # exiting drivers keep right
         if on is not None:
             flows.append((f"{name}_ramp", on.flow, "0"))
         for route, rate, lane in flows:

@@ -6,11 +6,12 @@ where it enters the recorded section (world ``x = s`` on the lower road, ``lengt
 one); ``d`` is the distance to the right of the road's inner edge line, towards the verge.
 
 An acceleration lane is one more lane on the right of the road from the ramp's join to its end, where it
-stops (no lane connection: its vehicles must have merged left by then). A deceleration lane begins as a
-second successor of the slow lane and leads only to the off-ramp. An acceleration lane that ends fewer
-than ``weave_gap`` metres before a deceleration lane begins becomes one lane with them, from the on-ramp
-to the off-ramp (a weaving section). Ramps are S-curves from ``ramp_offset`` metres beside their lane,
-``ramp_curve`` metres long, with ``ramp_lead`` metres of straight ramp road beyond.
+stops (no lane connection: its vehicles must have merged left by then). A deceleration lane begins
+beside the slow lane (no lane leads into it: exiting vehicles change lanes, a fork would move them
+sideways by a lane width within the junction) and leads only to the off-ramp. An acceleration lane
+that ends fewer than ``weave_gap`` metres before a deceleration lane begins becomes one lane with it,
+from the on-ramp to the off-ramp (a weaving section). Ramps are S-curves from ``ramp_offset`` metres
+beside their lane, ``ramp_curve`` metres long, with ``ramp_lead`` metres of straight ramp road beyond.
 """
 
 from __future__ import annotations
@@ -75,10 +76,10 @@ def aux_lanes(scn: HighwayScenario, road: int) -> tuple[AuxLane, ...]:
     """
     on, off = scn.on_ramps[road], scn.off_ramps[road]
     spans = []
-    if on is not None:
-        spans.append(("on_ramps", on.start, on.start + on.length))
+    if on is not None:  # rounded: the spans are written to synth.json
+        spans.append(("on_ramps", on.start, round(on.start + on.length, 4)))
     if off is not None:
-        spans.append(("off_ramps", off.end - off.length, off.end))
+        spans.append(("off_ramps", round(off.end - off.length, 4), off.end))
     for name, a, b in spans:
         if not 0.0 < a < b < scn.length:
             raise ValueError(
@@ -174,8 +175,8 @@ def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
             plan.recorded += [lead, ramp]
             plan.junctions.append(f"{p}on1")
             plan.routes[f"{name}_ramp"] = [lead, ramp, *through[i:]]
-        else:  # a deceleration lane opens: the slow lane forks
-            connect(before, lane, [(0, 0), *shifted])
+        else:  # a deceleration lane opens beside the slow lane: exiting vehicles change into it
+            connect(before, lane, shifted)
         if a.off_ramp:  # lane 0 leads only to the ramp
             ramp, lead = f"{name}_off", f"{name}_offout"
             s1 = a.end + scn.ramp_curve

@@ -240,7 +240,8 @@ def _highway(r: HighwayRanges, rng: np.random.Generator, location_id: int) -> Hi
     dropped = int(rng.choice(r.lanes_dropped))
     width = _u(rng, r.lane_width)
     drivers = _drivers(types, r.drivers, rng)
-    # the ramps are drawn last, so that the other values are those of a site without them
+    # the ramps and the incident are drawn last, so that the other values are those of a site without
+    # them; their values are drawn whether used or not, so the same number of draws every time
     scn = HighwayScenario(
         lanes=lanes,
         lane_width=width,

@@ -96,11 +96,12 @@ def test_ramp_lanes_connect_as_documented(tmp_path: Path) -> None:
     def successors(lane: str) -> list[str]:
         return sorted(c.getToLane().getID() for c in net.getLane(lane).getOutgoing())
 
-    # upper road: the acceleration lane (lane 0 of aux0) ends; the deceleration lane opens from the slow lane
+    # upper road: the acceleration lane (lane 0 of aux0) ends; the deceleration lane opens beside
+    # the slow lane
     assert successors("upper_on_0") == ["upper_aux0_0"]
     assert successors("upper_aux0_0") == []
     assert successors("upper_aux0_1") == ["upper_rec1_0"]
-    assert successors("upper_rec1_0") == ["upper_aux1_0", "upper_aux1_1"]
+    assert successors("upper_rec1_0") == ["upper_aux1_1"]  # exiting vehicles change lanes into aux1_0
     assert successors("upper_aux1_0") == ["upper_off_0"]
     # lower road: one weaving lane from the on-ramp to the off-ramp
     assert successors("lower_on_0") == ["lower_aux0_0"] and successors("lower_aux0_0") == ["lower_off_0"]
