@@ -14,7 +14,8 @@ from _synth_cli import tree_bytes
 
 from mtpgo.cli import main
 from mtpgo.data.readers import read_recordings
-from mtpgo.data.synth.generate import synthesize
+from mtpgo.data.report import recording_stats
+from mtpgo.data.synth.generate import synthesize, synthesize_sites
 from mtpgo.data.synth.highd_writer import highway_geometry
 from mtpgo.data.synth.images import HIGHD_METERS_PER_PIXEL, highway_image
 from mtpgo.data.synth.network import build_network, highway_plain_xml, highway_recorded_edges
@@ -191,3 +192,34 @@ def test_prepare_reads_the_ramp_recordings(
     assert main([*args, "--workers", "1", "--stride", "5"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert sum(summary["samples"].values()) > 0
+
+
+@pytest.mark.slow
+def test_drawn_highway_sites_hold_up(tmp_path: Path) -> None:
+    """Six drawn highway sites of a minute each (ramps on ten of the twelve roads, one incident): the
+    physics stays in range, no boxes overlap, and the ramps carry traffic into and out of the image."""
+    summaries = synthesize_sites("highway", 6, 6.0, 1, tmp_path, workers=2)
+    assert len(summaries) == 6
+    manifest = json.loads((tmp_path / "synth.json").read_text())
+    ramps = [
+        p
+        for r in manifest["recordings"]
+        for p in (r["parameters"]["on_ramps"] + r["parameters"]["off_ramps"])
+    ]
+    assert sum(p is not None for p in ramps) >= 6
+    for rec in read_recordings(tmp_path, "highd"):
+        st = recording_stats(rec, frame_step=2)
+        # |vy| reaches ~0.1 x speed on the ramp S-curves (6 m over 90 m), 1 m/s in lane changes
+        assert st.overlaps == 0 and st.lat_speed_p99 < 2.5 and st.lat_speed_max < 4.0
+        assert st.accel_p99 < 3.5 and st.accel_max < 12.0
+        assert st.max_jump_m <= st.speed_max / 25.0 + 0.05 and st.pos_vel_mismatch_p99 < 0.05
+    entered = left = 0
+    for r in manifest["recordings"]:
+        site, rid = r["site"], r["recordingId"]
+        tracks = pd.read_csv(tmp_path / "data" / f"{rid:02d}_tracks.csv")
+        beyond = {1, 1 + len(site["upperLaneMarkings"]) + len(site["lowerLaneMarkings"])}
+        ids = tracks.groupby("id")["laneId"]
+        on_road = (~tracks["laneId"].isin(beyond)).groupby(tracks["id"]).any()
+        entered += int((ids.first().isin(beyond) & on_road).sum())
+        left += int((ids.last().isin(beyond) & on_road).sum())
+    assert entered > 5 and left > 20, (entered, left)
