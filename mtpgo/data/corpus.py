@@ -112,6 +112,16 @@ def _train_sites(dataset: str, train: CorpusPart) -> list[int]:
     return split_recordings(range(first, first + train.sites), train.split, SPLIT_SEED)["train"]
 
 
+def _stale_ranges(raw: Path, family: str) -> bool:
+    """Whether ``raw`` holds no recordings, or recordings drawn from other ranges than ``family``'s
+    today (the generator gained a range, e.g. ramps): they are generated again."""
+    path = raw / "synth.json"
+    if not path.is_file():
+        return True
+    current = json.loads(json.dumps(asdict(SITE_FAMILIES[family].ranges)))
+    return bool(json.loads(path.read_text()).get("ranges") != current)
+
+
 def _generate(dataset: str, name: str, part: CorpusPart, raw: Path, train: CorpusPart, workers: int) -> None:
     from mtpgo.data.synth.generate import synthesize_sites
 
@@ -169,7 +179,7 @@ def build_corpus(
             raw = Path(root) / "raw" / name / dataset
             entry = dict(facts.get(dataset, {}).get(name, {}))
             spec = json.loads(json.dumps(asdict(part)))  # as corpus.json holds it (lists, not tuples)
-            if entry.get("spec") != spec or not (raw / "synth.json").is_file():
+            if entry.get("spec") != spec or _stale_ranges(raw, part.family):
                 log.info("corpus: generating %s/%s (%d %s sites)", name, dataset, part.sites, part.family)
                 shutil.rmtree(raw, ignore_errors=True)  # no recordings of an older spec may stay
                 start = time.perf_counter()

@@ -41,6 +41,20 @@ def test_standard_corpus_size_and_seeds() -> None:
         corpus_cache(Path("x"), "val")
 
 
+def test_recordings_of_older_ranges_are_generated_again(tmp_path: Path) -> None:
+    from dataclasses import asdict
+
+    from mtpgo.data.synth.sites import SITE_FAMILIES
+
+    assert corpus_mod._stale_ranges(tmp_path, "highway")  # no recordings
+    ranges = json.loads(json.dumps(asdict(SITE_FAMILIES["highway"].ranges)))
+    (tmp_path / "synth.json").write_text(json.dumps({"ranges": ranges}))
+    assert not corpus_mod._stale_ranges(tmp_path, "highway")
+    del ranges["on_ramp_probability"]  # a corpus drawn before the ramps
+    (tmp_path / "synth.json").write_text(json.dumps({"ranges": ranges}))
+    assert corpus_mod._stale_ranges(tmp_path, "highway")
+
+
 def test_heldout_sites_are_the_train_split() -> None:
     train = CORPUS["round"]["train"]
     ids = corpus_mod._train_sites("round", train)
