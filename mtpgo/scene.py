@@ -28,7 +28,8 @@ prediction time in the original 25 Hz recording).
 
 Conventions:
 - ``T`` history steps at ``DT`` spacing, the last one (index ``T - 1``) is the prediction time t0;
-  ``T = HISTORY_STEPS[dataset]`` (highD 10 = 2 s, rounD 15 = 3 s). Future step ``k`` (0-based) is
+  ``T = HISTORY_STEPS[dataset]`` (highD 10 = 2 s, rounD 15 = 3 s; the data set's
+  :class:`DatasetSpec` in :mod:`mtpgo.datasets`). Future step ``k`` (0-based) is
   t0 + (k + 1) * DT, ``H = HORIZON_STEPS`` = 25 (5 s).
 - Every agent of a scene is present at t0 (``hist_mask[:, -1]`` is all True); earlier steps may be
   absent (masked, features zero there).
@@ -45,12 +46,15 @@ Conventions:
 
 from __future__ import annotations
 
-from typing import Final, Literal
+from typing import Final
+
+from mtpgo.datasets import DATASET_SPECS, DatasetSpec, LiveMapping, LiveNames, dataset_spec, per_dataset
 
 __all__ = [
     "AGENT_CLASSES",
     "DATASETS",
     "DATASET_CONTEXTS",
+    "DATASET_SPECS",
     "DOWNSAMPLE",
     "DT",
     "FEATURES",
@@ -63,17 +67,20 @@ __all__ = [
     "ROAD_CONTEXTS",
     "ROAD_FEATURES",
     "Dataset",
+    "DatasetSpec",
+    "dataset_spec",
     "default_context",
 ]
 
-Dataset = Literal["highd", "round"]
-DATASETS: Final[tuple[str, ...]] = ("highd", "round")
+Dataset = str  # a key of DATASET_SPECS (mtpgo.datasets)
+# the per-data-set tables below are live views of the registry, mtpgo.datasets.DATASET_SPECS
+DATASETS: Final[LiveNames] = LiveNames()
 
 RAW_FRAME_RATE: Final[float] = 25.0
 DOWNSAMPLE: Final[int] = 5
 DT: Final[float] = DOWNSAMPLE / RAW_FRAME_RATE  # 0.2 s
 HORIZON_STEPS: Final[int] = 25  # 5 s
-HISTORY_STEPS: Final[dict[str, int]] = {"highd": 10, "round": 15}  # 2 s, 3 s
+HISTORY_STEPS: Final[LiveMapping[str, int]] = per_dataset(lambda d: d.history_steps)  # 2 s, 3 s
 MAX_NEIGHBOURS: Final[int] = 10
 
 KINEMATICS: Final[tuple[str, ...]] = ("x", "y", "vx", "vy", "ax", "ay", "psi")
@@ -90,20 +97,16 @@ ROAD_CONTEXTS: Final[dict[str, tuple[str, str]]] = {
     "ring": ("r", "d_ring"),
 }
 # contexts each data set can be prepared with; the first is the paper's (and old checkpoints')
-DATASET_CONTEXTS: Final[dict[str, tuple[str, ...]]] = {"highd": ("lanes",), "round": ("centre", "ring")}
-ROAD_FEATURES: Final[dict[str, tuple[str, str]]] = {
-    name: ROAD_CONTEXTS[contexts[0]] for name, contexts in DATASET_CONTEXTS.items()
-}
-FEATURES: Final[dict[str, tuple[str, ...]]] = {
-    name: KINEMATICS + extra for name, extra in ROAD_FEATURES.items()
-}
+DATASET_CONTEXTS: Final[LiveMapping[str, tuple[str, ...]]] = per_dataset(lambda d: d.contexts)
+ROAD_FEATURES: Final[LiveMapping[str, tuple[str, str]]] = per_dataset(lambda d: ROAD_CONTEXTS[d.contexts[0]])
+FEATURES: Final[LiveMapping[str, tuple[str, ...]]] = per_dataset(
+    lambda d: KINEMATICS + ROAD_CONTEXTS[d.contexts[0]]
+)
 
 
 def default_context(dataset: str, context: str | None = None) -> str:
     """``context`` checked against ``dataset``; ``None`` gives the data set's paper context."""
-    if dataset not in DATASET_CONTEXTS:
-        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
-    allowed = DATASET_CONTEXTS[dataset]
+    allowed = dataset_spec(dataset).contexts
     if context is None:
         return allowed[0]
     if context not in allowed:

@@ -27,10 +27,9 @@ from torch import Tensor
 from tqdm import tqdm
 
 from mtpgo.data.dataset import SceneDataset, collate_scenes, concat_collated
-from mtpgo.data.features import HighwayRoad, Road
 from mtpgo.data.preprocess import PreprocessConfig, recording_scenes
-from mtpgo.data.readers import LOCATIONS_FILE, RecordingFiles, find_recordings, read_recording
-from mtpgo.scene import DATASETS, default_context
+from mtpgo.data.readers import LOCATIONS_FILE, RecordingFiles, find_recordings, read_recording, reader_for
+from mtpgo.scene import dataset_spec, default_context
 
 __all__ = ["SPLITS", "cache_key", "load_manifest", "load_split", "prepare", "split_recordings"]
 
@@ -91,24 +90,14 @@ def cache_key(
     """Hash of the parameters, the centre override and the name and content of every input CSV."""
     h = hashlib.blake2b(digest_size=16)
     h.update(json.dumps({"config": config.as_dict(), "centre": centre}, sort_keys=True).encode())
+    uses_locations = reader_for(config.dataset).uses_locations
     for rec in files:
         for path in rec.csvs:
             h.update(f"{path.name}:{_digest(path)};".encode())
         locations = rec.tracks.parent / LOCATIONS_FILE
-        if config.dataset == "round" and locations.is_file():
+        if uses_locations and locations.is_file():
             h.update(f"locations:{_digest(locations)};".encode())
     return h.hexdigest()
-
-
-def _road_json(road: Road) -> dict[str, Any]:
-    if isinstance(road, HighwayRoad):
-        return {"lane_markings": list(road.lane_markings), "driving_direction": road.driving_direction}
-    ring = (
-        {}
-        if road.inner_radius is None
-        else {"inner_radius": road.inner_radius, "outer_radius": road.outer_radius}
-    )
-    return {"centre": list(road.centre)} | ring
 
 
 def _process(job: tuple[RecordingFiles, PreprocessConfig, tuple[float, float] | None]) -> dict[str, Any]:
@@ -121,7 +110,7 @@ def _process(job: tuple[RecordingFiles, PreprocessConfig, tuple[float, float] | 
         "recording_id": recording.recording_id,
         "prefix": files.prefix,
         "tracks": len(recording.tracks),
-        "roads": {str(k): _road_json(r) for k, r in recording.roads.items()},
+        "roads": {str(k): r.to_json() for k, r in recording.roads.items()},
         "collated": collate_scenes(scenes, config.dataset),
     }
 
@@ -218,8 +207,7 @@ def load_split(cache_dir: Path, dataset: str, split: str, context: str | None = 
                 f"{Path(cache_dir) / dataset}: the scenes have road context {held!r}, "
                 f"the model reads {context!r}"
             )
-    if dataset not in DATASETS:
-        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
+    dataset_spec(dataset)  # a clear error for an unknown one
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
     path = Path(cache_dir) / dataset / f"{split}.pt"

@@ -24,6 +24,7 @@ import json
 import logging
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Final
@@ -32,7 +33,8 @@ from mtpgo.data.cache import load_manifest, prepare, split_recordings
 from mtpgo.data.preprocess import PreprocessConfig
 from mtpgo.data.synth.generate import FIRST_RECORDING_ID
 from mtpgo.data.synth.sites import SITE_FAMILIES
-from mtpgo.scene import DATASETS
+from mtpgo.datasets import LiveMapping, per_dataset
+from mtpgo.scene import DATASETS, dataset_spec
 
 __all__ = [
     "CORPUS",
@@ -47,10 +49,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DEFAULT_CORPUS_ROOT: Final[Path] = Path(__file__).resolve().parents[2] / "data_cache" / "corpus"
-# road type of each data set
-_KIND: Final[dict[str, str]] = {"highd": "highway", "round": "roundabout"}
 # road context the corpus is prepared in: the one that does not depend on the site's orientation or size
-CORPUS_CONTEXT: Final[dict[str, str]] = {"highd": "lanes", "round": "ring"}
+CORPUS_CONTEXT: Final[LiveMapping[str, str]] = per_dataset(lambda d: d.corpus_context)
 TRAIN_SPLIT: Final[tuple[float, float, float]] = (0.85, 0.15, 0.0)  # by site: no test split
 TEST_ONLY: Final[tuple[float, float, float]] = (0.0, 0.0, 1.0)
 
@@ -108,7 +108,7 @@ def _scaled(part: CorpusPart, fraction: float) -> CorpusPart:
 
 def _train_sites(dataset: str, train: CorpusPart) -> list[int]:
     """Recording ids of the train split of the ``train`` part (what ``prepare`` will pick)."""
-    first = FIRST_RECORDING_ID[_KIND[dataset]]
+    first = FIRST_RECORDING_ID[dataset_spec(dataset).road_type]
     return split_recordings(range(first, first + train.sites), train.split, SPLIT_SEED)["train"]
 
 
@@ -136,7 +136,7 @@ def _write_sites(raw: Path, cache: Path, dataset: str) -> None:
 
 def build_corpus(
     root: Path = DEFAULT_CORPUS_ROOT,
-    datasets: tuple[str, ...] = DATASETS,
+    datasets: Sequence[str] = DATASETS,
     fraction: float = 1.0,
     workers: int = 1,
 ) -> dict[str, Any]:

@@ -17,9 +17,9 @@ offset from the lane centre.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "HighwayRoad",
     "Road",
+    "RoadBase",
     "RoundaboutRoad",
     "highway_features",
     "lane_deviation",
@@ -39,10 +40,76 @@ __all__ = [
 
 DrivingDirection = Literal[1, 2]
 FloatArray = NDArray[np.float64]
+_ROUND = 2  # decimals [m] of the wire form's coordinates
+
+
+class RoadBase:
+    """What every road class does: the data-set-specific steps of scene building and the service.
+
+    ``wire_type`` is the ``type`` tag of the service's road schema, ``contexts`` the road contexts
+    (:data:`mtpgo.scene.ROAD_CONTEXTS`) it computes, the first being the paper's.
+    """
+
+    wire_type: ClassVar[str]
+    contexts: ClassVar[tuple[str, ...]]
+
+    def check_context(self, context: str | None) -> str:
+        """``context`` (``None``: the paper's), or a ValueError naming the ones this road has."""
+        if context is None:
+            return self.contexts[0]
+        if context not in self.contexts:
+            raise ValueError(
+                f"a {self.wire_type} has the {' or '.join(self.contexts)} context, not {context!r}"
+            )
+        return context
+
+    def scene_turn(self, origin: tuple[float, float], context: str | None) -> tuple[bool, float]:
+        """``(flip, rotation)`` of the scene frame of a target at world ``origin`` (:class:`SceneFrame`)."""
+        raise NotImplementedError
+
+    @property
+    def fallback_heading(self) -> float:
+        """World heading [rad] of an agent that never moves and has no heading of its own."""
+        return 0.0
+
+    def features(self, xy: ArrayLike, context: str | None = None) -> FloatArray:
+        """The two road features of ``context`` for world positions ``xy`` (..., 2): shape (..., 2)."""
+        raise NotImplementedError
+
+    @classmethod
+    def lateral_speed(cls, states: NDArray[np.float64]) -> FloatArray:
+        """|speed| [m/s] across the direction of travel of world states (..., 7) (the data report)."""
+        return np.abs(-states[..., 2] * np.sin(states[..., 6]) + states[..., 3] * np.cos(states[..., 6]))
+
+    def completed(self, context: str, states: NDArray[np.float64]) -> tuple[RoadBase, tuple[str, ...]]:
+        """This road with what ``context`` needs and it lacks estimated from world states (N, 7), and
+        the names of what was estimated."""
+        return self, ()
+
+    def to_json(self) -> dict[str, Any]:
+        """The road's fields as JSON (the cache manifest's form; the wire form without ``type``)."""
+        raise NotImplementedError
+
+    @classmethod
+    def from_json(cls, fields: Mapping[str, Any], y_sign: float = 1.0) -> RoadBase:
+        """The road from :meth:`to_json`'s fields of a frame whose y axis is ``y_sign`` times world y."""
+        raise NotImplementedError
+
+    def wire_json(self) -> dict[str, Any]:
+        """The service's wire form (``SceneInput.road``), coordinates rounded to cm."""
+        return {"type": self.wire_type} | {k: _rounded(v) for k, v in self.to_json().items()}
+
+
+def _rounded(value: Any) -> Any:
+    if isinstance(value, float):
+        return round(value, _ROUND)
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    return value
 
 
 @dataclass(frozen=True)
-class HighwayRoad:
+class HighwayRoad(RoadBase):
     """One driving direction of a straight highway along the world x axis.
 
     Args:
@@ -52,6 +119,8 @@ class HighwayRoad:
             2 = travel along world +x (lower road).
     """
 
+    wire_type: ClassVar[str] = "highway"
+    contexts: ClassVar[tuple[str, ...]] = ("lanes",)
     lane_markings: tuple[float, ...]
     driving_direction: DrivingDirection
 
@@ -76,9 +145,36 @@ class HighwayRoad:
         """+1 if travel is along world +x (direction 2), -1 if along -x (direction 1)."""
         return self.left_sign
 
+    def scene_turn(self, origin: tuple[float, float], context: str | None) -> tuple[bool, float]:
+        """Direction 1 is turned by 180 degrees (``flip``) so that travel is along +x."""
+        self.check_context(context)
+        return self.driving_direction == 1, 0.0
+
+    @property
+    def fallback_heading(self) -> float:
+        """The driving direction's heading: pi for direction 1, 0 for direction 2."""
+        return float(np.pi) if self.driving_direction == 1 else 0.0
+
+    def features(self, xy: ArrayLike, context: str | None = None) -> FloatArray:
+        """``lanes``: ``(d_y, d_r)`` (:func:`highway_features`)."""
+        self.check_context(context)
+        return highway_features(np.asarray(xy, dtype=np.float64)[..., 1], self)
+
+    @classmethod
+    def lateral_speed(cls, states: NDArray[np.float64]) -> FloatArray:
+        """The road runs along world x: |vy|."""
+        return np.abs(states[..., 3])
+
+    def to_json(self) -> dict[str, Any]:
+        return {"lane_markings": list(self.lane_markings), "driving_direction": self.driving_direction}
+
+    @classmethod
+    def from_json(cls, fields: Mapping[str, Any], y_sign: float = 1.0) -> HighwayRoad:
+        return cls([y_sign * float(m) for m in fields["lane_markings"]], int(fields["driving_direction"]))
+
 
 @dataclass(frozen=True)
-class RoundaboutRoad:
+class RoundaboutRoad(RoadBase):
     """A roundabout, described by its centre and (for the ``ring`` context) its ring, world frame.
 
     Args:
@@ -88,6 +184,8 @@ class RoundaboutRoad:
             ``inner_radius``.
     """
 
+    wire_type: ClassVar[str] = "roundabout"
+    contexts: ClassVar[tuple[str, ...]] = ("centre", "ring")
     centre: tuple[float, float]
     inner_radius: float | None = None
     outer_radius: float | None = None
@@ -120,10 +218,46 @@ class RoundaboutRoad:
 
     def with_ring(self, inner_radius: float, outer_radius: float) -> RoundaboutRoad:
         """This roundabout with the given ring."""
-        return RoundaboutRoad(self.centre, inner_radius, outer_radius)
+        return type(self)(self.centre, inner_radius, outer_radius)
+
+    def scene_turn(self, origin: tuple[float, float], context: str | None) -> tuple[bool, float]:
+        """``centre``: translated only; ``ring``: +x along counter-clockwise travel at the target's
+        bearing, the centre towards +y."""
+        if self.check_context(context) != "ring":
+            return False, 0.0
+        bearing = np.arctan2(origin[1] - self.centre[1], origin[0] - self.centre[0])
+        return False, float(wrap_angle(bearing + 0.5 * np.pi))
+
+    def features(self, xy: ArrayLike, context: str | None = None) -> FloatArray:
+        """``centre``: ``(r, theta)`` (:func:`roundabout_features`); ``ring``: ``(r, d_ring)``."""
+        if self.check_context(context) == "ring":
+            return ring_features(xy, self)
+        return roundabout_features(xy, self)
+
+    def completed(self, context: str, states: NDArray[np.float64]) -> tuple[RoundaboutRoad, tuple[str, ...]]:
+        """The ``ring`` context without ring radii: the ring estimated from the agents circling it."""
+        if context != "ring" or self.ring_radius is not None:
+            return self, ()
+        from mtpgo.data.centre import estimate_ring  # here: centre.py imports this module
+
+        inner, outer, _ = estimate_ring(states[:, 0:2], states[:, 2:4], self.centre)
+        return self.with_ring(inner, outer), ("ring",)
+
+    def to_json(self) -> dict[str, Any]:
+        ring = (
+            {}
+            if self.inner_radius is None
+            else {"inner_radius": self.inner_radius, "outer_radius": self.outer_radius}
+        )
+        return {"centre": list(self.centre)} | ring
+
+    @classmethod
+    def from_json(cls, fields: Mapping[str, Any], y_sign: float = 1.0) -> RoundaboutRoad:
+        cx, cy = fields["centre"]
+        return cls((float(cx), y_sign * float(cy)), fields.get("inner_radius"), fields.get("outer_radius"))
 
 
-Road = HighwayRoad | RoundaboutRoad
+Road = RoadBase
 
 
 def wrap_angle(angle: ArrayLike) -> FloatArray:
@@ -230,13 +364,4 @@ def road_features(xy: ArrayLike, road: Road, context: str | None = None) -> Floa
     ``lanes`` (highway): ``(d_y, d_r)``; ``centre`` (roundabout): ``(r, theta)``; ``ring``
     (roundabout): ``(r, d_ring)``. ``None`` takes the road's paper context (lanes or centre).
     """
-    p = np.asarray(xy, dtype=np.float64)
-    if isinstance(road, HighwayRoad):
-        if context not in (None, "lanes"):
-            raise ValueError(f"a highway has the lanes context, not {context!r}")
-        return highway_features(p[..., 1], road)
-    if context == "ring":
-        return ring_features(p, road)
-    if context not in (None, "centre"):
-        raise ValueError(f"a roundabout has the centre or ring context, not {context!r}")
-    return roundabout_features(p, road)
+    return road.features(xy, context)

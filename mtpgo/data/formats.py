@@ -9,7 +9,8 @@ background image, in the folder the provider ships (``DIR`` or ``DIR/data``):
 - ``NN_highway.png`` (highD) or ``NN_background.png`` (rounD).
 
 ``COLUMNS`` lists every column of the provider's layout in file order (what a writer should emit);
-``REQUIRED`` names the columns this package reads and their types (what a reader insists on). Units are
+``REQUIRED`` names the columns this package reads and their types (what a reader insists on; each data
+set's :class:`~mtpgo.datasets.DatasetSpec` holds them). Units are
 SI. highD: ``x, y`` are the upper-left corner of the bounding box in the image frame (y down), ``width``
 is the length along x and ``height`` the width, velocities and accelerations are in the image frame,
 frames count from 1, ``drivingDirection`` 1 = upper road moving -x, 2 = lower road moving +x, lane
@@ -19,7 +20,9 @@ local metric frame with y up, ``heading`` is in degrees counter-clockwise from +
 
 from __future__ import annotations
 
-from typing import Final, Literal
+from typing import Final
+
+from mtpgo.datasets import Columns, ColumnType, LiveMapping, per_dataset
 
 __all__ = [
     "BACKGROUND_SUFFIX",
@@ -31,13 +34,9 @@ __all__ = [
     "ColumnType",
 ]
 
-ColumnType = Literal["int", "float", "str", "floats"]  # "floats": ';'-joined list of floats
 FILE_KINDS: Final[tuple[str, ...]] = ("tracks", "tracksMeta", "recordingMeta")
 FILE_SUFFIX: Final[dict[str, str]] = {kind: f"_{kind}.csv" for kind in FILE_KINDS}
-BACKGROUND_SUFFIX: Final[dict[str, tuple[str, ...]]] = {
-    "highd": ("_highway.png", "_highway.jpg"),
-    "round": ("_background.png",),
-}
+BACKGROUND_SUFFIX: Final[LiveMapping[str, tuple[str, ...]]] = per_dataset(lambda d: d.background)
 
 COLUMNS: Final[dict[str, dict[str, tuple[str, ...]]]] = {
     "highd": {
@@ -75,28 +74,8 @@ COLUMNS: Final[dict[str, dict[str, tuple[str, ...]]]] = {
     },
 }  # fmt: skip
 
-REQUIRED: Final[dict[str, dict[str, dict[str, ColumnType]]]] = {
-    "highd": {
-        "tracks": {
-            "frame": "int", "id": "int", "x": "float", "y": "float", "width": "float", "height": "float",
-            "xVelocity": "float", "yVelocity": "float", "xAcceleration": "float", "yAcceleration": "float",
-        },
-        "tracksMeta": {
-            "id": "int", "width": "float", "height": "float", "class": "str", "drivingDirection": "int",
-        },
-        "recordingMeta": {
-            "id": "int", "frameRate": "float", "upperLaneMarkings": "floats", "lowerLaneMarkings": "floats",
-        },
-    },
-    "round": {
-        "tracks": {
-            "trackId": "int", "frame": "int", "xCenter": "float", "yCenter": "float", "heading": "float",
-            "xVelocity": "float", "yVelocity": "float", "xAcceleration": "float", "yAcceleration": "float",
-        },
-        "tracksMeta": {"trackId": "int", "width": "float", "length": "float", "class": "str"},
-        "recordingMeta": {"recordingId": "int", "frameRate": "float"},
-    },
-}  # fmt: skip
+# the columns each data set's reader needs: its registry row's (mtpgo.datasets.DatasetSpec.columns)
+REQUIRED: Final[LiveMapping[str, Columns]] = per_dataset(lambda d: d.columns)
 
 # Classes that may be prediction targets (vulnerable road users are neighbours only).
 VEHICLE_CLASSES: Final[tuple[str, ...]] = ("car", "van", "truck", "bus", "trailer", "motorcycle")

@@ -26,7 +26,8 @@ from torch_geometric.data import Data
 from mtpgo.data.formats import VEHICLE_CLASSES
 from mtpgo.data.readers import Recording, Track
 from mtpgo.data.scenes import AgentHistory, build_scene
-from mtpgo.scene import DATASETS, DT, HISTORY_STEPS, HORIZON_STEPS, MAX_NEIGHBOURS, default_context
+from mtpgo.datasets import LiveMapping, per_dataset
+from mtpgo.scene import DT, HISTORY_STEPS, HORIZON_STEPS, MAX_NEIGHBOURS, dataset_spec, default_context
 
 __all__ = [
     "NEIGHBOUR_RADIUS",
@@ -39,7 +40,7 @@ __all__ = [
 ]
 
 PREPROCESS_VERSION = 1  # bump when the scenes produced for the same inputs change
-NEIGHBOUR_RADIUS: dict[str, float] = {"highd": 300.0, "round": 50.0}
+NEIGHBOUR_RADIUS: LiveMapping[str, float] = per_dataset(lambda d: d.neighbour_radius)  # [m]
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,7 @@ class PreprocessConfig:
     """Preprocessing parameters; together with the input files they key the cache.
 
     Args:
-        dataset: ``"highd"`` or ``"round"``.
+        dataset: a registered data set (:data:`mtpgo.scene.DATASET_SPECS`).
         stride: a prediction time every ``stride`` grid steps (``stride * DT`` seconds).
         seed: seed of the recording-level split.
         split: (train, val, test) fractions of the recordings, summing to 1.
@@ -69,8 +70,7 @@ class PreprocessConfig:
     context: str | None = None
 
     def __post_init__(self) -> None:
-        if self.dataset not in DATASETS:
-            raise ValueError(f"unknown dataset {self.dataset!r}; valid: {', '.join(DATASETS)}")
+        dataset_spec(self.dataset)  # a clear error for an unknown one
         if self.stride < 1:
             raise ValueError(f"stride must be >= 1, got {self.stride}")
         if not 1 <= self.min_target_future <= HORIZON_STEPS:
@@ -86,7 +86,9 @@ class PreprocessConfig:
     def radius(self) -> float:
         """The neighbour radius [m] in effect."""
         return (
-            NEIGHBOUR_RADIUS[self.dataset] if self.neighbour_radius is None else float(self.neighbour_radius)
+            dataset_spec(self.dataset).neighbour_radius
+            if self.neighbour_radius is None
+            else float(self.neighbour_radius)
         )
 
     def as_dict(self) -> dict[str, Any]:

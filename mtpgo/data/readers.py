@@ -24,6 +24,7 @@ import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
@@ -33,17 +34,25 @@ from mtpgo.data.centre import estimate_centre, estimate_ring
 from mtpgo.data.csvio import check_frames_in_order, parse_floats, read_table
 from mtpgo.data.errors import DataFormatError
 from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, wrap_angle
-from mtpgo.data.formats import BACKGROUND_SUFFIX, FILE_SUFFIX, REQUIRED, VEHICLE_CLASSES
-from mtpgo.scene import AGENT_CLASSES, DATASETS
+from mtpgo.data.formats import FILE_SUFFIX, VEHICLE_CLASSES
+from mtpgo.datasets import DatasetSpec, dataset_spec
+from mtpgo.scene import AGENT_CLASSES
 
 __all__ = [
+    "HIGHD_METERS_PER_PIXEL",
     "LOCATIONS_FILE",
+    "READERS",
+    "ROUND_IMAGE_SCALE",
+    "HighDReader",
     "Recording",
     "RecordingFiles",
+    "RecordingReader",
+    "RounDReader",
     "Track",
     "find_recordings",
     "read_recording",
     "read_recordings",
+    "reader_for",
 ]
 
 log = logging.getLogger(__name__)
@@ -52,6 +61,10 @@ LOCATIONS_FILE = "locations.json"
 _CLASS_ALIASES = {"truck_bus": "truck"}  # inD-style spelling
 _MIN_RING_SAMPLES = 20  # circling samples a recording needs for its own ring estimate
 _MIN_HEADING_SPEED = 0.5  # m/s, below it highD yaw falls back to the driving direction
+# the background images' scale conventions (lxd-io's): highD 0.1 m/px down-scaled by 4, rounD
+# orthoPxToMeter down-scaled by 10
+HIGHD_METERS_PER_PIXEL = 0.4
+ROUND_IMAGE_SCALE = 10
 
 
 @dataclass(frozen=True)
@@ -109,18 +122,13 @@ class RecordingFiles:
         return self.tracks, self.tracks_meta, self.recording_meta
 
 
-def _check_dataset(dataset: str) -> None:
-    if dataset not in DATASETS:
-        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
-
-
 def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
     """Recordings under ``raw`` (the provider's folder: files in ``raw`` or ``raw/data``), by number.
 
     A recording is named by its ``NN_tracks.csv``; its meta files must exist (else
     :class:`DataFormatError`), the background image is optional (a warning).
     """
-    _check_dataset(dataset)
+    spec = dataset_spec(dataset)
     raw = Path(raw)
     if not raw.is_dir():
         raise DataFormatError(raw, "not a directory")
@@ -136,7 +144,7 @@ def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
             for path in (meta, rec):
                 if not path.is_file():
                     raise DataFormatError(path, f"file not found (needed by {tracks.name})")
-            images = [folder / f"{prefix}{s}" for s in BACKGROUND_SUFFIX[dataset]]
+            images = [folder / f"{prefix}{s}" for s in spec.background]
             background = next((p for p in images if p.is_file()), None)
             if background is None:
                 log.warning(
@@ -262,35 +270,96 @@ def _roundabout_road(
         raise DataFormatError(files.tracks.parent / LOCATIONS_FILE, str(exc)) from None
 
 
-def read_recording(
-    files: RecordingFiles, dataset: str, centre: tuple[float, float] | None = None
-) -> Recording:
-    """Read and check one recording (see the module docstring for the conversions).
+class RecordingReader:
+    """Reads one file-format family into :class:`Recording`; a subclass per family fills in the hooks.
 
-    Raises:
-        DataFormatError: any file, column, type or ordering problem, naming file, column and line.
+    The data set's :class:`~mtpgo.datasets.DatasetSpec` names the columns (``columns``, ``track_id``,
+    ``recording_id``); the subclass knows what they mean.
     """
-    _check_dataset(dataset)
-    req = REQUIRED[dataset]
-    id_col = "id" if dataset == "highd" else "trackId"
-    rec = read_table(files.recording_meta, req["recordingMeta"])
-    if len(rec) != 1:
-        raise DataFormatError(files.recording_meta, f"expected one data row, found {len(rec)}", line=3)
-    frame_rate = float(rec["frameRate"].iloc[0])
-    if not frame_rate > 0:
-        raise DataFormatError(
-            files.recording_meta, f"must be positive, got {frame_rate}", column="frameRate", line=2
+
+    # whether the family's road comes with a locations.json next to the recordings (a cache input)
+    uses_locations: ClassVar[bool] = False
+
+    def __init__(self, spec: DatasetSpec) -> None:
+        self.spec = spec
+
+    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:
+        """Driving direction of each tracksMeta row (0: one road for the whole recording)."""
+        return np.zeros(len(meta), dtype=np.int64)
+
+    def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
+        """World-frame ``[x, y, vx, vy, ax, ay, psi]`` of each tracks row (``direction``: its track's)."""
+        raise NotImplementedError
+
+    def sizes(self, meta: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(length, width)`` [m] of each tracksMeta row."""
+        return meta["length"].to_numpy(dtype=np.float64), meta["width"].to_numpy(dtype=np.float64)
+
+    def roads(
+        self,
+        files: RecordingFiles,
+        rec: pd.DataFrame,
+        location_id: int | None,
+        tracks: Sequence[Track],
+        frame_rate: float,
+        centre: tuple[float, float] | None,
+    ) -> dict[int, Road]:
+        """The road of each driving direction."""
+        raise NotImplementedError
+
+    def meters_per_pixel(self, recording: Recording) -> float:
+        """The scale of the provider's background image of ``recording`` [m/px]."""
+        raise NotImplementedError
+
+    def read(self, files: RecordingFiles, centre: tuple[float, float] | None = None) -> Recording:
+        """Read and check one recording (see the module docstring for the conversions)."""
+        spec, req, id_col = self.spec, self.spec.columns, self.spec.track_id
+        rec = read_table(files.recording_meta, req["recordingMeta"])
+        if len(rec) != 1:
+            raise DataFormatError(files.recording_meta, f"expected one data row, found {len(rec)}", line=3)
+        frame_rate = float(rec["frameRate"].iloc[0])
+        if not frame_rate > 0:
+            raise DataFormatError(
+                files.recording_meta, f"must be positive, got {frame_rate}", column="frameRate", line=2
+            )
+        rec_id = int(rec[spec.recording_id].iloc[0])
+        location_id = int(rec["locationId"].iloc[0]) if "locationId" in rec.columns else None
+        meta = read_table(files.tracks_meta, req["tracksMeta"])
+        df = read_table(files.tracks, req["tracks"])
+        ids = df[id_col].to_numpy(dtype=np.int64)
+        frames = df["frame"].to_numpy(dtype=np.int64)
+        check_frames_in_order(files.tracks, ids, frames, id_col)
+        meta_rows = _meta_index(files, ids, meta[id_col].to_numpy(dtype=np.int64), id_col)
+        classes = [_class_name(files.tracks_meta, v, i) for i, v in enumerate(meta["class"])]
+        direction = self.directions(files, meta)
+        states = self.states(df, direction[meta_rows])
+        lengths, widths = self.sizes(meta)
+        order = np.lexsort((frames, ids))
+        starts = np.flatnonzero(np.r_[True, ids[order][1:] != ids[order][:-1]])
+        tracks = []
+        for part in np.split(order, starts[1:]):
+            m = int(meta_rows[part[0]])
+            tracks.append(
+                Track(
+                    int(ids[part[0]]),
+                    frames[part],
+                    states[part],
+                    float(lengths[m]),
+                    float(widths[m]),
+                    classes[m],
+                    int(direction[m]),
+                )
+            )
+        roads = self.roads(files, rec, location_id, tracks, frame_rate, centre)
+        return Recording(
+            spec.name, rec_id, location_id, frame_rate, tuple(tracks), roads, files.csvs, files.background
         )
-    rec_id = int(rec["id" if dataset == "highd" else "recordingId"].iloc[0])
-    location_id = int(rec["locationId"].iloc[0]) if "locationId" in rec.columns else None
-    meta = read_table(files.tracks_meta, req["tracksMeta"])
-    df = read_table(files.tracks, req["tracks"])
-    ids = df[id_col].to_numpy(dtype=np.int64)
-    frames = df["frame"].to_numpy(dtype=np.int64)
-    check_frames_in_order(files.tracks, ids, frames, id_col)
-    meta_rows = _meta_index(files, ids, meta[id_col].to_numpy(dtype=np.int64), id_col)
-    classes = [_class_name(files.tracks_meta, v, i) for i, v in enumerate(meta["class"])]
-    if dataset == "highd":
+
+
+class HighDReader(RecordingReader):
+    """highD: image-frame boxes (upper-left corner, y down), two driving directions, lane markings."""
+
+    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:
         direction = meta["drivingDirection"].to_numpy(dtype=np.int64)
         bad = ~np.isin(direction, (1, 2))
         if bad.any():
@@ -301,35 +370,78 @@ def read_recording(
                 column="drivingDirection",
                 line=row + 2,
             )
-        states = _highway_states(df, direction[meta_rows])
-        lengths, widths = meta["width"].to_numpy(dtype=np.float64), meta["height"].to_numpy(dtype=np.float64)
-    else:
-        direction = np.zeros(len(meta), dtype=np.int64)
-        states = _roundabout_states(df)
-        lengths, widths = meta["length"].to_numpy(dtype=np.float64), meta["width"].to_numpy(dtype=np.float64)
-    order = np.lexsort((frames, ids))
-    starts = np.flatnonzero(np.r_[True, ids[order][1:] != ids[order][:-1]])
-    tracks = []
-    for part in np.split(order, starts[1:]):
-        m = int(meta_rows[part[0]])
-        tracks.append(
-            Track(
-                int(ids[part[0]]),
-                frames[part],
-                states[part],
-                float(lengths[m]),
-                float(widths[m]),
-                classes[m],
-                int(direction[m]),
-            )
-        )
-    if dataset == "highd":
-        roads = _highway_roads(files, rec)
-    else:
-        roads = {0: _roundabout_road(files, location_id, tracks, frame_rate, centre)}
-    return Recording(
-        dataset, rec_id, location_id, frame_rate, tuple(tracks), roads, files.csvs, files.background
-    )
+        return direction
+
+    def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
+        return _highway_states(df, direction)
+
+    def sizes(self, meta: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return meta["width"].to_numpy(dtype=np.float64), meta["height"].to_numpy(dtype=np.float64)
+
+    def roads(
+        self,
+        files: RecordingFiles,
+        rec: pd.DataFrame,
+        location_id: int | None,
+        tracks: Sequence[Track],
+        frame_rate: float,
+        centre: tuple[float, float] | None,
+    ) -> dict[int, Road]:
+        return _highway_roads(files, rec)
+
+    def meters_per_pixel(self, recording: Recording) -> float:
+        return HIGHD_METERS_PER_PIXEL
+
+
+class RounDReader(RecordingReader):
+    """rounD (and its family, inD/exiD): box centres in a y-up local frame, heading in degrees."""
+
+    uses_locations: ClassVar[bool] = True
+
+    def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
+        return _roundabout_states(df)
+
+    def roads(
+        self,
+        files: RecordingFiles,
+        rec: pd.DataFrame,
+        location_id: int | None,
+        tracks: Sequence[Track],
+        frame_rate: float,
+        centre: tuple[float, float] | None,
+    ) -> dict[int, Road]:
+        return {0: _roundabout_road(files, location_id, tracks, frame_rate, centre)}
+
+    def meters_per_pixel(self, recording: Recording) -> float:
+        meta = pd.read_csv(recording.files[2])
+        return float(meta["orthoPxToMeter"].iloc[0]) * ROUND_IMAGE_SCALE
+
+
+# file-format family (DatasetSpec.reader) -> its reader
+READERS: dict[str, type[RecordingReader]] = {"highd": HighDReader, "round": RounDReader}
+
+
+def reader_for(dataset: str) -> RecordingReader:
+    """The reader of ``dataset``'s format family.
+
+    Raises:
+        ValueError: unknown data set, or its spec names a format family without a reader.
+    """
+    spec = dataset_spec(dataset)
+    if spec.reader not in READERS:
+        raise ValueError(f"dataset {dataset!r}: no reader {spec.reader!r}; valid: {', '.join(READERS)}")
+    return READERS[spec.reader](spec)
+
+
+def read_recording(
+    files: RecordingFiles, dataset: str, centre: tuple[float, float] | None = None
+) -> Recording:
+    """Read and check one recording with ``dataset``'s reader (see the module docstring).
+
+    Raises:
+        DataFormatError: any file, column, type or ordering problem, naming file, column and line.
+    """
+    return reader_for(dataset).read(files, centre)
 
 
 def read_recordings(

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from mtpgo.data.features import wrap_angle
 from mtpgo.data.formats import VEHICLE_CLASSES
 from mtpgo.data.readers import Recording
-from mtpgo.scene import DT
+from mtpgo.scene import DT, dataset_spec
 
 __all__ = ["RecordingStats", "box_corners", "box_distance", "format_stats", "recording_stats"]
 
@@ -159,10 +159,7 @@ def recording_stats(recording: Recording, frame_step: int = 1) -> RecordingStats
     vehicles = [t for t in recording.tracks if t.agent_class in VEHICLE_CLASSES]
     veh = np.concatenate([t.states for t in vehicles]) if vehicles else np.zeros((0, 7))
     accel = np.hypot(veh[:, 4], veh[:, 5])
-    if recording.dataset == "highd":
-        lat = np.abs(veh[:, 3])
-    else:
-        lat = np.abs(-veh[:, 2] * np.sin(veh[:, 6]) + veh[:, 3] * np.cos(veh[:, 6]))
+    lat = dataset_spec(recording.dataset).road.lateral_speed(veh)
     yaw, jumps, mismatch = [], [np.zeros(1)], [np.zeros(1)]
     for t in recording.tracks:
         s, f = t.states, t.frames

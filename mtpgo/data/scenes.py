@@ -35,16 +35,8 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from torch_geometric.data import Data
 
-from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, road_features, wrap_angle
-from mtpgo.scene import (
-    AGENT_CLASSES,
-    DATASETS,
-    FEATURE_DIM,
-    HISTORY_STEPS,
-    HORIZON_STEPS,
-    KINEMATICS,
-    default_context,
-)
+from mtpgo.data.features import Road, wrap_angle
+from mtpgo.scene import AGENT_CLASSES, FEATURE_DIM, HORIZON_STEPS, KINEMATICS, dataset_spec, default_context
 
 __all__ = ["AgentHistory", "SceneFrame", "build_scene", "class_index"]
 
@@ -186,9 +178,7 @@ def _like(values: tuple[float, float], ref: ArrayT) -> ArrayT:
 
 
 def _check_dataset_road(dataset: str, road: Road) -> None:
-    if dataset not in DATASETS:
-        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
-    expected = HighwayRoad if dataset == "highd" else RoundaboutRoad
+    expected = dataset_spec(dataset).road
     if not isinstance(road, expected):
         raise ValueError(f"dataset {dataset!r} needs a {expected.__name__}, got {type(road).__name__}")
 
@@ -264,9 +254,10 @@ def build_scene(
 
     Args:
         agents: the ``n`` agents, each present at t0, in the order of the output nodes.
-        road: road context in the world frame (:class:`HighwayRoad` for ``highd``, the target's
-            driving direction; :class:`RoundaboutRoad` for ``round``).
-        dataset: ``"highd"`` or ``"round"`` (sets ``T`` and the road features).
+        road: road context in the world frame, of the data set's road class (``DatasetSpec.road``:
+            :class:`~mtpgo.data.HighwayRoad` of the target's driving direction,
+            :class:`~mtpgo.data.RoundaboutRoad`).
+        dataset: a registered data set (:data:`mtpgo.scene.DATASET_SPECS`; sets ``T`` and the road).
         target: index of the target agent in ``agents``.
         recording_id: stored as the graph-level ``recording_id``.
         frame: frame of t0 in the 25 Hz recording, stored as the graph-level ``frame``.
@@ -289,7 +280,7 @@ def build_scene(
         raise ValueError("a scene needs at least one agent")
     if not 0 <= target < len(agents):
         raise ValueError(f"target index {target} out of range for {len(agents)} agents")
-    steps, horizon, n = HISTORY_STEPS[dataset], HORIZON_STEPS, len(agents)
+    steps, horizon, n = dataset_spec(dataset).history_steps, HORIZON_STEPS, len(agents)
 
     hist, hist_mask = _gather([a.states for a in agents], [a.present for a in agents], steps, "states", True)
     absent = np.flatnonzero(~hist_mask[:, -1])
@@ -301,17 +292,12 @@ def build_scene(
     )
 
     origin = (float(hist[target, -1, 0]), float(hist[target, -1, 1]))
-    flip = isinstance(road, HighwayRoad) and road.driving_direction == 1
-    rotation = 0.0
-    if context == "ring" and isinstance(road, RoundaboutRoad):
-        # +x along counter-clockwise travel at the target's bearing, the centre towards +y
-        bearing = np.arctan2(origin[1] - road.centre[1], origin[0] - road.centre[0])
-        rotation = float(wrap_angle(bearing + 0.5 * np.pi))
+    flip, rotation = road.scene_turn(origin, context)
     scene_frame = SceneFrame(origin=origin, flip=flip, rotation=rotation)
 
     x = np.zeros((n, steps, FEATURE_DIM))
     x[..., :_K] = _to_scene_kinematics(hist, scene_frame)
-    x[..., _K:] = road_features(hist[..., 0:2], road, context) + 0.0
+    x[..., _K:] = road.features(hist[..., 0:2], context) + 0.0
     x[~hist_mask] = 0.0
     y = _to_scene_kinematics(fut, scene_frame)
     y[~fut_mask] = 0.0

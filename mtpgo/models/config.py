@@ -11,22 +11,22 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Final
 
+from mtpgo.datasets import DATASET_SPECS, LiveMapping
 from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import JACOBIANS, MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
-from mtpgo.scene import DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS, default_context
+from mtpgo.scene import DT, FEATURE_DIM, HORIZON_STEPS, dataset_spec, default_context
 
 __all__ = ["DEFAULT_FEATURE_SCALE", "ModelConfig"]
 
 # Fixed divisors applied to the node features before the network sees them, in FEATURES order
 # (x, y [m], vx, vy [m/s], ax, ay [m/s^2], psi [rad], then the two road features). They bring raw SI
 # features to order one so that the tanh/sigmoid gates of the graph-GRU do not saturate at init.
-# Keyed by road context (mtpgo.scene.ROAD_CONTEXTS).
-DEFAULT_FEATURE_SCALE: Final[dict[str, tuple[float, ...]]] = {
-    "lanes": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 1.0, 1.0),  # d_y, d_r already in [-1, 1]
-    "centre": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 20.0, 1.0),  # r [m], theta [rad]
-    "ring": (20.0, 20.0, 10.0, 10.0, 2.0, 2.0, 1.0, 20.0, 10.0),  # r [m], d_ring [m]
-}
+# Keyed by road context (mtpgo.scene.ROAD_CONTEXTS); each data set's row (DatasetSpec.feature_scale)
+# holds them, this is the live union of the rows.
+DEFAULT_FEATURE_SCALE: Final[LiveMapping[str, tuple[float, ...]]] = LiveMapping(
+    lambda: {c: v for spec in DATASET_SPECS.values() for c, v in spec.feature_scale.items()}
+)
 
 _SolverOption = float | int | str | bool
 # a removed field that configs written while it existed name; only its "frame" value is readable
@@ -120,8 +120,7 @@ class ModelConfig:
     context: str | None = None
 
     def __post_init__(self) -> None:
-        _check_choice("dataset", self.dataset, DATASETS)
-        default_context(self.dataset, self.context)
+        default_context(self.dataset, self.context)  # also checks the dataset
         _check_choice("motion model", self.motion, list(MOTION_MODELS))
         _check_choice("solver", self.solver, SOLVERS)
         _check_choice("jacobian", self.jacobian, JACOBIANS)
@@ -166,13 +165,17 @@ class ModelConfig:
     @property
     def num_history(self) -> int:
         """The encoder length ``T`` actually used."""
-        return self.history_steps if self.history_steps is not None else HISTORY_STEPS[self.dataset]
+        if self.history_steps is not None:
+            return self.history_steps
+        return dataset_spec(self.dataset).history_steps
 
     @property
     def scale(self) -> tuple[float, ...]:
         """The feature divisors actually used."""
         return (
-            self.feature_scale if self.feature_scale is not None else DEFAULT_FEATURE_SCALE[self.road_context]
+            self.feature_scale
+            if self.feature_scale is not None
+            else dataset_spec(self.dataset).feature_scale[self.road_context]
         )
 
     @property

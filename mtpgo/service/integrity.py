@@ -20,6 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from mtpgo.datasets import LiveNames
+from mtpgo.scene import DATASETS
+
 __all__ = [
     "MAX_CHECKPOINT_BYTES",
     "MAX_SIDECAR_BYTES",
@@ -32,7 +35,7 @@ __all__ = [
 
 MAX_CHECKPOINT_BYTES: Final[int] = 1 << 30  # the shipped checkpoints are about 0.6 MB each
 MAX_SIDECAR_BYTES: Final[int] = 16 << 20
-DATASET_FOLDERS: Final[tuple[str, ...]] = ("highd", "round")
+DATASET_FOLDERS: Final[LiveNames] = DATASETS  # the store's data-set folders: one per registered data set
 
 
 class StoreIntegrityError(ValueError):

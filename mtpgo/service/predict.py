@@ -26,7 +26,6 @@ from mtpgo.service.schemas import (
     MAX_SPEED,
     AgentId,
     ErrorDetail,
-    HighwayRoad,
     PredictRequest,
     Timing,
 )
@@ -83,7 +82,7 @@ def _prepare(
     prepared: list[tuple[LoadedModel, PreparedScene]] = []
     groups: dict[str, list[int]] = defaultdict(list)
     for i, scene in enumerate(request.scenes):
-        road = "highway" if isinstance(scene.road, HighwayRoad) else "roundabout"
+        road = scene.road.type
         loc = ("scenes", i)
         try:
             model = registry.resolve(scene.model or request.model, road, loc)

@@ -16,7 +16,6 @@ mirror of a y-down client frame.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,13 +23,12 @@ import numpy as np
 from numpy.typing import NDArray
 from torch_geometric.data import Data
 
-from mtpgo.data import AgentHistory, HighwayRoad, Road, RoundaboutRoad, SceneFrame, build_scene
-from mtpgo.data.centre import estimate_ring
-from mtpgo.scene import DT
+from mtpgo.data import AgentHistory, Road, SceneFrame, build_scene
+from mtpgo.datasets import LiveMapping, per_dataset
+from mtpgo.scene import DT, dataset_spec
 from mtpgo.service.errors import InvalidInput, detail
 from mtpgo.service.history import resample_history
 from mtpgo.service.schemas import AgentId, ErrorDetail, PredictOptions, SceneInput
-from mtpgo.service.schemas import HighwayRoad as WireHighway
 
 __all__ = [
     "DATASET_ROAD",
@@ -41,7 +39,8 @@ __all__ = [
     "prepare_scene",
 ]
 
-DATASET_ROAD: dict[str, str] = {"highd": "highway", "round": "roundabout"}
+# the wire road type of each data set (its road class's)
+DATASET_ROAD: LiveMapping[str, str] = per_dataset(lambda d: d.road_type)
 FloatArray = NDArray[np.floating]
 
 
@@ -84,18 +83,10 @@ class PreparedScene:
         return len(self.agent_ids)
 
 
-def _road(scene: SceneInput, y_sign: float) -> Road:
-    road = scene.road
-    if isinstance(road, WireHighway):
-        return HighwayRoad([y_sign * m for m in road.lane_markings], road.driving_direction)
-    return RoundaboutRoad((road.centre[0], y_sign * road.centre[1]), road.inner_radius, road.outer_radius)
-
-
-def _with_ring(road: RoundaboutRoad, histories: list[AgentHistory]) -> RoundaboutRoad:
-    """``road`` with the ring estimated from the present history steps of every agent."""
-    states = np.concatenate([h.states[h.present] for h in histories])
-    inner, outer, _ = estimate_ring(states[:, 0:2], states[:, 2:4], road.centre)
-    return road.with_ring(inner, outer)
+def _road(scene: SceneInput, dataset: str, y_sign: float) -> Road:
+    """The scene's wire road as the data set's road class, in the (y-up) world frame."""
+    road_class = dataset_spec(dataset).road
+    return road_class.from_json(scene.road.model_dump(exclude={"type"}), y_sign)
 
 
 def prepare_scene(
@@ -130,10 +121,8 @@ def prepare_scene(
         raise InvalidInput(problems[0].message, problems)
 
     y_sign = -1.0 if scene.y_axis == "down" else 1.0
-    road = _road(scene, y_sign)
-    fallback = 0.0
-    if isinstance(road, HighwayRoad) and road.driving_direction == 1:
-        fallback = math.pi
+    road = _road(scene, dataset, y_sign)
+    fallback = road.fallback_heading
     t0 = max(a.history[-1].t for a in scene.agents)
     histories: list[AgentHistory] = []
     for j, agent in enumerate(scene.agents):
@@ -154,9 +143,10 @@ def prepare_scene(
         histories.append(AgentHistory(states, present, agent.length, agent.width, agent.agent_class, j))
     if problems:
         raise InvalidInput(problems[0].message, problems)
-    estimated: tuple[str, ...] = ()
-    if context == "ring" and isinstance(road, RoundaboutRoad) and road.ring_radius is None:
-        road, estimated = _with_ring(road, histories), ("ring",)
+    # what the context needs and the client left out (a roundabout's ring), from the present history steps
+    road, estimated = road.completed(
+        road.check_context(context), np.concatenate([h.states[h.present] for h in histories])
+    )
     data, frame = build_scene(histories, road, dataset, target, context=context)
     if data.x.shape[1] != steps:  # a model reading fewer steps than the data layout: keep the last ones
         data.x, data.hist_mask = data.x[:, -steps:], data.hist_mask[:, -steps:]

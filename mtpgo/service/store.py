@@ -119,7 +119,7 @@ def model_info(model: MTPGO, meta: dict[str, Any], checkpoint: str, sha256: str,
     bounds = [float(b) for b in model.motion.bounds.tolist()]
     return ModelInfo(
         id=cfg.model_id,
-        dataset=cfg.dataset,  # type: ignore[arg-type]
+        dataset=cfg.dataset,
         road=DATASET_ROAD[cfg.dataset],  # type: ignore[arg-type]
         motion=cfg.motion,
         solver=cfg.solver,

@@ -20,10 +20,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from mtpgo.scene import DATASETS, dataset_spec
+
 __all__ = ["calibration_figures", "calibration_section", "format_uncertainty"]
 
 log = logging.getLogger(__name__)
-_NAMES: Final[dict[str, str]] = {"highd": "highD (synthetic)", "round": "rounD (synthetic)"}
 _STEPS_PER_SECOND: Final[int] = 5  # 0.2 s steps
 # (column, uncertainty key or "anll", format)
 _COLUMNS: Final[tuple[tuple[str, str, str], ...]] = (
@@ -37,6 +38,10 @@ _COLUMNS: Final[tuple[tuple[str, str, str], ...]] = (
     ("Brier-minFDE6", "brier_min_fde_6", "{:.2f}"),
     ("mode ECE", "mode_ece", "{:.3f}"),
 )
+
+
+def _name(dataset: str) -> str:
+    return f"{dataset_spec(dataset).title} (synthetic)"
 
 
 def _measured(entries: dict[str, dict[str, Any]], dataset: str) -> dict[str, dict[str, Any]]:
@@ -91,9 +96,9 @@ def calibration_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         "",
     ]
     header = ["model", "calibration", *(c[0] for c in _COLUMNS)]
-    for ds in ("highd", "round"):
+    for ds in DATASETS:
         measured = _measured(entries, ds)
-        lines += [f"### {_NAMES[ds]}", ""]
+        lines += [f"### {_name(ds)}", ""]
         if not measured:
             lines += ["No entry has uncertainty metrics yet (`mtpgo calibrate --entry ID`).", ""]
             continue
@@ -121,7 +126,7 @@ def _figure(dataset: str, model_id: str, entry: dict[str, Any], path: Path) -> b
             drawn = True
     ax.set_xlabel("nominal HPD level")
     ax.set_ylabel("share of true positions inside")
-    ax.set_title(f"{_NAMES[dataset]}: {model_id}\n(solid: calibrated, dashed: raw)", fontsize=9)
+    ax.set_title(f"{_name(dataset)}: {model_id}\n(solid: calibrated, dashed: raw)", fontsize=9)
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
@@ -136,7 +141,7 @@ def _figure(dataset: str, model_id: str, entry: dict[str, Any], path: Path) -> b
 def calibration_figures(entries: dict[str, dict[str, Any]], img: Path) -> list[str]:
     """Draw ``calibration_<dataset>.png`` per data set that has a measured learned entry; the names."""
     out = []
-    for ds in ("highd", "round"):
+    for ds in DATASETS:
         learned = {
             k: v
             for k, v in _measured(entries, ds).items()

@@ -18,6 +18,7 @@ import torch
 from mtpgo.models.build import with_legacy_defaults
 from mtpgo.models.metrics import METRICS
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
+from mtpgo.scene import DATASETS, dataset_spec
 from mtpgo.training.calibration_report import calibration_figures, calibration_section
 from mtpgo.training.generalisation import generalisation_section
 from mtpgo.training.paper import (
@@ -35,9 +36,12 @@ from mtpgo.training.store import read_entries, store_size
 
 __all__ = ["check_targets", "results_markdown", "write_report"]
 
-_NAMES = {"highd": "highD (synthetic)", "round": "rounD (synthetic)"}
 # the baselines the targets name (CTRV and CTRA are in the tables, not in these targets)
 _TARGET_BASELINES = ("cv", "ca")
+
+
+def _name(dataset: str) -> str:
+    return f"{dataset_spec(dataset).title} (synthetic)"
 
 
 def _cell(ours: float | None, paper: float | None) -> str:
@@ -68,11 +72,11 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
     2. the best learned model's ADE is at most a third of CV's.
     """
     lines = []
-    for ds in ("highd", "round"):
+    for ds in DATASETS:
         base = {b: entries.get(f"{ds}/{b}-rk4") for b in _TARGET_BASELINES}
         learned = {k: v for k, v in entries.items() if v["dataset"] == ds and v["motion"] not in BASELINES}
         if any(v is None for v in base.values()) or not learned:
-            lines.append(f"- {_NAMES[ds]}: not checkable yet (baselines or learned models missing)")
+            lines.append(f"- {_name(ds)}: not checkable yet (baselines or learned models missing)")
             continue
         bad = []
         for mid, e in sorted(learned.items()):
@@ -83,14 +87,14 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
         verdict = "met" if not bad else "NOT met: " + "; ".join(bad)
         n = len(learned)
         lines.append(
-            f"- {_NAMES[ds]}: all {n} learned models in the store beat CV and CA on ADE, FDE, MR: {verdict}"
+            f"- {_name(ds)}: all {n} learned models in the store beat CV and CA on ADE, FDE, MR: {verdict}"
         )
         best_id, best = min(learned.items(), key=lambda kv: kv[1]["metrics"]["ade"])
         cv = base["cv"]["metrics"]["ade"] if base["cv"] is not None else math.nan
         ade = best["metrics"]["ade"]
         verdict = "met" if ade <= cv / 3.0 else "NOT met"
         lines.append(
-            f"- {_NAMES[ds]}: best learned ADE {ade:.3f} ({best_id}) vs CV {cv:.3f} "
+            f"- {_name(ds)}: best learned ADE {ade:.3f} ({best_id}) vs CV {cv:.3f} "
             f"(ratio {ade / cv:.3f}, target ≤ 0.333): {verdict}"
         )
     return lines
@@ -201,8 +205,8 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
     lines += _data_section(root)
     lines += ["## Targets", "", *check_targets(entries), ""]
     lines += generalisation_section(entries)
-    for ds in ("highd", "round"):
-        lines += [f"## Table II — {_NAMES[ds]}, RK4", "", *_header("model")]
+    for ds in DATASETS:
+        lines += [f"## Table II — {_name(ds)}, RK4", "", *_header("model")]
         for m in (*BASELINES[::-1], *LEARNED_MOTION_MODELS):
             lines.append(_row(m.upper(), entries.get(f"{ds}/{m}-rk4"), PAPER_TABLE2.get((ds, m))))
         lines.append("")

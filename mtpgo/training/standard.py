@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -84,8 +85,9 @@ def _generate(spec: StandardSpec, raw: Path) -> float:
     return time.perf_counter() - start
 
 
-def ensure_standard(datasets: tuple[str, ...] = DATASETS, root: Path = DEFAULT_ROOT) -> dict[str, Any]:
-    """Generate (``mtpgo data synth``) and prepare (``mtpgo data prepare``) what is missing.
+def ensure_standard(datasets: Sequence[str] | None = None, root: Path = DEFAULT_ROOT) -> dict[str, Any]:
+    """Generate (``mtpgo data synth``) and prepare (``mtpgo data prepare``) what is missing of
+    ``datasets`` (``None``: every data set with a standard set, in registry order).
 
     Returns:
         The updated ``standard.json`` content: per dataset the spec, ``generate_s``, ``prepare_s``
@@ -95,7 +97,7 @@ def ensure_standard(datasets: tuple[str, ...] = DATASETS, root: Path = DEFAULT_R
         ValueError: unknown dataset.
     """
     facts = standard_facts(root)
-    for name in datasets:
+    for name in [d for d in DATASETS if d in STANDARD] if datasets is None else datasets:
         if name not in STANDARD:
             raise ValueError(f"unknown dataset {name!r}; valid: {', '.join(STANDARD)}")
         spec = STANDARD[name]

@@ -11,10 +11,9 @@ import math
 from pathlib import Path
 from typing import Any, Final
 
-import pandas as pd
 from PIL import Image
 
-from mtpgo.data.readers import Recording
+from mtpgo.data.readers import Recording, reader_for
 
 __all__ = [
     "IMAGE_MARGIN",
@@ -24,26 +23,18 @@ __all__ = [
     "meters_per_pixel",
 ]
 
-HIGHD_METERS_PER_PIXEL: Final[float] = 0.4
-ROUND_IMAGE_SCALE: Final[int] = 10
 IMAGE_MARGIN: Final[float] = 30.0  # [m] of background kept around the scene
 IMAGE_METERS_PER_PIXEL: Final[float] = 0.25  # at least this coarse after down-scaling
 _ROUND = 2  # decimals of the extent [m]
 
 
 def meters_per_pixel(recording: Recording, manifest: dict[str, Any]) -> float:
-    """Scale of the recording's background image: the generator's, else the dataset's convention.
-
-    highD images are 0.1 m per pixel down-scaled by 4; rounD images ``orthoPxToMeter`` down-scaled by 10
-    (the conventions lxd-io applies).
-    """
+    """Scale of the recording's background image: the generator's, else its reader's convention
+    (:meth:`mtpgo.data.readers.RecordingReader.meters_per_pixel`)."""
     site = manifest.get("site", {})
     if "imageMetersPerPixel" in site:
         return float(site["imageMetersPerPixel"])
-    if recording.dataset == "highd":
-        return HIGHD_METERS_PER_PIXEL
-    meta = pd.read_csv(recording.files[2])
-    return float(meta["orthoPxToMeter"].iloc[0]) * ROUND_IMAGE_SCALE
+    return reader_for(recording.dataset).meters_per_pixel(recording)
 
 
 def background_extent(width_px: int, height_px: int, meters_per_pixel: float) -> tuple[float, ...]:

@@ -21,10 +21,11 @@ from typing import Any, Final
 
 import numpy as np
 
-from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad
+from mtpgo.data.features import Road
 from mtpgo.data.preprocess import GridTrack, PreprocessConfig, downsample, recording_scenes
 from mtpgo.data.readers import Recording, find_recordings, read_recording
-from mtpgo.scene import DATASETS, HISTORY_STEPS, HORIZON_STEPS
+from mtpgo.datasets import LiveMapping, per_dataset
+from mtpgo.scene import DATASETS, HISTORY_STEPS, HORIZON_STEPS, dataset_spec
 from mtpgo.viz.background import crop_background, meters_per_pixel
 
 __all__ = [
@@ -38,9 +39,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DATASET_ROAD: Final[dict[str, str]] = {"highd": "highway", "round": "roundabout"}
+DATASET_ROAD: Final[LiveMapping[str, str]] = per_dataset(lambda d: d.road_type)
 MAX_AGENTS: Final[int] = 6  # the default pick keeps files small: a few KB
-MAX_EXTENT: Final[dict[str, float]] = {"highd": 150.0, "round": 80.0}  # [m] from the target
+MAX_EXTENT: Final[LiveMapping[str, float]] = per_dataset(lambda d: d.max_extent)  # [m] from the target
 _ROUND = 2  # decimals of positions [m] and times [s] (times are multiples of 0.04 s)
 _ROUND_DERIV = 2  # decimals of velocities, accelerations, headings
 
@@ -71,21 +72,7 @@ def standard_split(recording: Recording) -> dict[str, Any]:
 
 def road_json(road: Road) -> dict[str, Any]:
     """The wire form (``SceneInput.road``) of a road context of the data pipeline."""
-    if isinstance(road, HighwayRoad):
-        return {
-            "type": "highway",
-            "lane_markings": [round(m, _ROUND) for m in road.lane_markings],
-            "driving_direction": road.driving_direction,
-        }
-    if isinstance(road, RoundaboutRoad):
-        out: dict[str, Any] = {"type": "roundabout", "centre": [round(c, _ROUND) for c in road.centre]}
-        if road.inner_radius is not None and road.outer_radius is not None:
-            out |= {
-                "inner_radius": round(road.inner_radius, _ROUND),
-                "outer_radius": round(road.outer_radius, _ROUND),
-            }
-        return out
-    raise ValueError(f"unknown road context {type(road).__name__}; valid: HighwayRoad, RoundaboutRoad")
+    return road.wire_json()
 
 
 def _state(row: np.ndarray, t: float) -> dict[str, float]:
@@ -236,7 +223,7 @@ def write_example(
 
     Args:
         raw: folder of the recordings (``NN_tracks.csv`` ..., or its ``data/``).
-        dataset: ``highd`` or ``round``.
+        dataset: a registered data set (``highd``, ``round``).
         out: the JSON file to write; the image goes next to it as ``<stem>.png``.
         recording: recording number (default: the first).
         **pick: ``frame``, ``track``, ``stride`` of :func:`example_from_recording`.
@@ -244,8 +231,7 @@ def write_example(
     Returns:
         The written document.
     """
-    if dataset not in DATASETS:
-        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
+    dataset_spec(dataset)  # a clear error for an unknown one
     files = find_recordings(raw, dataset)
     if recording is not None:
         files = [f for f in files if int(f.prefix) == recording]

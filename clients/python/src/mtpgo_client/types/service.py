@@ -17,7 +17,9 @@ class ModelInfo(BaseModel):
     model_config = ConfigDict(protected_namespaces=())
 
     id: str = Field(description="Model id, `<dataset>/<motion>-<solver>`.")
-    dataset: Literal["highd", "round"] = Field(description="Training data set.")
+    dataset: str = Field(
+        description="Training data set, a key of the server's data-set registry (`highd`, `round`)."
+    )
     road: Literal["highway", "roundabout"] = Field(description="Road type the model serves.")
     motion: str = Field(description="Motion-model name, a key of the server's motion-model registry.")
     solver: str = Field(description="ODE-solver name, a key of the server's solver registry.")
