@@ -1,4 +1,5 @@
-"""Readers for highD and rounD recordings, into world-frame tracks (metres, y up).
+"""Readers for highD and rounD recordings, into world-frame tracks (metres, y up): one
+:class:`~mtpgo.data.recording.RecordingReader` subclass per file-format family, in :data:`READERS`.
 
 Conversions (see :mod:`mtpgo.data.formats` for the native layouts):
 
@@ -22,7 +23,6 @@ import json
 import logging
 import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -31,12 +31,12 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from mtpgo.data.centre import estimate_centre, estimate_ring
-from mtpgo.data.csvio import check_frames_in_order, parse_floats, read_table
+from mtpgo.data.csvio import parse_floats
 from mtpgo.data.errors import DataFormatError
 from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, wrap_angle
 from mtpgo.data.formats import FILE_SUFFIX, VEHICLE_CLASSES
-from mtpgo.datasets import DatasetSpec, dataset_spec
-from mtpgo.scene import AGENT_CLASSES
+from mtpgo.data.recording import Recording, RecordingFiles, RecordingReader, Track
+from mtpgo.datasets import dataset_spec
 
 __all__ = [
     "HIGHD_METERS_PER_PIXEL",
@@ -58,68 +58,12 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 LOCATIONS_FILE = "locations.json"
-_CLASS_ALIASES = {"truck_bus": "truck"}  # inD-style spelling
 _MIN_RING_SAMPLES = 20  # circling samples a recording needs for its own ring estimate
 _MIN_HEADING_SPEED = 0.5  # m/s, below it highD yaw falls back to the driving direction
 # the background images' scale conventions (lxd-io's): highD 0.1 m/px down-scaled by 4, rounD
 # orthoPxToMeter down-scaled by 10
 HIGHD_METERS_PER_PIXEL = 0.4
 ROUND_IMAGE_SCALE = 10
-
-
-@dataclass(frozen=True)
-class Track:
-    """One track at the recording's frame rate, in the world frame.
-
-    Attributes:
-        track_id: ``id`` (highD) or ``trackId`` (rounD).
-        frames: (F,) int64, strictly increasing (gaps allowed).
-        states: (F, 7) float64 ``[x, y, vx, vy, ax, ay, psi]`` of the box centre.
-        length: [m]. width: [m].
-        agent_class: a name of :data:`mtpgo.scene.AGENT_CLASSES`.
-        driving_direction: highD 1 or 2; 0 on roundabouts.
-    """
-
-    track_id: int
-    frames: NDArray[np.int64]
-    states: NDArray[np.float64]
-    length: float
-    width: float
-    agent_class: str
-    driving_direction: int
-
-
-@dataclass(frozen=True)
-class Recording:
-    """One recording: its tracks and road context (``roads`` keyed by driving direction, 0 for rounD)."""
-
-    dataset: str
-    recording_id: int
-    location_id: int | None
-    frame_rate: float
-    tracks: tuple[Track, ...]
-    roads: dict[int, Road]
-    files: tuple[Path, ...]
-    background: Path | None
-
-    def road_for(self, track: Track) -> Road:
-        """The road context of ``track``'s driving direction."""
-        return self.roads[track.driving_direction]
-
-
-@dataclass(frozen=True)
-class RecordingFiles:
-    """The files of recording ``prefix`` (e.g. ``"01"``)."""
-
-    prefix: str
-    tracks: Path
-    tracks_meta: Path
-    recording_meta: Path
-    background: Path | None
-
-    @property
-    def csvs(self) -> tuple[Path, Path, Path]:
-        return self.tracks, self.tracks_meta, self.recording_meta
 
 
 def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
@@ -154,37 +98,6 @@ def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
     if not found:
         raise DataFormatError(raw, f"no recordings (*{suffix}) in this folder or its data/ folder")
     return sorted(found.values(), key=lambda f: int(f.prefix))
-
-
-def _class_name(path: Path, value: str, row: int) -> str:
-    name = _CLASS_ALIASES.get(value.strip().lower(), value.strip().lower())
-    if name not in AGENT_CLASSES:
-        raise DataFormatError(
-            path, f"unknown class {value!r}; valid: {', '.join(AGENT_CLASSES)}", column="class", line=row + 2
-        )
-    return name
-
-
-def _meta_index(
-    files: RecordingFiles, tracks_ids: NDArray[np.int64], meta_ids: NDArray[np.int64], col: str
-) -> NDArray[np.int64]:
-    """Row of tracksMeta for each tracks row; unknown ids are an error."""
-    lookup = pd.Index(meta_ids)
-    if not lookup.is_unique:
-        dup = int(np.argmax(lookup.duplicated()))
-        raise DataFormatError(
-            files.tracks_meta, f"duplicate {col} {int(meta_ids[dup])}", column=col, line=dup + 2
-        )
-    rows = lookup.get_indexer(pd.Index(tracks_ids))
-    if (rows < 0).any():
-        row = int(np.argmax(rows < 0))
-        raise DataFormatError(
-            files.tracks,
-            f"{col} {int(tracks_ids[row])} is not in {files.tracks_meta.name}",
-            column=col,
-            line=row + 2,
-        )
-    return rows.astype(np.int64)
 
 
 def _highway_states(df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -268,92 +181,6 @@ def _roundabout_road(
         return RoundaboutRoad(xy, *ring)
     except ValueError as exc:
         raise DataFormatError(files.tracks.parent / LOCATIONS_FILE, str(exc)) from None
-
-
-class RecordingReader:
-    """Reads one file-format family into :class:`Recording`; a subclass per family fills in the hooks.
-
-    The data set's :class:`~mtpgo.datasets.DatasetSpec` names the columns (``columns``, ``track_id``,
-    ``recording_id``); the subclass knows what they mean.
-    """
-
-    # whether the family's road comes with a locations.json next to the recordings (a cache input)
-    uses_locations: ClassVar[bool] = False
-
-    def __init__(self, spec: DatasetSpec) -> None:
-        self.spec = spec
-
-    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:
-        """Driving direction of each tracksMeta row (0: one road for the whole recording)."""
-        return np.zeros(len(meta), dtype=np.int64)
-
-    def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
-        """World-frame ``[x, y, vx, vy, ax, ay, psi]`` of each tracks row (``direction``: its track's)."""
-        raise NotImplementedError
-
-    def sizes(self, meta: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(length, width)`` [m] of each tracksMeta row."""
-        return meta["length"].to_numpy(dtype=np.float64), meta["width"].to_numpy(dtype=np.float64)
-
-    def roads(
-        self,
-        files: RecordingFiles,
-        rec: pd.DataFrame,
-        location_id: int | None,
-        tracks: Sequence[Track],
-        frame_rate: float,
-        centre: tuple[float, float] | None,
-    ) -> dict[int, Road]:
-        """The road of each driving direction."""
-        raise NotImplementedError
-
-    def meters_per_pixel(self, recording: Recording) -> float:
-        """The scale of the provider's background image of ``recording`` [m/px]."""
-        raise NotImplementedError
-
-    def read(self, files: RecordingFiles, centre: tuple[float, float] | None = None) -> Recording:
-        """Read and check one recording (see the module docstring for the conversions)."""
-        spec, req, id_col = self.spec, self.spec.columns, self.spec.track_id
-        rec = read_table(files.recording_meta, req["recordingMeta"])
-        if len(rec) != 1:
-            raise DataFormatError(files.recording_meta, f"expected one data row, found {len(rec)}", line=3)
-        frame_rate = float(rec["frameRate"].iloc[0])
-        if not frame_rate > 0:
-            raise DataFormatError(
-                files.recording_meta, f"must be positive, got {frame_rate}", column="frameRate", line=2
-            )
-        rec_id = int(rec[spec.recording_id].iloc[0])
-        location_id = int(rec["locationId"].iloc[0]) if "locationId" in rec.columns else None
-        meta = read_table(files.tracks_meta, req["tracksMeta"])
-        df = read_table(files.tracks, req["tracks"])
-        ids = df[id_col].to_numpy(dtype=np.int64)
-        frames = df["frame"].to_numpy(dtype=np.int64)
-        check_frames_in_order(files.tracks, ids, frames, id_col)
-        meta_rows = _meta_index(files, ids, meta[id_col].to_numpy(dtype=np.int64), id_col)
-        classes = [_class_name(files.tracks_meta, v, i) for i, v in enumerate(meta["class"])]
-        direction = self.directions(files, meta)
-        states = self.states(df, direction[meta_rows])
-        lengths, widths = self.sizes(meta)
-        order = np.lexsort((frames, ids))
-        starts = np.flatnonzero(np.r_[True, ids[order][1:] != ids[order][:-1]])
-        tracks = []
-        for part in np.split(order, starts[1:]):
-            m = int(meta_rows[part[0]])
-            tracks.append(
-                Track(
-                    int(ids[part[0]]),
-                    frames[part],
-                    states[part],
-                    float(lengths[m]),
-                    float(widths[m]),
-                    classes[m],
-                    int(direction[m]),
-                )
-            )
-        roads = self.roads(files, rec, location_id, tracks, frame_rate, centre)
-        return Recording(
-            spec.name, rec_id, location_id, frame_rate, tuple(tracks), roads, files.csvs, files.background
-        )
 
 
 class HighDReader(RecordingReader):
