@@ -86,6 +86,8 @@ class PreparedScene:
 def _road(scene: SceneInput, dataset: str, y_sign: float) -> Road:
     """The scene's wire road as the data set's road class, in the (y-up) world frame."""
     road_class = dataset_spec(dataset).road
+    if scene.road.type != road_class.wire_type:
+        raise ValueError(f"dataset {dataset!r} needs a {road_class.wire_type} road, got {scene.road.type}")
     return road_class.from_json(scene.road.model_dump(exclude={"type"}), y_sign)
 
 
