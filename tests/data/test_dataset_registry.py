@@ -8,6 +8,7 @@ only the ``centre`` road context. Registering it (temporarily, with ``monkeypatc
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -25,7 +26,7 @@ from mtpgo.data.cache import load_split, prepare
 from mtpgo.data.features import Road, RoundaboutRoad
 from mtpgo.data.preprocess import NEIGHBOUR_RADIUS, PreprocessConfig
 from mtpgo.data.readers import READERS, RounDReader, find_recordings, read_recording
-from mtpgo.datasets import DATASET_SPECS, DatasetSpec
+from mtpgo.datasets import DATASET_SPECS, DatasetSpec, dataset_spec
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.scene import DATASETS, HISTORY_STEPS
@@ -122,6 +123,15 @@ def test_the_views_read_the_registry(fake_dataset: DatasetSpec) -> None:
     assert args.dataset == NAME
     with pytest.raises(ValueError, match="road context 'ring' does not fit 'fakeround'"):
         ModelConfig(dataset=NAME, context="ring")
+
+
+def test_a_row_is_checked_against_its_road_class() -> None:
+    with pytest.raises(ValueError, match="FakeRoundabout has no road context ring; valid: centre"):
+        dataclasses.replace(SPEC, contexts=("centre", "ring"))
+    with pytest.raises(ValueError, match="no feature_scale for centre"):
+        dataclasses.replace(SPEC, feature_scale={})
+    with pytest.raises(ValueError, match="unknown dataset 'fakeround'; valid: highd, round"):
+        dataset_spec(NAME)  # not registered outside the fixture
 
 
 def test_a_registered_dataset_prepares_trains_stores_and_serves(
