@@ -1,4 +1,5 @@
-"""Readers for highD and rounD recordings, into world-frame tracks (metres, y up).
+"""Readers for highD and rounD recordings, into world-frame tracks (metres, y up): one
+:class:`~mtpgo.data.recording.RecordingReader` subclass per file-format family, in :data:`READERS`.
 
 Conversions (see :mod:`mtpgo.data.formats` for the native layouts):
 
@@ -22,96 +23,47 @@ import json
 import logging
 import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
 from mtpgo.data.centre import estimate_centre, estimate_ring
-from mtpgo.data.csvio import check_frames_in_order, parse_floats, read_table
+from mtpgo.data.csvio import parse_floats
 from mtpgo.data.errors import DataFormatError
 from mtpgo.data.features import HighwayRoad, Road, RoundaboutRoad, wrap_angle
-from mtpgo.data.formats import BACKGROUND_SUFFIX, FILE_SUFFIX, REQUIRED, VEHICLE_CLASSES
-from mtpgo.scene import AGENT_CLASSES, DATASETS
+from mtpgo.data.formats import FILE_SUFFIX, VEHICLE_CLASSES
+from mtpgo.data.recording import Recording, RecordingFiles, RecordingReader, Track
+from mtpgo.datasets import dataset_spec
 
 __all__ = [
+    "HIGHD_METERS_PER_PIXEL",
     "LOCATIONS_FILE",
+    "READERS",
+    "ROUND_IMAGE_SCALE",
+    "HighDReader",
     "Recording",
     "RecordingFiles",
+    "RecordingReader",
+    "RounDReader",
     "Track",
     "find_recordings",
     "read_recording",
     "read_recordings",
+    "reader_for",
 ]
 
 log = logging.getLogger(__name__)
 
 LOCATIONS_FILE = "locations.json"
-_CLASS_ALIASES = {"truck_bus": "truck"}  # inD-style spelling
 _MIN_RING_SAMPLES = 20  # circling samples a recording needs for its own ring estimate
 _MIN_HEADING_SPEED = 0.5  # m/s, below it highD yaw falls back to the driving direction
-
-
-@dataclass(frozen=True)
-class Track:
-    """One track at the recording's frame rate, in the world frame.
-
-    Attributes:
-        track_id: ``id`` (highD) or ``trackId`` (rounD).
-        frames: (F,) int64, strictly increasing (gaps allowed).
-        states: (F, 7) float64 ``[x, y, vx, vy, ax, ay, psi]`` of the box centre.
-        length: [m]. width: [m].
-        agent_class: a name of :data:`mtpgo.scene.AGENT_CLASSES`.
-        driving_direction: highD 1 or 2; 0 on roundabouts.
-    """
-
-    track_id: int
-    frames: NDArray[np.int64]
-    states: NDArray[np.float64]
-    length: float
-    width: float
-    agent_class: str
-    driving_direction: int
-
-
-@dataclass(frozen=True)
-class Recording:
-    """One recording: its tracks and road context (``roads`` keyed by driving direction, 0 for rounD)."""
-
-    dataset: str
-    recording_id: int
-    location_id: int | None
-    frame_rate: float
-    tracks: tuple[Track, ...]
-    roads: dict[int, Road]
-    files: tuple[Path, ...]
-    background: Path | None
-
-    def road_for(self, track: Track) -> Road:
-        """The road context of ``track``'s driving direction."""
-        return self.roads[track.driving_direction]
-
-
-@dataclass(frozen=True)
-class RecordingFiles:
-    """The files of recording ``prefix`` (e.g. ``"01"``)."""
-
-    prefix: str
-    tracks: Path
-    tracks_meta: Path
-    recording_meta: Path
-    background: Path | None
-
-    @property
-    def csvs(self) -> tuple[Path, Path, Path]:
-        return self.tracks, self.tracks_meta, self.recording_meta
-
-
-def _check_dataset(dataset: str) -> None:
-    if dataset not in DATASETS:
-        raise ValueError(f"unknown dataset {dataset!r}; valid: {', '.join(DATASETS)}")
+# the background images' scale conventions (lxd-io's): highD 0.1 m/px down-scaled by 4, rounD
+# orthoPxToMeter down-scaled by 10
+HIGHD_METERS_PER_PIXEL = 0.4
+ROUND_IMAGE_SCALE = 10
 
 
 def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
@@ -120,7 +72,7 @@ def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
     A recording is named by its ``NN_tracks.csv``; its meta files must exist (else
     :class:`DataFormatError`), the background image is optional (a warning).
     """
-    _check_dataset(dataset)
+    spec = dataset_spec(dataset)
     raw = Path(raw)
     if not raw.is_dir():
         raise DataFormatError(raw, "not a directory")
@@ -136,7 +88,7 @@ def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
             for path in (meta, rec):
                 if not path.is_file():
                     raise DataFormatError(path, f"file not found (needed by {tracks.name})")
-            images = [folder / f"{prefix}{s}" for s in BACKGROUND_SUFFIX[dataset]]
+            images = [folder / f"{prefix}{s}" for s in spec.background]
             background = next((p for p in images if p.is_file()), None)
             if background is None:
                 log.warning(
@@ -146,37 +98,6 @@ def find_recordings(raw: Path, dataset: str) -> list[RecordingFiles]:
     if not found:
         raise DataFormatError(raw, f"no recordings (*{suffix}) in this folder or its data/ folder")
     return sorted(found.values(), key=lambda f: int(f.prefix))
-
-
-def _class_name(path: Path, value: str, row: int) -> str:
-    name = _CLASS_ALIASES.get(value.strip().lower(), value.strip().lower())
-    if name not in AGENT_CLASSES:
-        raise DataFormatError(
-            path, f"unknown class {value!r}; valid: {', '.join(AGENT_CLASSES)}", column="class", line=row + 2
-        )
-    return name
-
-
-def _meta_index(
-    files: RecordingFiles, tracks_ids: NDArray[np.int64], meta_ids: NDArray[np.int64], col: str
-) -> NDArray[np.int64]:
-    """Row of tracksMeta for each tracks row; unknown ids are an error."""
-    lookup = pd.Index(meta_ids)
-    if not lookup.is_unique:
-        dup = int(np.argmax(lookup.duplicated()))
-        raise DataFormatError(
-            files.tracks_meta, f"duplicate {col} {int(meta_ids[dup])}", column=col, line=dup + 2
-        )
-    rows = lookup.get_indexer(pd.Index(tracks_ids))
-    if (rows < 0).any():
-        row = int(np.argmax(rows < 0))
-        raise DataFormatError(
-            files.tracks,
-            f"{col} {int(tracks_ids[row])} is not in {files.tracks_meta.name}",
-            column=col,
-            line=row + 2,
-        )
-    return rows.astype(np.int64)
 
 
 def _highway_states(df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -262,35 +183,10 @@ def _roundabout_road(
         raise DataFormatError(files.tracks.parent / LOCATIONS_FILE, str(exc)) from None
 
 
-def read_recording(
-    files: RecordingFiles, dataset: str, centre: tuple[float, float] | None = None
-) -> Recording:
-    """Read and check one recording (see the module docstring for the conversions).
+class HighDReader(RecordingReader):
+    """highD: image-frame boxes (upper-left corner, y down), two driving directions, lane markings."""
 
-    Raises:
-        DataFormatError: any file, column, type or ordering problem, naming file, column and line.
-    """
-    _check_dataset(dataset)
-    req = REQUIRED[dataset]
-    id_col = "id" if dataset == "highd" else "trackId"
-    rec = read_table(files.recording_meta, req["recordingMeta"])
-    if len(rec) != 1:
-        raise DataFormatError(files.recording_meta, f"expected one data row, found {len(rec)}", line=3)
-    frame_rate = float(rec["frameRate"].iloc[0])
-    if not frame_rate > 0:
-        raise DataFormatError(
-            files.recording_meta, f"must be positive, got {frame_rate}", column="frameRate", line=2
-        )
-    rec_id = int(rec["id" if dataset == "highd" else "recordingId"].iloc[0])
-    location_id = int(rec["locationId"].iloc[0]) if "locationId" in rec.columns else None
-    meta = read_table(files.tracks_meta, req["tracksMeta"])
-    df = read_table(files.tracks, req["tracks"])
-    ids = df[id_col].to_numpy(dtype=np.int64)
-    frames = df["frame"].to_numpy(dtype=np.int64)
-    check_frames_in_order(files.tracks, ids, frames, id_col)
-    meta_rows = _meta_index(files, ids, meta[id_col].to_numpy(dtype=np.int64), id_col)
-    classes = [_class_name(files.tracks_meta, v, i) for i, v in enumerate(meta["class"])]
-    if dataset == "highd":
+    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:
         direction = meta["drivingDirection"].to_numpy(dtype=np.int64)
         bad = ~np.isin(direction, (1, 2))
         if bad.any():
@@ -301,35 +197,78 @@ def read_recording(
                 column="drivingDirection",
                 line=row + 2,
             )
-        states = _highway_states(df, direction[meta_rows])
-        lengths, widths = meta["width"].to_numpy(dtype=np.float64), meta["height"].to_numpy(dtype=np.float64)
-    else:
-        direction = np.zeros(len(meta), dtype=np.int64)
-        states = _roundabout_states(df)
-        lengths, widths = meta["length"].to_numpy(dtype=np.float64), meta["width"].to_numpy(dtype=np.float64)
-    order = np.lexsort((frames, ids))
-    starts = np.flatnonzero(np.r_[True, ids[order][1:] != ids[order][:-1]])
-    tracks = []
-    for part in np.split(order, starts[1:]):
-        m = int(meta_rows[part[0]])
-        tracks.append(
-            Track(
-                int(ids[part[0]]),
-                frames[part],
-                states[part],
-                float(lengths[m]),
-                float(widths[m]),
-                classes[m],
-                int(direction[m]),
-            )
-        )
-    if dataset == "highd":
-        roads = _highway_roads(files, rec)
-    else:
-        roads = {0: _roundabout_road(files, location_id, tracks, frame_rate, centre)}
-    return Recording(
-        dataset, rec_id, location_id, frame_rate, tuple(tracks), roads, files.csvs, files.background
-    )
+        return direction
+
+    def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
+        return _highway_states(df, direction)
+
+    def sizes(self, meta: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return meta["width"].to_numpy(dtype=np.float64), meta["height"].to_numpy(dtype=np.float64)
+
+    def roads(
+        self,
+        files: RecordingFiles,
+        rec: pd.DataFrame,
+        location_id: int | None,
+        tracks: Sequence[Track],
+        frame_rate: float,
+        centre: tuple[float, float] | None,
+    ) -> dict[int, Road]:
+        return _highway_roads(files, rec)
+
+    def meters_per_pixel(self, recording: Recording) -> float:
+        return HIGHD_METERS_PER_PIXEL
+
+
+class RounDReader(RecordingReader):
+    """rounD (and its family, inD/exiD): box centres in a y-up local frame, heading in degrees."""
+
+    uses_locations: ClassVar[bool] = True
+
+    def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
+        return _roundabout_states(df)
+
+    def roads(
+        self,
+        files: RecordingFiles,
+        rec: pd.DataFrame,
+        location_id: int | None,
+        tracks: Sequence[Track],
+        frame_rate: float,
+        centre: tuple[float, float] | None,
+    ) -> dict[int, Road]:
+        return {0: _roundabout_road(files, location_id, tracks, frame_rate, centre)}
+
+    def meters_per_pixel(self, recording: Recording) -> float:
+        meta = pd.read_csv(recording.files[2])
+        return float(meta["orthoPxToMeter"].iloc[0]) * ROUND_IMAGE_SCALE
+
+
+# file-format family (DatasetSpec.reader) -> its reader
+READERS: dict[str, type[RecordingReader]] = {"highd": HighDReader, "round": RounDReader}
+
+
+def reader_for(dataset: str) -> RecordingReader:
+    """The reader of ``dataset``'s format family.
+
+    Raises:
+        ValueError: unknown data set, or its spec names a format family without a reader.
+    """
+    spec = dataset_spec(dataset)
+    if spec.reader not in READERS:
+        raise ValueError(f"dataset {dataset!r}: no reader {spec.reader!r}; valid: {', '.join(READERS)}")
+    return READERS[spec.reader](spec)
+
+
+def read_recording(
+    files: RecordingFiles, dataset: str, centre: tuple[float, float] | None = None
+) -> Recording:
+    """Read and check one recording with ``dataset``'s reader (see the module docstring).
+
+    Raises:
+        DataFormatError: any file, column, type or ordering problem, naming file, column and line.
+    """
+    return reader_for(dataset).read(files, centre)
 
 
 def read_recordings(
