@@ -162,6 +162,50 @@ def _data_section(root: Path) -> list[str]:
     ]
 
 
+def _corpus_section(entries: dict[str, dict[str, Any]]) -> list[str]:
+    """The corpus the corpus-trained entries were trained and tested on, from their sidecars."""
+    rows = []
+    for ds in sorted({e["dataset"] for e in entries.values()}):
+        facts = next(
+            (
+                f
+                for e in entries.values()
+                if e["dataset"] == ds
+                and (f := (e.get("training") or {}).get("data") or {}).get("source") == "corpus"
+            ),
+            None,
+        )
+        if facts is None:
+            continue
+        for part in ("train", "test"):
+            p = facts.get(part) or {}
+            s = p.get("samples") or {}
+            sites = sum(len(v) for v in (p.get("recordings") or {}).values())
+            sizes = " / ".join(str(s.get(k, "?")) for k in ("train", "val", "test"))
+            name = "training sites (split by site)" if part == "train" else "unseen sites (the test split)"
+            seconds = f"{p.get('generate_s', '?')} / {p.get('prepare_s', '?')}"
+            rows.append(
+                [ds, name, str(sites), str(p.get("minutes", "?")), str(p.get("tracks", "?")), sizes, seconds]
+            )
+    if not rows:
+        return []
+    header = [
+        "data set",
+        "part",
+        "sites",
+        "minutes",
+        "tracks",
+        "train / val / test scenes",
+        "generate / prepare [s]",
+    ]
+    note = (
+        "Entries marked † were trained on the site-diverse corpus (`mtpgo data corpus`, docs/corpus.md: "
+        "one drawn site per recording, split by site) and tested on its unseen sites; the whole corpus "
+        "(both road types, also held-out and out-of-range sites) builds in about 12.5 min on two idle cores."
+    )
+    return ["## Corpus", "", note, "", *_table(header, rows), ""]
+
+
 def _offset(entry: dict[str, Any], store: Path) -> str:
     """``ModelConfig.input_offset`` of an entry whose motion model it changes: "on"/"off", else "—".
 
@@ -229,6 +273,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
         "",
     ]
     lines += _data_section(root)
+    lines += _corpus_section(entries)
     lines += ["## Targets", "", *check_targets(entries), ""]
     lines += generalisation_section(entries)
     for ds in DATASETS:
