@@ -13,6 +13,7 @@ from torch_geometric.data import Batch
 
 from mtpgo.cli import main
 from mtpgo.data.cache import load_split, prepare
+from mtpgo.data.dataset import spread
 from mtpgo.data.preprocess import PreprocessConfig
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
@@ -69,7 +70,8 @@ def test_baseline_noise_fit_minimises_the_training_anll(tiny_cache: Path, motion
     train_ds = load_split(tiny_cache, "round", "train")
     config = ModelConfig(dataset="round", motion=motion)
     sigma, record = fit_baseline_noise(config, train_ds, scenes=32)
-    batch = Batch.from_data_list([Subset(train_ds, range(32))[i] for i in range(32)])
+    picked = Subset(train_ds, spread(len(train_ds), 32))  # the scenes the fit uses
+    batch = Batch.from_data_list([picked[i] for i in range(32)])
     double = _as_double(batch)
 
     def anll(s: tuple[float, float]) -> float:
