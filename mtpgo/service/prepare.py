@@ -175,12 +175,13 @@ def agent_predictions(
     decimals = options.decimals
     # C order: orjson writes only C-contiguous arrays (rounding keeps a runner's memory layout)
     mean = np.ascontiguousarray(
-        np.round(frame.to_world(np.asarray(output.mean, dtype=np.float64)) * mirror, decimals)
+        np.round(frame.to_world(np.asarray(output.mean, dtype=np.float64)) * mirror, decimals) + 0.0
     )
     cov = np.ascontiguousarray(
         np.round(
             frame.cov_to_world(np.asarray(output.cov, dtype=np.float64)) * np.outer(mirror, mirror), decimals
         )
+        + 0.0  # no negative zeros in the JSON (a rotated frame rounds -1e-9 to -0.0)
     )
     pi = np.asarray(output.pi, dtype=np.float64)
     components = pi.shape[1] if options.components is None else min(options.components, pi.shape[1])
