@@ -93,7 +93,7 @@ def score_store(store: Path, corpus: Path, model_ids: Sequence[str] = ()) -> lis
     from mtpgo.data.corpus import corpus_cache
     from mtpgo.models.build import load_checkpoint
     from mtpgo.scene import default_context
-    from mtpgo.training.store import entry_paths, read_entries, update_sidecar
+    from mtpgo.training.store import entry_paths, read_entries, trained_on_corpus, update_sidecar
 
     scored = []
     for model_id, sidecar in read_entries(store).items():
@@ -105,8 +105,8 @@ def score_store(store: Path, corpus: Path, model_ids: Sequence[str] = ()) -> lis
         if wanted is not None and default_context(dataset, held) != wanted:
             log.info("%s: reads %s features, the corpus holds %s scenes; not scored", model_id, wanted, held)
             continue
-        heldout = ((sidecar.get("training") or {}).get("data") or {}).get("source") == "corpus"
-        update_sidecar(store, model_id, {"test_sets": evaluate_test_sets(model, corpus, heldout=heldout)})
+        sets = evaluate_test_sets(model, corpus, heldout=trained_on_corpus(sidecar))
+        update_sidecar(store, model_id, {"test_sets": sets})
         log.info("%s: scored on %s", model_id, corpus)
         scored.append(model_id)
     return scored
@@ -176,6 +176,8 @@ def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
 def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
     """The results' Markdown section: per store entry the ADE (all agents) on held-out recordings of
     its training sites, on unseen sites, their ratio (the generalisation gap) and on out-of-range sites."""
+    from mtpgo.training.store import trained_on_corpus
+
     head = ["## Generalisation to unseen sites", ""]
     scored = {k: v for k, v in sorted(entries.items()) if v.get("test_sets")}
     if not scored:
@@ -195,8 +197,7 @@ def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         held = _ade(sets["heldout"]) if "heldout" in sets else float(e["metrics"]["ade"])
         unseen = _ade(sets.get("unseen"))
         gap = unseen / held if math.isfinite(unseen) and held > 0 else math.nan
-        source = ((e.get("training") or {}).get("data") or {}).get("source") == "corpus"
-        where = "corpus (51 sites)" if source else "standard (1 site)"
+        where = "corpus" if trained_on_corpus(e) else "standard (1 site)"
         triple = {
             s: " / ".join(_fmt(_metric(e, s, k)) for k in ("ade", "fde", "mr")) for s in ("unseen", "ood")
         }

@@ -32,7 +32,7 @@ from mtpgo.training.paper import (
 )
 from mtpgo.training.phases import phase_section
 from mtpgo.training.standard import STANDARD, standard_facts
-from mtpgo.training.store import read_entries, store_size
+from mtpgo.training.store import read_entries, store_size, trained_on_corpus
 
 __all__ = ["check_targets", "results_markdown", "tested_on_unseen", "write_report"]
 
@@ -166,17 +166,10 @@ def _corpus_section(entries: dict[str, dict[str, Any]]) -> list[str]:
     """The corpus the corpus-trained entries were trained and tested on, from their sidecars."""
     rows = []
     for ds in sorted({e["dataset"] for e in entries.values()}):
-        facts = next(
-            (
-                f
-                for e in entries.values()
-                if e["dataset"] == ds
-                and (f := (e.get("training") or {}).get("data") or {}).get("source") == "corpus"
-            ),
-            None,
-        )
-        if facts is None:
+        corpus = [e for e in entries.values() if e["dataset"] == ds and trained_on_corpus(e)]
+        if not corpus:
             continue
+        facts = corpus[0]["training"]["data"]
         for part in ("train", "test"):
             p = facts.get(part) or {}
             s = p.get("samples") or {}

@@ -37,7 +37,7 @@ from mtpgo.training.generalisation import evaluate_test_sets
 from mtpgo.training.paper import GridEntry, grid
 from mtpgo.training.report import write_report
 from mtpgo.training.standard import cache_dir, ensure_standard
-from mtpgo.training.store import read_entry, write_entry
+from mtpgo.training.store import read_entry, trained_on_corpus, write_entry
 
 __all__ = ["ReproduceOptions", "reproduce"]
 
@@ -84,10 +84,7 @@ class _Data:
     def done(self, store: Path, model_id: str) -> bool:
         """Whether the store holds ``model_id`` trained on this run's data."""
         sidecar = read_entry(store, model_id)
-        if sidecar is None:
-            return False
-        source = ((sidecar.get("training") or {}).get("data") or {}).get("source")
-        return not self.corpus or source == "corpus"
+        return sidecar is not None and (not self.corpus or trained_on_corpus(sidecar))
 
 
 def _corpus_data(corpus: Path) -> _Data:

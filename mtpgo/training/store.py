@@ -53,6 +53,7 @@ __all__ = [
     "read_entry",
     "scrub_sidecars",
     "store_size",
+    "trained_on_corpus",
     "update_sidecar",
     "write_entry",
 ]
@@ -124,6 +125,12 @@ def entry_context(entry: Mapping[str, Any]) -> str | None:
     if config is None:  # sidecars written before they held the config: the paper's context
         return None if entry.get("motion") in BASELINE_MOTION_MODELS else default_context(entry["dataset"])
     return ModelConfig.from_dict(with_legacy_defaults(dict(config))).reads_context
+
+
+def trained_on_corpus(entry: Mapping[str, Any]) -> bool:
+    """Whether a sidecar's model was trained on the corpus (``training.data.source``)."""
+    data = (entry.get("training") or {}).get("data")
+    return isinstance(data, Mapping) and data.get("source") == "corpus"
 
 
 def update_sidecar(store: Path, model_id: str, extra: Mapping[str, Any]) -> None:
