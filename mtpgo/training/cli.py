@@ -207,6 +207,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         corpus=None if args.corpus is None else Path(args.corpus),
         train_corpus=args.train_corpus,
+        init_from_store=args.init_from_store,
+        retrain=args.retrain,
     )
     return reproduce(options)
 
@@ -322,6 +324,14 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "--score-corpus",
         action="store_true",
         help="only score the store's entries (or --entry) on the --corpus test sets into their sidecars",
+    )
+    p.add_argument(
+        "--init-from-store",
+        action="store_true",
+        help="start each learned entry from its checkpoint in --store (fine-tuning; the sidecar says so)",
+    )
+    p.add_argument(
+        "--retrain", action="store_true", help="train the selected entries even when the store has them"
     )
     p.add_argument("--entry", action="append", help="only this model id (repeatable)")
     p.add_argument("--docs", default=str(Path(__file__).resolve().parents[2] / "docs"), help="report folder")

@@ -55,6 +55,9 @@ class TrainConfig:
         checkpoint_minutes: also write ``last.pt`` inside an epoch this often.
         threads: torch intra-op threads (``None``: leave torch's default).
         tensorboard: also log to TensorBoard under ``out/tb`` (needs the ``tensorboard`` package).
+        init: a checkpoint whose weights start the training (fine-tuning; ``None``: fresh weights). It
+            must hold the same network (data set, motion model and sizes); its input bounds are kept
+            unless ``model.input_bounds`` is given, and its calibration is refitted after training.
     """
 
     model: ModelConfig
@@ -77,6 +80,7 @@ class TrainConfig:
     checkpoint_minutes: float = 5.0
     threads: int | None = None
     tensorboard: bool = False
+    init: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ModelConfig):

@@ -10,6 +10,11 @@ With ``train_corpus`` (``--train-corpus``) every entry trains on the corpus's tr
 (:mod:`mtpgo.data.corpus`, prepared in :data:`mtpgo.data.corpus.CORPUS_CONTEXT`), its test split is
 the corpus's ``unseen`` set, and an entry counts as done only when its sidecar says it was trained on
 the corpus: a store of standard-data entries is retrained entry by entry.
+
+With ``init_from_store`` (``--init-from-store``) a learned entry starts from the weights of its
+checkpoint in the store (fine-tuning, :attr:`TrainConfig.init`), and its sidecar's ``training.init``
+says what that checkpoint had been trained on; ``retrain`` (``--retrain``) trains the selected entries
+even when the store already holds them as this run would.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -37,7 +43,7 @@ from mtpgo.training.generalisation import evaluate_test_sets
 from mtpgo.training.paper import GridEntry, grid
 from mtpgo.training.report import write_report
 from mtpgo.training.standard import cache_dir, ensure_standard
-from mtpgo.training.store import read_entry, trained_on_corpus, write_entry
+from mtpgo.training.store import entry_paths, read_entry, trained_on_corpus, write_entry
 
 __all__ = ["ReproduceOptions", "reproduce"]
 
@@ -69,6 +75,8 @@ class ReproduceOptions:
     epochs: int = 100  # epochs of epoch_scenes scenes each training plans at most (the budget may cut it)
     corpus: Path | None = None  # score each entry on this corpus's unseen and out-of-range test sets
     train_corpus: bool = False  # train on the corpus's training sites; test on its unseen sites
+    init_from_store: bool = False  # start each learned entry from its checkpoint in the store
+    retrain: bool = False  # train the selected entries even when the store has them
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -137,6 +145,24 @@ def _add_baseline(entry: GridEntry, opts: ReproduceOptions, data: _Data) -> None
     log.info("store: %s (ADE %.3f)", entry.id, result["metrics"]["ade"])
 
 
+def _take_init(entry: GridEntry, opts: ReproduceOptions, run: Path) -> None:
+    """Copy the store's checkpoint of ``entry`` to ``RUN/init.pt`` and what it was trained on to
+    ``RUN/init.json`` (a resumed run keeps the init it has: the store may hold its result by now)."""
+    if opts.resume and (run / "init.pt").is_file():
+        return
+    for name in ("init.pt", "init.json"):
+        (run / name).unlink(missing_ok=True)
+    checkpoint, _ = entry_paths(opts.store, entry.id)
+    sidecar = read_entry(opts.store, entry.id)
+    if sidecar is None or not checkpoint.is_file():
+        return
+    previous = sidecar.get("training") or {}
+    keys = ("data", "seconds", "steps", "recipe", "init")
+    record = {"model_id": entry.id, **{k: previous[k] for k in keys if k in previous}}
+    shutil.copyfile(checkpoint, run / "init.pt")
+    (run / "init.json").write_text(json.dumps(record, indent=1) + "\n")
+
+
 def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Path) -> TrainConfig:
     """The TrainConfig of one grid entry's training (one thread, the per-model budget)."""
     model = ModelConfig(
@@ -158,6 +184,7 @@ def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Pa
         val_scenes=opts.val_scenes,
         epoch_scenes=opts.epoch_scenes,
         max_steps=opts.max_steps,
+        init=str(run / "init.pt") if (run / "init.pt").is_file() else None,
     )
 
 
@@ -207,6 +234,8 @@ def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) ->
         "train_config": summary["train_config"],
         "data": data.facts.get(entry.dataset),
     }
+    if (run / "init.json").is_file():
+        training["init"] = json.loads((run / "init.json").read_text())
     keep = ("epoch", "steps", "wall_s", "val_ade", "val_fde", "val_anll", "train_loss")
     write_entry(
         opts.store,
@@ -229,7 +258,7 @@ def reproduce(opts: ReproduceOptions) -> int:
     else:
         standard = ensure_standard(root=opts.data_root)
         data = _Data(cache_dir(opts.data_root), cache_dir(opts.data_root), standard, False)
-    todo = [e for e in grid(opts.only) if not data.done(opts.store, e.id)]
+    todo = [e for e in grid(opts.only) if opts.retrain or not data.done(opts.store, e.id)]
     if opts.entries:
         todo = [e for e in todo if e.id in opts.entries]
     log.info("reproduce: %d entries to do: %s", len(todo), ", ".join(e.id for e in todo))
@@ -246,9 +275,11 @@ def reproduce(opts: ReproduceOptions) -> int:
             entry = queue.pop(0)
             run = opts.runs / entry.dataset / f"{entry.motion}-{entry.solver}"
             run.mkdir(parents=True, exist_ok=True)
-            if data.done(opts.store, entry.id) or not _claim(run):
+            if (not opts.retrain and data.done(opts.store, entry.id)) or not _claim(run):
                 log.info("%s: in the store or claimed by another reproduce process; skipped", entry.id)
                 continue
+            if opts.init_from_store:
+                _take_init(entry, opts, run)
             with (run / "train.log").open("ab") as logf:
                 proc = subprocess.Popen(
                     _train_command(entry, opts, data.train, run), stdout=logf, stderr=subprocess.STDOUT

@@ -37,9 +37,10 @@ from tqdm import tqdm
 
 from mtpgo.data.cache import load_manifest, load_split
 from mtpgo.data.dataset import spread
-from mtpgo.models.build import build_model, save_checkpoint, with_legacy_defaults
+from mtpgo.models.build import build_model, load_checkpoint, save_checkpoint, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import training_loss
+from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import default_context
 from mtpgo.training.bounds import input_bounds
 from mtpgo.training.config import TrainConfig
@@ -116,6 +117,32 @@ def cache_context(cache: Path, dataset: str, wanted: str | None) -> str | None:
     return None if held == default_context(dataset) else held
 
 
+# the ModelConfig fields a fine-tuning takes from its init: the weights' shapes and what they mean
+INHERITED_FIELDS = ("hidden", "gnn_layers", "heads", "components", "history_steps", "horizon", "dt",
+                    "scale_inputs", "node_output_scale", "input_offset")  # fmt: skip
+
+
+def init_config(cfg: TrainConfig) -> tuple[ModelConfig, MTPGO | None]:
+    """``cfg.model`` with what ``cfg.init``'s network fixes (:data:`INHERITED_FIELDS` and, unless
+    ``cfg.model`` gives them, the input bounds), and that network (``None`` without an init).
+
+    Raises:
+        ValueError: the init is of another data set or motion model.
+    """
+    if cfg.init is None:
+        return cfg.model, None
+    model, _ = load_checkpoint(cfg.init)
+    for name in ("dataset", "motion"):
+        if getattr(model.config, name) != getattr(cfg.model, name):
+            raise ValueError(
+                f"init {cfg.init} is a {getattr(model.config, name)!r} model, "
+                f"the training wants {name} {getattr(cfg.model, name)!r}"
+            )
+    inherited = {name: getattr(model.config, name) for name in INHERITED_FIELDS}
+    bounds = cfg.model.input_bounds or model.config.input_bounds
+    return dataclasses.replace(cfg.model, input_bounds=bounds, **inherited), model
+
+
 def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
     """Load the data and build the model and optimizer, fresh or from ``out/last.pt``.
 
@@ -133,18 +160,23 @@ def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
     sizes = {"train": len(train_ds), "val": len(val_full), "val_used": n_val}
 
     state: dict[str, Any] | None = None
+    init: MTPGO | None = None
     if resume and last_path.is_file():
         state = torch.load(last_path, map_location="cpu", weights_only=True)
         model_config = ModelConfig.from_dict(with_legacy_defaults(state["model_config"]))
         log.info("resuming %s from epoch %d", last_path, state["progress"]["epoch"])
     else:
-        bounds = cfg.model.input_bounds
+        wanted, init = init_config(cfg)
+        bounds = wanted.input_bounds
         if bounds is None:
             bounds = input_bounds(train_ds, cfg.model.motion, cfg.bound_percentile)
         context = cache_context(Path(cfg.data), cfg.model.dataset, cfg.model.context)
-        model_config = dataclasses.replace(cfg.model, input_bounds=bounds, context=context)
+        model_config = dataclasses.replace(wanted, input_bounds=bounds, context=context)
     torch.manual_seed(cfg.seed)
     model = build_model(model_config)
+    if state is None and init is not None:
+        model.load_state_dict(init.state_dict())
+        log.info("weights from %s (%s)", cfg.init, init.config.model_id)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     progress = Progress(planned_epochs=cfg.epochs)
     torch.manual_seed(cfg.seed * 1_000_003 + world.rank)  # teacher-forcing draws differ per rank

@@ -123,3 +123,34 @@ def test_the_train_flags_are_the_config_fields(tiny_config: TrainConfig, tmp_pat
     path.write_text("{")
     with pytest.raises(ValueError, match="--config"):
         parse("--config", str(path))
+
+
+def test_fine_tuning_starts_from_the_init_weights(tiny_config: TrainConfig, tmp_path: Path) -> None:
+    first = train(tiny_config)
+    assert first.best is not None
+    init, _ = load_checkpoint(first.best)
+    # the model asked for has other sizes: the init's network wins, as do its input bounds
+    wanted = dataclasses.replace(tiny_config.model, hidden=16, components=4)
+    tuned = dataclasses.replace(
+        tiny_config, model=wanted, out=str(tmp_path / "tuned"), init=str(first.best), max_steps=1
+    )
+    result = train(tuned)
+    last = torch.load(tmp_path / "tuned" / "last.pt", weights_only=True)
+    model, _ = load_checkpoint(result.best or first.best)
+    assert model.config.hidden == 8 and model.config.components == 2
+    assert tuple(model.motion.bounds.tolist()) == tuple(init.motion.bounds.tolist())
+    assert result.summary["train_config"]["init"] == str(first.best)
+    # one Adam step from the init moves each weight by at most about lr
+    for key, value in init.state_dict().items():
+        moved = (last["model"][key].float() - value.float()).abs().max().item()
+        assert moved <= 1.5 * tiny_config.lr, key
+
+
+def test_fine_tuning_refuses_an_init_of_another_motion_model(
+    tiny_config: TrainConfig, tmp_path: Path
+) -> None:
+    first = train(tiny_config)
+    other = dataclasses.replace(tiny_config.model, motion="st")
+    wrong = dataclasses.replace(tiny_config, model=other, out=str(tmp_path / "st"), init=str(first.best))
+    with pytest.raises(ValueError, match=r"'2xi' model, the training wants motion 'st'"):
+        train(wrong)

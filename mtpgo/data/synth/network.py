@@ -149,7 +149,10 @@ def roundabout_plain_xml(scn: RoundaboutScenario) -> tuple[str, str]:
             p_arm = (r + scn.flare) * u + sign * off * n
             p_far = (r + scn.arm_length) * u + sign * off * n
             k = 0.45 * float(np.linalg.norm(p_arm - p_ring))
-            nodes += [(f"{kind}{i}", *p_ring), (f"{kind}a{i}", *p_arm), (f"{kind}f{i}", *p_far)]
+            nodes += [
+                (f"{kind}{n_}{i}", float(p[0]), float(p[1]))
+                for n_, p in (("", p_ring), ("a", p_arm), ("f", p_far))
+            ]
             # an explicit junction square where curve and straight meet: without it netconvert makes a
             # 0.1 m internal lane of zero geometric length, and vehicles visibly stall on it
             h, w = _JOINT_HALF_LENGTH, scn.lane_width / 2.0
