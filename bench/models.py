@@ -9,7 +9,7 @@ measures, on one thread and in the same run for both Jacobian modes:
   step + Jacobian + covariance update), and its share, so one can tell whether the network or the
   dynamics dominate and what the Jacobian mode changes on the part it affects.
 
-Scenes are synthetic (:func:`mtpgo.models.examples.random_batch`): ``--agents`` agents each, 15
+Scenes are synthetic (:func:`mtpgo.models.random_scenes.random_batch`): ``--agents`` agents each, 15
 history steps (rounD) and 25 future steps. It prints a table and the autodiff / closed-form ratios.
 Times are process CPU time (see :func:`_clock`), medians over the repetitions.
 """
@@ -27,10 +27,10 @@ from torch_geometric.data import Batch
 
 from mtpgo.models.build import build_model
 from mtpgo.models.dense import GNN_BACKENDS
-from mtpgo.models.examples import random_batch
 from mtpgo.models.losses import nll_loss
 from mtpgo.models.motion import JACOBIANS
 from mtpgo.models.predictor import MTPGO
+from mtpgo.models.random_scenes import random_batch
 from mtpgo.scene import HISTORY_STEPS
 
 

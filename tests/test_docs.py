@@ -63,7 +63,7 @@ def test_readme_library_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyP
 
 
 def test_readme_curl_example_is_the_openapi_example() -> None:
-    from mtpgo.service.examples import EXAMPLE_REQUEST
+    from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 
     command = _fenced(ROOT / "README.md", "## curl example", "bash")
     body = command[command.index("-d '") + 4 : command.rindex("'")]

@@ -33,7 +33,7 @@ import mtpgo.models as models_package
 from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURE_DIM
-from mtpgo.service.backends import ROLLOUT_INPUTS, ROLLOUT_OUTPUTS, collate, split
+from mtpgo.service.backend import ROLLOUT_INPUTS, ROLLOUT_OUTPUTS, collate, split
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
 __all__ = [
@@ -97,7 +97,7 @@ def _fast_trace_export() -> Iterator[None]:
 def export_rollout(model: MTPGO, path: Path) -> None:
     """Export ``model``'s rollout to an ONNX file (written atomically).
 
-    Inputs :data:`~mtpgo.service.backends.ROLLOUT_INPUTS` (dynamic ``nodes`` and ``edges``), outputs
+    Inputs :data:`~mtpgo.service.backend.ROLLOUT_INPUTS` (dynamic ``nodes`` and ``edges``), outputs
     ``pi`` (N, M), ``mean`` (N, M, H, 2), ``cov`` (N, M, H, 2, 2).
 
     Raises:

@@ -25,7 +25,7 @@ from typing import Annotated, Any, Final, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, WithJsonSchema, model_validator
 
 from mtpgo.scene import AGENT_CLASSES
-from mtpgo.service.examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
 
 __all__ = [
     "AgentInput",
@@ -34,14 +34,14 @@ __all__ = [
     "ErrorDetail",
     "ErrorResponse",
     "HealthStatus",
-    "HighwayRoad",
+    "HighwayRoadInput",
     "ModelInfo",
     "ModelList",
     "PredictOptions",
     "PredictRequest",
     "PredictResponse",
     "RoadContext",
-    "RoundaboutRoad",
+    "RoundaboutRoadInput",
     "SceneInput",
     "ScenePrediction",
     "SkippedCheckpoint",
@@ -197,8 +197,17 @@ MAX_MARKINGS: Final = 32  # lane markings of one carriageway at most
 MIN_LANE_WIDTH: Final = 0.5
 
 
-class HighwayRoad(_Wire):
+# The road wire models are HighwayRoad and RoundaboutRoad on the wire (OpenAPI component, title, SDK
+# class); their Python names end in Input, like AgentInput and SceneInput, to keep them apart from the
+# library's geometry classes of the same names (mtpgo.data.features), which the service builds from them.
+# pydantic names a component after the class's __qualname__, and the docstrings are the API docs.
+
+
+class HighwayRoadInput(_Wire):
     """Road context of a highway scene (the highD layout)."""
+
+    __qualname__ = "HighwayRoad"
+    model_config = ConfigDict(title="HighwayRoad")
 
     type: Literal["highway"] = Field(description="Road type tag.")
     lane_markings: list[Coordinate] = Field(
@@ -214,7 +223,7 @@ class HighwayRoad(_Wire):
     )
 
     @model_validator(mode="after")
-    def _separated_markings(self) -> HighwayRoad:
+    def _separated_markings(self) -> HighwayRoadInput:
         ys = sorted(self.lane_markings)
         gap = min(b - a for a, b in itertools.pairwise(ys))
         if not gap >= MIN_LANE_WIDTH:  # also rejects repeated markings
@@ -225,8 +234,11 @@ class HighwayRoad(_Wire):
         return self
 
 
-class RoundaboutRoad(_Wire):
+class RoundaboutRoadInput(_Wire):
     """Road context of a roundabout scene (the rounD layout)."""
+
+    __qualname__ = "RoundaboutRoad"
+    model_config = ConfigDict(title="RoundaboutRoad")
 
     type: Literal["roundabout"] = Field(description="Road type tag.")
     centre: tuple[Coordinate, Coordinate] = Field(
@@ -248,7 +260,7 @@ class RoundaboutRoad(_Wire):
     )
 
     @model_validator(mode="after")
-    def _ring(self) -> RoundaboutRoad:
+    def _ring(self) -> RoundaboutRoadInput:
         if (self.inner_radius is None) != (self.outer_radius is None):
             raise ValueError("inner_radius and outer_radius go together: give both or neither")
         inner, outer = self.inner_radius, self.outer_radius
@@ -258,7 +270,7 @@ class RoundaboutRoad(_Wire):
 
 
 RoadContext = Annotated[
-    HighwayRoad | RoundaboutRoad,
+    HighwayRoadInput | RoundaboutRoadInput,
     Field(discriminator="type", description="Road context the features need; `type` selects the layout."),
 ]
 

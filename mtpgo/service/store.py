@@ -39,9 +39,7 @@ from mtpgo.metadata import strip_absolute_paths, strip_paths_in_text
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.predictor import MTPGO
 from mtpgo.models.solvers import evaluation_budget
-from mtpgo.service.backends import TorchRunner
 from mtpgo.service.batcher import Batcher
-from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
 from mtpgo.service.integrity import StoreFile, check_place, read_sidecar, read_store_file
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.onnx_backend import OnnxRunner, cached_export, cached_path, exportable
@@ -50,6 +48,8 @@ from mtpgo.service.prepare import DATASET_ROAD, PreparedScene, SceneOutput, prep
 from mtpgo.service.registry import LoadedModel, ModelRegistry, SceneRunner
 from mtpgo.service.schemas import ModelInfo, SceneInput
 from mtpgo.service.settings import Settings
+from mtpgo.service.torch_backend import TorchRunner
+from mtpgo.service.wire_examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
 
 __all__ = ["cache_dir", "file_sha256", "load_model", "load_store", "model_info"]
 

@@ -23,8 +23,8 @@ DEFAULT_SERVER = "http://127.0.0.1:8000"
 
 def run_plot(args: argparse.Namespace) -> int:
     """Run ``mtpgo plot`` with parsed ``args``."""
+    from mtpgo.viz.inference import predict_with_models
     from mtpgo.viz.plot import plot_scene, save_figure
-    from mtpgo.viz.predict import predict_with_models
     from mtpgo.viz.scenefile import scene_metrics, scene_view
 
     logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request is noise here

@@ -13,7 +13,7 @@ import pytest
 from mtpgo_client import HighwayRoad, PredictResponse, RoundaboutRoad, SceneInput, scene_from_arrays
 
 from mtpgo.service import schemas as server
-from mtpgo.service.examples import EXAMPLE_RESPONSE
+from mtpgo.service.wire_examples import EXAMPLE_RESPONSE
 
 SDK_ROOT = Path(__file__).resolve().parents[2] / "clients" / "python"
 ROUND = RoundaboutRoad(type="roundabout", centre=(81.0, -47.0))

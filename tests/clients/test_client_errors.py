@@ -24,7 +24,7 @@ from mtpgo_client import (
 )
 from mtpgo_client._exceptions import make_status_error
 
-from mtpgo.service.examples import EXAMPLE_REQUEST
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 
 SCENE: dict[str, Any] = EXAMPLE_REQUEST["scenes"][0]
 

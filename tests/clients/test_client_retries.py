@@ -24,7 +24,7 @@ from mtpgo_client import (
 from mtpgo_client._constants import INITIAL_RETRY_DELAY, MAX_RETRY_AFTER, MAX_RETRY_DELAY, RETRY_JITTER
 from mtpgo_client._retry import parse_retry_after, retry_delay
 
-from mtpgo.service.examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
 
 SCENE: dict[str, Any] = EXAMPLE_REQUEST["scenes"][0]
 OK = Answer(200, EXAMPLE_RESPONSE)

@@ -28,8 +28,8 @@ from pydantic.json_schema import JsonSchemaMode, models_json_schema
 
 from mtpgo.service import schemas as server
 from mtpgo.service.app import create_app
-from mtpgo.service.examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
 from mtpgo.service.settings import Settings
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST, EXAMPLE_RESPONSE
 
 REF = "#/components/schemas/{model}"
 DOC_KEYS = frozenset({"title", "description", "examples", "example"})

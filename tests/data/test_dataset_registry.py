@@ -31,10 +31,10 @@ from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.scene import DATASETS, HISTORY_STEPS
 from mtpgo.service.app import create_app
-from mtpgo.service.examples import EXAMPLE_REQUEST
 from mtpgo.service.prepare import prepare_scene
 from mtpgo.service.schemas import SceneInput
 from mtpgo.service.settings import Settings
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.store import write_entry
 from mtpgo.training.trainer import train

@@ -18,9 +18,9 @@ from mtpgo.models.build import (
     save_checkpoint,
 )
 from mtpgo.models.config import ModelConfig
-from mtpgo.models.examples import random_batch
 from mtpgo.models.motion import MOTION_MODELS
 from mtpgo.models.predictor import MTPGO
+from mtpgo.models.random_scenes import random_batch
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS, HISTORY_STEPS
 

@@ -13,8 +13,8 @@ from mtpgo.models import compiled
 from mtpgo.models.build import build_model
 from mtpgo.models.compiled import COMPILE_ENV, Compiled
 from mtpgo.models.dense import _FusedScores, gatv2_scores
-from mtpgo.models.examples import random_batch
 from mtpgo.models.losses import LossSchedule, training_loss
+from mtpgo.models.random_scenes import random_batch
 
 torch.set_num_threads(1)
 

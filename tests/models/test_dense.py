@@ -11,10 +11,10 @@ import torch
 from mtpgo.models.build import build_model, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, dense_mask, dense_slots, dense_sq_dist
-from mtpgo.models.examples import random_batch
 from mtpgo.models.losses import nll_loss
 from mtpgo.models.network import GATPlus
 from mtpgo.models.predictor import MTPGO
+from mtpgo.models.random_scenes import random_batch
 
 torch.set_num_threads(1)
 

@@ -12,11 +12,11 @@ import torch
 from torch import Tensor
 
 from mtpgo.models.build import build_model
-from mtpgo.models.examples import random_batch
 from mtpgo.models.losses import kinematics_loss, nll_loss
 from mtpgo.models.motion import MOTION_MODELS
 from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO, Prediction
+from mtpgo.models.random_scenes import random_batch
 from mtpgo.models.solvers import SOLVERS, TABLEAUS
 from mtpgo.scene import DT, HISTORY_STEPS, HORIZON_STEPS
 

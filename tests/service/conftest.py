@@ -20,8 +20,8 @@ from _service_fakes import (
 from mtpgo.models.build import build_model, save_checkpoint
 from mtpgo.service.app import create_app
 from mtpgo.service.deps import get_registry
-from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
 from mtpgo.service.settings import Settings
+from mtpgo.service.wire_examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
 
 torch.set_num_threads(1)
 

@@ -217,8 +217,8 @@ def test_lane_markings_closer_than_a_lane_are_refused(markings: list[float]) -> 
     """Repeated or nearly equal markings (the fuzz test found 5e-324) would divide by ~0 in d_y."""
     from pydantic import ValidationError
 
-    from mtpgo.service.schemas import MIN_LANE_WIDTH, HighwayRoad
+    from mtpgo.service.schemas import MIN_LANE_WIDTH, HighwayRoadInput
 
     with pytest.raises(ValidationError, match=f"at least {MIN_LANE_WIDTH:g} m apart"):
-        HighwayRoad(type="highway", lane_markings=markings, driving_direction=2)
-    assert HighwayRoad(type="highway", lane_markings=[3.5, 0.0, 7.0], driving_direction=1).lane_markings
+        HighwayRoadInput(type="highway", lane_markings=markings, driving_direction=2)
+    assert HighwayRoadInput(type="highway", lane_markings=[3.5, 0.0, 7.0], driving_direction=1).lane_markings

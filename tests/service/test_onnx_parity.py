@@ -18,11 +18,11 @@ from mtpgo.models.build import build_model
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.motion import MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS, get_solver
-from mtpgo.service.backends import TorchRunner
-from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
 from mtpgo.service.onnx_backend import OnnxRunner, export_rollout, exportable
 from mtpgo.service.prepare import PreparedScene, prepare_scene
 from mtpgo.service.schemas import SceneInput
+from mtpgo.service.torch_backend import TorchRunner
+from mtpgo.service.wire_examples import EXAMPLE_HIGHWAY_SCENE, EXAMPLE_REQUEST
 
 EXPORTABLE = tuple(name for name in SOLVERS if get_solver(name).exportable)
 MOTIONS = tuple(MOTION_MODELS)

@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 from _store import free_port, write_store
 
-from mtpgo.service.examples import EXAMPLE_REQUEST
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 
 pytestmark = pytest.mark.slow
 CONCURRENCY = 256

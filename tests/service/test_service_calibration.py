@@ -17,13 +17,13 @@ from mtpgo.models.build import build_model, load_checkpoint, save_checkpoint
 from mtpgo.models.calibration import CALIBRATION_METHOD, Calibration
 from mtpgo.models.config import ModelConfig
 from mtpgo.service.app import create_app
-from mtpgo.service.backends import calibrate_output
-from mtpgo.service.examples import EXAMPLE_REQUEST
+from mtpgo.service.backend import calibrate_output
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.prepare import prepare_scene
 from mtpgo.service.schemas import SceneInput
 from mtpgo.service.settings import Settings
 from mtpgo.service.store import load_model
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 
 STEPS = 3
 CALIBRATION = Calibration((1.5, 2.5, 4.0), 1.8, CALIBRATION_METHOD, {"split": "val", "scenes": 1})

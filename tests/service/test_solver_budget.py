@@ -13,13 +13,13 @@ from _store import write_store
 
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.solvers import SolverBudgetExceeded, evaluation_budget, get_solver
-from mtpgo.service.backends import TorchRunner
 from mtpgo.service.batcher import Batcher
 from mtpgo.service.errors import DeadlineExceeded, SolverGaveUp
-from mtpgo.service.examples import EXAMPLE_REQUEST
 from mtpgo.service.metrics import ServiceMetrics
 from mtpgo.service.prepare import prepare_scene
 from mtpgo.service.schemas import SceneInput
+from mtpgo.service.torch_backend import TorchRunner
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 
 
 def _stiff(x: torch.Tensor) -> torch.Tensor:

@@ -23,11 +23,11 @@ from PIL import Image
 from playwright.sync_api import BrowserContext, Page
 
 from mtpgo.service.app import create_app
-from mtpgo.service.examples import EXAMPLE_HIGHWAY_SCENE
 from mtpgo.service.routes.viewer import EXAMPLES_DIR
 from mtpgo.service.settings import Settings
+from mtpgo.service.wire_examples import EXAMPLE_HIGHWAY_SCENE
 from mtpgo.viz.cli import register
-from mtpgo.viz.predict import predict_with_models
+from mtpgo.viz.inference import predict_with_models
 from mtpgo.viz.scenefile import scene_metrics, scene_view
 from mtpgo.viz.screenshot import (
     CHROMIUM,

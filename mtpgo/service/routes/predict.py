@@ -8,9 +8,9 @@ import time
 
 from fastapi import APIRouter, Request, Response
 
+from mtpgo.service.answer import run_predict
 from mtpgo.service.deps import RegistryDep, SettingsDep
 from mtpgo.service.middleware import ARRIVED_KEY
-from mtpgo.service.predict import run_predict
 from mtpgo.service.schemas import ErrorResponse, PredictRequest, PredictResponse, Timing
 
 __all__ = ["CLIENT_CLOSED", "router"]
@@ -58,7 +58,7 @@ async def predict(
     ``Server-Timing`` header report queue, inference and total time and the batch size.
     """
     # The body is a PredictResponse (the documented response_model), encoded here from plain data
-    # and numpy arrays (run_predict's Prediction) rather than validated and serialised by FastAPI.
+    # and numpy arrays (run_predict's Answer) rather than validated and serialised by FastAPI.
     arrived = request.scope.get(ARRIVED_KEY, time.perf_counter())
     work = asyncio.ensure_future(run_predict(body, registry, settings, arrived))
     gone = asyncio.ensure_future(_disconnected(request))

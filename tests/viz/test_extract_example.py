@@ -25,7 +25,7 @@ from mtpgo.scene import DT, HISTORY_STEPS, HORIZON_STEPS
 from mtpgo.service.prepare import prepare_scene
 from mtpgo.service.routes.viewer import EXAMPLES_DIR
 from mtpgo.service.schemas import PredictRequest
-from mtpgo.viz.examples import example_from_recording, write_example
+from mtpgo.viz.extract_example import example_from_recording, write_example
 from mtpgo.viz.scenefile import split_request
 
 torch.set_num_threads(1)

@@ -17,7 +17,7 @@ import numpy as np
 import orjson
 
 from mtpgo.scene import DT
-from mtpgo.service.backends import calibrate_output
+from mtpgo.service.backend import calibrate_output
 from mtpgo.service.batcher import BatchResult
 from mtpgo.service.errors import InvalidInput, NonFinitePrediction, PayloadTooLarge, detail
 from mtpgo.service.prepare import PreparedScene, SceneOutput, agent_predictions, future_times, prepare_scene
@@ -31,7 +31,7 @@ from mtpgo.service.schemas import (
 )
 from mtpgo.service.settings import Settings
 
-__all__ = ["Prediction", "check_limits", "run_predict"]
+__all__ = ["Answer", "check_limits", "run_predict"]
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,7 @@ def _prepare(
 
 
 @dataclass(frozen=True)
-class Prediction:
+class Answer:
     """The answer to a predict request: the :class:`~mtpgo.service.schemas.PredictResponse` body as
     plain data (agents' means and covariances as numpy arrays, see
     :func:`~mtpgo.service.prepare.agent_predictions`; :meth:`json` encodes it) and its timing."""
@@ -113,7 +113,7 @@ class Prediction:
 
 async def run_predict(
     request: PredictRequest, registry: ModelRegistry, settings: Settings, arrived: float
-) -> Prediction:
+) -> Answer:
     """Answer one predict request (``arrived``: ``time.perf_counter()`` at arrival).
 
     Raises:
@@ -171,7 +171,7 @@ async def run_predict(
     timing = _timing(longest, (time.perf_counter() - arrived) * 1e3)
     timing.queue_ms = round(max(r.queue_s for r in results.values()) * 1e3, 3)
     timing.inference_ms = round(max(r.inference_s for r in results.values()) * 1e3, 3)
-    return Prediction({"scenes": scenes, "timing": timing.model_dump()}, timing)
+    return Answer({"scenes": scenes, "timing": timing.model_dump()}, timing)
 
 
 def _check_output(model_id: str, k: int, scene: PreparedScene, out: SceneOutput) -> None:

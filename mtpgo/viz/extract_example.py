@@ -7,7 +7,7 @@ base (``frame / frameRate``), the road context, and a ``viewer`` key with the ob
 every agent, the recording's background image (cropped and down-scaled next to the JSON) and, for
 synthetic roundabouts, the island and ring radii. Run it as::
 
-    python -m mtpgo.viz.examples --raw RAW --dataset round --out mtpgo/service/examples/roundabout.json
+    python -m mtpgo.viz.extract_example --raw RAW --dataset round --out mtpgo/service/examples/roundabout.json
 """
 
 from __future__ import annotations
@@ -249,8 +249,10 @@ def write_example(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m mtpgo.viz.examples``: write one example scene file."""
-    parser = argparse.ArgumentParser(prog="python -m mtpgo.viz.examples", description=__doc__.splitlines()[0])
+    """``python -m mtpgo.viz.extract_example``: write one example scene file."""
+    parser = argparse.ArgumentParser(
+        prog="python -m mtpgo.viz.extract_example", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--raw", required=True, type=Path, help="folder of the recordings (or its data/)")
     parser.add_argument("--dataset", required=True, choices=DATASETS)
     parser.add_argument("--out", required=True, type=Path, help="scene file to write (.json)")

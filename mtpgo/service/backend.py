@@ -1,17 +1,16 @@
-"""Execution backends: a runner maps a list of prepared scenes to one :class:`SceneOutput` each.
+"""What the execution backends share: a runner maps prepared scenes to one :class:`SceneOutput` each.
 
 Both runners feed the model's tensor-only rollout (:meth:`mtpgo.models.predictor.MTPGO.rollout`) with
-the same collated graph batch (:func:`collate`): the torch runner calls it directly, the ONNX runner
-(:mod:`mtpgo.service.onnx_backend`) runs its exported graph. :func:`split` cuts the batch outputs back
-into scenes. Both return the raw mixture; :func:`calibrate_output` applies a model's post-hoc
-calibration to one scene's output afterwards (per request, since a batch mixes requests that may ask
-for the raw mixture), with the library's own function.
+the same collated graph batch (:func:`collate`): the torch runner (:mod:`mtpgo.service.torch_backend`)
+calls it directly, the ONNX runner (:mod:`mtpgo.service.onnx_backend`) runs its exported graph.
+:func:`split` cuts the batch outputs back into scenes. Both return the raw mixture; :func:`calibrate_output`
+applies a model's post-hoc calibration to one scene's output afterwards (per request, since a batch
+mixes requests that may ask for the raw mixture), with the library's own function.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -19,10 +18,9 @@ from numpy.typing import NDArray
 
 from mtpgo.models.calibration import Calibration, apply_calibration
 from mtpgo.models.network import scene_edges
-from mtpgo.models.predictor import MTPGO
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
-__all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "TorchRunner", "calibrate_output", "collate", "split"]
+__all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "calibrate_output", "collate", "split"]
 
 ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width", "edge_index")
 ROLLOUT_OUTPUTS: tuple[str, ...] = ("pi", "mean", "cov")
@@ -79,28 +77,3 @@ def calibrate_output(output: SceneOutput, calibration: Calibration) -> SceneOutp
     function :meth:`mtpgo.models.predictor.MTPGO.predict` uses); the means are shared, not copied."""
     pi, cov = apply_calibration(calibration, torch.from_numpy(output.pi), torch.from_numpy(output.cov))
     return SceneOutput(pi.numpy(), output.mean, cov.numpy())
-
-
-class TorchRunner:
-    """Eager torch execution of a model (any solver, including the adaptive ones).
-
-    Args:
-        model: the model, in eval mode.
-    """
-
-    backend: ClassVar[Literal["torch"]] = "torch"
-
-    def __init__(self, model: MTPGO) -> None:
-        self.model = model.eval()
-
-    def __repr__(self) -> str:
-        return f"TorchRunner({self.model.config.model_id!r})"
-
-    def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
-        """Run one graph batch."""
-        inputs = collate(scenes, edges=False)  # the rollout builds edges if its GAT+ path needs them
-        with torch.no_grad():  # not inference_mode: torch.func Jacobians (jacobian="autodiff") need autograd
-            pred = self.model.rollout(
-                inputs["x"], inputs["hist_mask"], inputs["batch"], inputs["length"], inputs["width"]
-            )
-        return split(scenes, pred.pi.numpy(), pred.mean.numpy(), pred.cov.numpy())
