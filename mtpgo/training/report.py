@@ -217,6 +217,16 @@ def _offset(entry: dict[str, Any], store: Path) -> str:
     return "on" if with_legacy_defaults(config)["input_offset"] else "off"
 
 
+def _started_from(training: dict[str, Any]) -> str:
+    """What a fine-tuned entry's starting checkpoint had been trained on (``—``: fresh weights)."""
+    init = training.get("init")
+    if not init:
+        return "—"
+    where = "corpus" if (init.get("data") or {}).get("source") == "corpus" else "standard site"
+    cell = f"{(init.get('seconds') or 0.0) / 60.0:.0f} min, {init.get('steps', '?')} steps ({where})"
+    return cell + ", itself fine-tuned" if init.get("init") else cell
+
+
 def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[str]:
     rows = []
     for mid in sorted(entries):
@@ -228,14 +238,16 @@ def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[s
         ms = f"{inf['mean_ms']:.1f} ± {inf['mean_ms'] - inf['ci95_ms'][0]:.1f}" if inf else "—"
         cells = [mid, t.get("epochs", "—"), t.get("steps", "—"), rc.get("batch_size", "—"), rc.get("lr", "—")]
         cells += [f"{(t.get('seconds') or 0.0) / 60.0:.1f}", t.get("best_epoch", "—"), e.get("parameters", 0)]
-        rows.append([str(c) for c in [*cells, bounds, _offset(e, store), ms]])
+        rows.append([str(c) for c in [*cells, _started_from(t), bounds, _offset(e, store), ms]])
     header = ["model", "epochs", "steps", "batch", "lr", "train [min]", "best epoch", "parameters"]
-    header += ["input bounds", "input offset", "inference [ms, 95% CI]"]
+    header += ["fine-tuned from", "input bounds", "input offset", "inference [ms, 95% CI]"]
     note = (
         "Input offset: the inputs (1XI, 2XI, CL, CT, UC, ST) or fields (NODE1, NODE2) are predicted "
         "relative to the ones the t0 velocity / acceleration imply (`ModelConfig.input_offset`, a "
         "deviation from the paper, on for models trained since it exists); off: the paper's "
-        "parametrisation."
+        "parametrisation. Fine-tuned from: the training started from the entry's earlier checkpoint "
+        "(`mtpgo reproduce --init-from-store`), trained as that cell says; train [min] is the "
+        "fine-tuning alone."
     )
     return ["## Training runs", "", *_table(header, rows), "", note, ""]
 

@@ -171,3 +171,39 @@ def _parsed_train_config(cmd: list[str]) -> Any:
     from mtpgo.training.cli import _train_config
 
     return _train_config(build_parser(cmd[3:]).parse_args(cmd[3:]))
+
+
+def test_training_table_says_what_a_fine_tuning_started_from() -> None:
+    from mtpgo.training.report import _started_from
+
+    assert _started_from({"steps": 10}) == "—"
+    standard = {"model_id": "highd/uc-rk4", "data": {"spec": {}}, "seconds": 1202.1, "steps": 1339}
+    assert _started_from({"init": standard}) == "20 min, 1339 steps (standard site)"
+    twice = {"data": {"source": "corpus"}, "seconds": 600.0, "steps": 32, "init": standard}
+    assert _started_from({"init": twice}) == "10 min, 32 steps (corpus), itself fine-tuned"
+
+
+def test_reproduce_starts_a_fine_tuning_from_the_stored_checkpoint(tmp_path: Path) -> None:
+    import json
+
+    from mtpgo.cli import build_parser
+    from mtpgo.models.build import build_model
+    from mtpgo.training.reproduce import ReproduceOptions, _take_init, _train_command
+    from mtpgo.training.store import write_entry
+
+    args = build_parser(["reproduce"]).parse_args(["reproduce", "--init-from-store", "--retrain"])
+    assert args.init_from_store and args.retrain
+    store, run = tmp_path / "store", tmp_path / "run"
+    entry = next(e for e in grid() if e.id == "round/2xi-rk4")
+    opts = ReproduceOptions(store=store, init_from_store=True)
+    run.mkdir()
+    _take_init(entry, opts, run)  # nothing in the store: a fresh start
+    assert _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", run)).init is None
+    model = build_model({"motion": "2xi", "hidden": 8, "components": 2})
+    write_entry(store, model, {"training": {"seconds": 60.0, "steps": 7, "data": {"source": "corpus"}}})
+    _take_init(entry, opts, run)
+    assert (run / "init.pt").is_file()
+    assert json.loads((run / "init.json").read_text())["steps"] == 7
+    assert _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", run)).init == str(
+        run / "init.pt"
+    )
