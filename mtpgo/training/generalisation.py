@@ -198,6 +198,8 @@ def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         unseen = _ade(sets.get("unseen"))
         gap = unseen / held if math.isfinite(unseen) and held > 0 else math.nan
         where = "corpus" if trained_on_corpus(e) else "standard (1 site)"
+        if trained_on_corpus(e) and (e.get("training") or {}).get("init"):
+            where = "corpus, fine-tuned"  # from an earlier checkpoint (training table: from what)
         triple = {
             s: " / ".join(_fmt(_metric(e, s, k)) for k in ("ade", "fde", "mr")) for s in ("unseen", "ood")
         }
@@ -207,6 +209,7 @@ def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
     note = (
         "Held-out recordings: the corpus's `heldout` set for a model trained on the corpus, else the "
         "entry's own test split (other recordings of the sites it was trained on). A gap above 1 is "
-        "the ADE lost on roads the model has never seen."
+        "the ADE lost on roads the model has never seen. Fine-tuned: trained on the corpus from the "
+        "entry's earlier checkpoint (the training table says what that had been trained on)."
     )
     return [*head, note, "", *generalisation_targets(entries), "", *rows, ""]

@@ -24,6 +24,12 @@ def test_gap_table_uses_the_heldout_set_or_the_entrys_own_test_split() -> None:
             "test_sets": {"heldout": _block(1.0), "unseen": _block(1.5)},
         },
         "round/uc-rk4": {"metrics": {"ade": 1.0}},  # not scored on the corpus: no row
+        # fine-tuned on the corpus from an earlier checkpoint
+        "round/ct-rk4": {
+            "metrics": {"ade": 1.2},
+            "test_sets": {"heldout": _block(1.0), "unseen": _block(1.2)},
+            "training": {"data": {"source": "corpus"}, "init": {"model_id": "round/ct-rk4"}},
+        },
     }
     lines = generalisation_section(entries)
     assert (
@@ -32,6 +38,7 @@ def test_gap_table_uses_the_heldout_set_or_the_entrys_own_test_split() -> None:
     )
     assert "| round/st-rk4 | standard (1 site) | 1.00 | 1.50 / 4.50 / 0.50 | 1.50 | — / — / — |" in lines
     assert not any("uc-rk4" in line for line in lines)
+    assert "| round/ct-rk4 | corpus, fine-tuned | 1.00 | 1.20 / 3.60 / 0.50 | 1.20 | — / — / — |" in lines
 
 
 def _scored(motion: str, unseen: float, ood: float, mr: float = 0.5) -> dict[str, Any]:
