@@ -46,6 +46,7 @@ __all__ = [
 CALIBRATION_VERSION: Final[int] = 1
 CALIBRATION_METHOD: Final[str] = "per-step covariance scale + mixture-weight temperature, min ANLL (L-BFGS)"
 MAX_TEMPERATURE: Final[float] = 10.0
+MAX_FIT_AGENTS: Final[int] = 16384  # agents the fit sees at most (evenly spread)
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,7 @@ def fit_calibration(
     predictions: Iterable[tuple[Tensor, Tensor, Tensor, Tensor, Tensor]],
     facts: Mapping[str, Any] | None = None,
     iterations: int = 100,
+    max_agents: int | None = MAX_FIT_AGENTS,
 ) -> Calibration:
     """Fit :math:`T` and :math:`s_k` by minimising the ANLL of raw predictions (see the module docstring).
 
@@ -158,6 +160,9 @@ def fit_calibration(
             dropped).
         facts: plain data recorded in ``fitted_on`` (e.g. the split and its size).
         iterations: L-BFGS iterations at most.
+        max_agents: fit on at most this many agents, evenly spread over the given order (``None``:
+            all). Each L-BFGS evaluation is a mixture NLL and its gradient over every agent, step and
+            component, and 26 parameters need far fewer agents than a corpus's validation split holds.
 
     Raises:
         ValueError: no agent has an observed future step.
@@ -169,6 +174,10 @@ def fit_calibration(
     )
     if pi.shape[0] == 0:
         raise ValueError("fit_calibration: no agent with an observed future step")
+    total = pi.shape[0]
+    if max_agents is not None and total > max_agents:
+        pick = torch.linspace(0, total - 1, max_agents, dtype=torch.float64).round().long()
+        pi, mean, cov, target, mask = (t[pick] for t in (pi, mean, cov, target, mask))
     horizon = cov.shape[2]
     theta = torch.zeros((), dtype=torch.float64, requires_grad=True)
     t_max = math.log(MAX_TEMPERATURE)
@@ -189,7 +198,8 @@ def fit_calibration(
         log_t = t_max * torch.tanh(theta)
         p, c = _apply(pi, cov, log_t, log_s)
         after = float(_anll(p, mean, c, target, mask))
-    record = {**dict(facts or {}), "agents": int(pi.shape[0]), "anll_before": before}
+    record = {**dict(facts or {}), "agents": int(total), "agents_fitted": int(pi.shape[0])}
+    record["anll_before"] = before
     if not (math.isfinite(after) and after < before):
         return Calibration(
             cov_scale=(1.0,) * horizon, method="identity", fitted_on=record | {"anll_after": before}

@@ -19,10 +19,10 @@ from pathlib import Path
 from typing import Any, Final
 
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, Subset
 from torch_geometric.data import Data
 
-from mtpgo.data.dataset import make_loader
+from mtpgo.data.dataset import make_loader, spread
 from mtpgo.models.build import load_checkpoint, save_checkpoint
 from mtpgo.models.calibration import Calibration, apply_calibration, fit_calibration
 from mtpgo.models.predictor import MTPGO
@@ -34,26 +34,38 @@ __all__ = ["calibrate_checkpoint", "calibrate_store_entry", "fit_model_calibrati
 log = logging.getLogger(__name__)
 
 _WRITER_KEYS: Final[tuple[str, ...]] = ("sha256",)  # filled in by write_entry itself
+CALIBRATION_SCENES: Final[int] = 4096  # validation scenes a calibration is fitted on at most
 
 
 @torch.no_grad()
 def fit_model_calibration(
-    model: MTPGO, dataset: Dataset[Data], split: str = "val", batch_size: int = EVAL_BATCH_SIZE
+    model: MTPGO,
+    dataset: Dataset[Data],
+    split: str = "val",
+    batch_size: int = EVAL_BATCH_SIZE,
+    max_scenes: int | None = CALIBRATION_SCENES,
 ) -> Calibration:
-    """Fit ``model``'s calibration on every scene of ``dataset`` (all agents); the model is not changed.
+    """Fit ``model``'s calibration on the scenes of ``dataset`` (all agents); the model is not changed.
+
+    At most ``max_scenes`` scenes, spread evenly over the split (its recordings, so its sites), are
+    used (``None``: all); :func:`~mtpgo.models.calibration.fit_calibration` then fits on at most
+    :data:`~mtpgo.models.calibration.MAX_FIT_AGENTS` of their agents.
 
     Returns:
         The calibration, with ``fitted_on`` (split, scenes, agents, ANLL before/after) and ``coverage``
         (pooled coverages before and after on this split).
     """
     model.eval()
+    total = len(dataset)  # type: ignore[arg-type]
+    if max_scenes is not None and total > max_scenes:
+        dataset = Subset(dataset, spread(total, max_scenes))
     batches = []
     for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):
         pred = model(batch)  # the raw mixture: calibration is fitted on it
         batches.append((pred.pi, pred.mean, pred.cov, batch.y[..., :2], batch.fut_mask))
     scenes = len(dataset)  # type: ignore[arg-type]
     with torch.enable_grad():
-        fitted = fit_calibration(batches, {"split": split, "scenes": scenes})
+        fitted = fit_calibration(batches, {"split": split, "scenes": scenes, "split_scenes": total})
     share = coverage_fraction(scenes)
     before, after = (
         UncertaintyAccumulator(coverage_fraction=share),

@@ -58,6 +58,20 @@ def test_fit_recovers_a_known_scale_and_lowers_the_anll() -> None:
     assert cal.fitted_on["anll_after"] < cal.fitted_on["anll_before"]
 
 
+def test_fit_on_an_even_share_of_many_agents_finds_the_same_scale() -> None:
+    gen = torch.Generator().manual_seed(2)
+    n, h = 4000, 2
+    mean = torch.randn(n, 1, h, 2, generator=gen)
+    cov = torch.eye(2).expand(n, 1, h, 2, 2).clone()
+    target = mean[:, 0] + torch.randn(n, h, 2, generator=gen) * torch.tensor([1.0, 3.0])[:, None]
+    batch = [(torch.ones(n, 1), mean, cov, target, torch.ones(n, h, dtype=torch.bool))]
+    full, share = fit_calibration(batch, max_agents=None), fit_calibration(batch, max_agents=1000)
+    assert (full.fitted_on["agents_fitted"], share.fitted_on["agents_fitted"]) == (4000, 1000)
+    assert share.fitted_on["agents"] == 4000
+    assert torch.allclose(torch.tensor(share.cov_scale), torch.tensor(full.cov_scale), rtol=0.15)
+    assert torch.allclose(torch.tensor(share.cov_scale), torch.tensor([1.0, 9.0]), rtol=0.2)
+
+
 def test_fit_keeps_the_identity_when_nothing_improves() -> None:
     gen = torch.Generator().manual_seed(1)
     n = 2000
