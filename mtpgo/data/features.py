@@ -23,6 +23,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from typing_extensions import override
 
 from mtpgo.data.roadbase import FloatArray, RoadBase
 
@@ -80,6 +81,7 @@ class HighwayRoad(RoadBase):
         """+1 if travel is along world +x (direction 2), -1 if along -x (direction 1)."""
         return self.left_sign
 
+    @override
     def scene_turn(self, origin: tuple[float, float], context: str | None) -> tuple[bool, float]:
         """Direction 1 is turned by 180 degrees (``flip``) so that travel is along +x."""
         self.check_context(context)
@@ -100,10 +102,12 @@ class HighwayRoad(RoadBase):
         """The road runs along world x: |vy|."""
         return np.abs(states[..., 3])
 
+    @override
     def to_json(self) -> dict[str, Any]:
         return {"lane_markings": list(self.lane_markings), "driving_direction": self.driving_direction}
 
     @classmethod
+    @override
     def from_json(cls, fields: Mapping[str, Any], y_sign: float = 1.0) -> HighwayRoad:
         return cls([y_sign * float(m) for m in fields["lane_markings"]], int(fields["driving_direction"]))
 
@@ -178,6 +182,7 @@ class RoundaboutRoad(RoadBase):
         inner, outer, _ = estimate_ring(states[:, 0:2], states[:, 2:4], self.centre)
         return self.with_ring(inner, outer), ("ring",)
 
+    @override
     def to_json(self) -> dict[str, Any]:
         ring = (
             {}
@@ -187,6 +192,7 @@ class RoundaboutRoad(RoadBase):
         return {"centre": list(self.centre)} | ring
 
     @classmethod
+    @override
     def from_json(cls, fields: Mapping[str, Any], y_sign: float = 1.0) -> RoundaboutRoad:
         cx, cy = fields["centre"]
         return cls((float(cx), y_sign * float(cy)), fields.get("inner_radius"), fields.get("outer_radius"))

@@ -29,6 +29,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
+from typing_extensions import override
 
 from mtpgo.data.centre import estimate_centre, estimate_ring
 from mtpgo.data.csvio import parse_floats
@@ -186,6 +187,7 @@ def _roundabout_road(
 class HighDReader(RecordingReader):
     """highD: image-frame boxes (upper-left corner, y down), two driving directions, lane markings."""
 
+    @override
     def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:
         direction = meta["drivingDirection"].to_numpy(dtype=np.int64)
         bad = ~np.isin(direction, (1, 2))
@@ -199,12 +201,15 @@ class HighDReader(RecordingReader):
             )
         return direction
 
+    @override
     def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
         return _highway_states(df, direction)
 
+    @override
     def sizes(self, meta: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return meta["width"].to_numpy(dtype=np.float64), meta["height"].to_numpy(dtype=np.float64)
 
+    @override
     def roads(
         self,
         files: RecordingFiles,
@@ -216,6 +221,7 @@ class HighDReader(RecordingReader):
     ) -> dict[int, Road]:
         return _highway_roads(files, rec)
 
+    @override
     def meters_per_pixel(self, recording: Recording) -> float:
         return HIGHD_METERS_PER_PIXEL
 
@@ -225,9 +231,11 @@ class RounDReader(RecordingReader):
 
     uses_locations: ClassVar[bool] = True
 
+    @override
     def states(self, df: pd.DataFrame, direction: NDArray[np.int64]) -> NDArray[np.float64]:
         return _roundabout_states(df)
 
+    @override
     def roads(
         self,
         files: RecordingFiles,
@@ -239,6 +247,7 @@ class RounDReader(RecordingReader):
     ) -> dict[int, Road]:
         return {0: _roundabout_road(files, location_id, tracks, frame_rate, centre)}
 
+    @override
     def meters_per_pixel(self, recording: Recording) -> float:
         meta = pd.read_csv(recording.files[2])
         return float(meta["orthoPxToMeter"].iloc[0]) * ROUND_IMAGE_SCALE

@@ -123,7 +123,7 @@ class RecordingReader(ABC):
     def __init__(self, spec: DatasetSpec) -> None:
         self.spec = spec
 
-    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:
+    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:  # noqa: ARG002 (hook)
         """Driving direction of each tracksMeta row (0: one road for the whole recording)."""
         return np.zeros(len(meta), dtype=np.int64)
 

@@ -56,7 +56,7 @@ class RoadBase(ABC):
         """|speed| [m/s] across the direction of travel of world states (..., 7) (the data report)."""
         return np.abs(-states[..., 2] * np.sin(states[..., 6]) + states[..., 3] * np.cos(states[..., 6]))
 
-    def completed(self, context: str, states: NDArray[np.float64]) -> tuple[RoadBase, tuple[str, ...]]:
+    def completed(self, context: str, states: NDArray[np.float64]) -> tuple[RoadBase, tuple[str, ...]]:  # noqa: ARG002 (hook)
         """This road with what ``context`` needs and it lacks estimated from world states (N, 7), and
         the names of what was estimated."""
         return self, ()

@@ -31,6 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.data import Batch
+from typing_extensions import override
 
 from mtpgo.models.calibration import Calibration, apply_calibration
 from mtpgo.models.config import ModelConfig
@@ -216,6 +217,7 @@ class MTPGO(nn.Module):
         self.register_buffer("baseline_q", process_noise(sigma, torch.zeros(())))
         self.calibration = Calibration.identity(config.horizon)
 
+    @override
     def extra_repr(self) -> str:
         return f"model_id={self.config.model_id!r}, components={self.config.components}"
 

@@ -65,6 +65,7 @@ from typing import Any
 import torch
 from torch import Tensor
 from torchdiffeq import odeint
+from typing_extensions import override
 
 __all__ = [
     "SOLVERS",
@@ -264,9 +265,11 @@ class RungeKuttaSolver(Solver):
         """Nominal order of the method."""
         return self.tableau.order
 
+    @override
     def step(self, f: Field, x: Tensor, h: float) -> Tensor:
         return rk_step(f, x, h, self.tableau)
 
+    @override
     def step_fused(self, fj: DerivativeAndJacobian, x: Tensor, h: float) -> tuple[Tensor, Tensor]:
         return _rk_step_with_jacobian(fj, x, h, self.tableau)
 
@@ -358,10 +361,12 @@ class OdeintSolver(Solver):
         )
         return out[-1] if isinstance(out, Tensor) else tuple(o[-1] for o in out)
 
+    @override
     def step(self, f: Field, x: Tensor, h: float) -> Tensor:
         out: Tensor = self._odeint(lambda _t, y: f(y), x, h)
         return out
 
+    @override
     def step_fused(self, fj: DerivativeAndJacobian, x: Tensor, h: float) -> tuple[Tensor, Tensor]:
         n = x.shape[-1]
         phi0 = torch.eye(n, dtype=x.dtype, device=x.device).expand(*x.shape, n)

@@ -87,7 +87,7 @@ def _post(item: WorkItem[Any, Any], result: Any = None, error: BaseException | N
         log.debug("event loop of a work item on %s is closed; result dropped", item)
 
 
-def _no_guard(deadline: float) -> AbstractContextManager[None]:
+def _no_guard(_deadline: float) -> AbstractContextManager[None]:
     return contextlib.nullcontext()
 
 

@@ -214,14 +214,14 @@ async def _on_service_error(request: Request, exc: Exception) -> JSONResponse:
     return exc.response()
 
 
-async def _on_validation_error(request: Request, exc: Exception) -> JSONResponse:
+async def _on_validation_error(_request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
     details = validation_details(exc.errors())
     summary = "; ".join(f"{d.path}: {d.message}" for d in details[:3])
     return InvalidInput(f"invalid request: {summary}", details).response()
 
 
-async def _on_http_error(request: Request, exc: Exception) -> JSONResponse:
+async def _on_http_error(_request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     codes = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "payload_too_large"}
     body = ErrorResponse(code=codes.get(exc.status_code, "http_error"), message=str(exc.detail))

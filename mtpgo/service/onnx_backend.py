@@ -87,7 +87,7 @@ def _sample_inputs(model: MTPGO) -> tuple[Tensor, ...]:
 def _fast_trace_export() -> Iterator[None]:
     """Skip the TorchScript exporter's graph lint (a debug check, over half the time of a rollout)."""
     lint = torch._C._jit_pass_lint
-    torch._C._jit_pass_lint = lambda Graph: None
+    torch._C._jit_pass_lint = lambda Graph: None  # noqa: ARG005 (torch's parameter name)
     try:
         yield
     finally:

@@ -17,6 +17,7 @@ from typing import Any, Final, Literal
 
 import uvicorn
 from fastapi import FastAPI
+from typing_extensions import override
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from mtpgo.service.settings import Settings
@@ -41,6 +42,7 @@ class GuardedH11Protocol(H11Protocol):
     body_timeout_s: float = 30.0
     max_header_bytes: int = 16 * 1024
 
+    @override
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         self._guard: asyncio.TimerHandle | None = None
         super().connection_made(transport)
@@ -55,6 +57,7 @@ class GuardedH11Protocol(H11Protocol):
             self._guard.cancel()
             self._guard = None
 
+    @override
     def handle_events(self) -> None:
         before = self.cycle
         super().handle_events()
@@ -71,12 +74,14 @@ class GuardedH11Protocol(H11Protocol):
         elif not cycle.more_body and not cycle.response_complete:
             self._disarm()
 
+    @override
     def on_response_complete(self) -> None:
         super().on_response_complete()
         cycle = self.cycle
         if not self.transport.is_closing() and (cycle is None or cycle.response_complete):
             self._arm(self.timeout_keep_alive + self.header_timeout_s, "head")
 
+    @override
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
         super().connection_lost(exc)

@@ -70,7 +70,7 @@ def file_sha256(path: Path) -> str:
 
 
 @functools.cache
-def _private_cache(store: Path) -> Path:
+def _private_cache(store: Path) -> Path:  # noqa: ARG001 (the cache key: one folder per store)
     """A new cache folder only this process's user can enter (one per store and process)."""
     return Path(tempfile.mkdtemp(prefix="mtpgo-onnx-"))
 

@@ -56,7 +56,7 @@ def _error_body(code: str, path: str | None = None) -> dict[str, Any]:
 
 @pytest.mark.parametrize("status", sorted(STATUS_ERRORS))
 def test_status_maps_to_its_exception(status: int) -> None:
-    def handler(request: httpx.Request) -> httpx.Response:
+    def handler(_request: httpx.Request) -> httpx.Response:
         return httpx.Response(status, json=_error_body("some_code"), headers={"Retry-After": "2"})
 
     with _mock(handler, max_retries=0) as client, pytest.raises(APIStatusError) as info:
@@ -82,7 +82,7 @@ def test_make_status_error_covers_every_status_class() -> None:
 def test_unprocessable_entity_carries_the_json_path() -> None:
     path = "scenes[0].agents[1].history[2].x"
 
-    def handler(request: httpx.Request) -> httpx.Response:
+    def handler(_request: httpx.Request) -> httpx.Response:
         body = _error_body("validation_error", path)
         body["errors"].append({"path": "scenes[0].road", "message": "m", "type": "t"})
         return httpx.Response(422, json=body)
@@ -96,7 +96,7 @@ def test_unprocessable_entity_carries_the_json_path() -> None:
 
 def test_non_json_error_body_still_maps() -> None:
     with (
-        _mock(lambda r: httpx.Response(502, text="<html>bad gateway</html>"), max_retries=0) as client,
+        _mock(lambda _r: httpx.Response(502, text="<html>bad gateway</html>"), max_retries=0) as client,
         pytest.raises(InternalServerError) as info,
     ):
         client.models()
@@ -104,7 +104,7 @@ def test_non_json_error_body_still_maps() -> None:
 
 
 def test_unexpected_success_body_raises_response_validation_error() -> None:
-    with _mock(lambda r: httpx.Response(200, json={"models": "nope"})) as client:
+    with _mock(lambda _r: httpx.Response(200, json={"models": "nope"})) as client:
         with pytest.raises(APIResponseValidationError) as info:
             client.models()
         assert info.value.body == {"models": "nope"}
@@ -112,7 +112,7 @@ def test_unexpected_success_body_raises_response_validation_error() -> None:
             Client(
                 "http://x",
                 http_client=httpx.Client(
-                    transport=httpx.MockTransport(lambda r: httpx.Response(200, text="ok"))
+                    transport=httpx.MockTransport(lambda _r: httpx.Response(200, text="ok"))
                 ),
             ).health()
 
@@ -134,7 +134,7 @@ def test_wait_until_ready_polls_until_ready() -> None:
     answers = [httpx.ConnectError("refused"), 503, 200]
     sleeps: list[float] = []
 
-    def handler(request: httpx.Request) -> httpx.Response:
+    def handler(_request: httpx.Request) -> httpx.Response:
         answer = answers.pop(0)
         if isinstance(answer, Exception):
             raise answer
@@ -151,8 +151,8 @@ def test_wait_until_ready_polls_until_ready() -> None:
 
 def test_wait_until_ready_times_out() -> None:
     body = {"status": "not_ready", "ready": False}
-    with _mock(lambda r: httpx.Response(503, json=body)) as client:
-        client._sleep = lambda s: None
+    with _mock(lambda _r: httpx.Response(503, json=body)) as client:
+        client._sleep = lambda _s: None
         with pytest.raises(mtpgo_client.APITimeoutError, match=r"not ready after 0\.0 s"):
             client.wait_until_ready(timeout=0.0)
 

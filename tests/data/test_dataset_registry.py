@@ -113,7 +113,8 @@ def _wait_loaded(client: TestClient) -> None:
     raise AssertionError(f"model not loaded: {client.get('/health/ready').text}")
 
 
-def test_the_views_read_the_registry(fake_dataset: DatasetSpec) -> None:
+@pytest.mark.usefixtures("fake_dataset")
+def test_the_views_read_the_registry() -> None:
     assert NAME in DATASETS and HISTORY_STEPS[NAME] == STEPS and NEIGHBOUR_RADIUS[NAME] == 40.0
     from mtpgo.cli import build_parser
 
@@ -134,9 +135,8 @@ def test_a_row_is_checked_against_its_road_class() -> None:
         dataset_spec(NAME)  # not registered outside the fixture
 
 
-def test_a_registered_dataset_prepares_trains_stores_and_serves(
-    fake_dataset: DatasetSpec, tmp_path: Path
-) -> None:
+@pytest.mark.usefixtures("fake_dataset")
+def test_a_registered_dataset_prepares_trains_stores_and_serves(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     _write_recordings(tmp_path / "raw")
     recording = read_recording(find_recordings(tmp_path / "raw", NAME)[0], NAME)

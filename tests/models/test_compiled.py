@@ -33,7 +33,7 @@ def test_fused_scores_backward_matches_autograd(heads: int, monkeypatch: pytest.
     torch.testing.assert_close(_FusedScores.apply(*inputs, 0.2), gatv2_scores(*inputs, 0.2))
 
 
-def _boom(*args: Any, **kwargs: Any) -> Any:
+def _boom(*_args: Any, **_kwargs: Any) -> Any:
     raise RuntimeError("no compiler")
 
 
@@ -41,7 +41,7 @@ def test_compile_failure_falls_back_to_eager_once(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     monkeypatch.setenv(COMPILE_ENV, "1")
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: _boom)
+    monkeypatch.setattr(torch, "compile", lambda _fn, **_kw: _boom)
     calls = []
 
     def double(x: torch.Tensor) -> torch.Tensor:
@@ -56,7 +56,7 @@ def test_compile_failure_falls_back_to_eager_once(
 
 def test_input_errors_still_raise_and_do_not_disable_compiling(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(COMPILE_ENV, "1")
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)  # "compiled" = the function itself
+    monkeypatch.setattr(torch, "compile", lambda fn, **_kw: fn)  # "compiled" = the function itself
     fn = Compiled(lambda x: x.view(5))
     with pytest.raises(RuntimeError, match="shape"):
         fn(torch.ones(2))
@@ -71,7 +71,7 @@ def test_switch_and_small_inputs_run_eagerly(
 ) -> None:
     monkeypatch.setenv(COMPILE_ENV, env)
     used = []
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: lambda *a: used.append(1) or fn(*a))
+    monkeypatch.setattr(torch, "compile", lambda fn, **_kw: lambda *a: used.append(1) or fn(*a))
     fn = Compiled(lambda x: x + 1, min_numel=5)
     assert fn(torch.zeros(numel)).sum().item() == numel
     assert bool(used) == compiles

@@ -83,7 +83,7 @@ def test_noise_term_and_time_update_formulas() -> None:
 def test_reference_jacobian_of_a_known_map(batched: bool) -> None:
     a = torch.tensor([[1.0, 2.0], [0.5, -1.0]], dtype=DTYPE)
 
-    def one_step(s: Tensor, u: Tensor, p: Tensor) -> Tensor:
+    def one_step(s: Tensor, u: Tensor, _p: Tensor) -> Tensor:
         return s @ a.T + torch.sin(s) * u
 
     s = torch.randn(3, 2, 2, dtype=DTYPE)

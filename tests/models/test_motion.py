@@ -144,32 +144,32 @@ def _beta(lf: float, lr: float, steer: float) -> float:
 
 # name -> (state, u, static, expected derivative as a function of the model: NODE weights are random)
 CASES: dict[str, tuple[list[float], list[float], list[float], Callable[[MotionModel], list[float]]]] = {
-    "1xi": ([1.0, 2.0], [3.0, -4.0], [], lambda m: [3.0, -4.0]),
-    "2xi": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 0.5, -0.7]),
-    "3xi": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 5.0, 6.0, 0.5, -0.7]),
+    "1xi": ([1.0, 2.0], [3.0, -4.0], [], lambda _m: [3.0, -4.0]),
+    "2xi": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda _m: [3.0, 4.0, 0.5, -0.7]),
+    "3xi": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda _m: [3.0, 4.0, 5.0, 6.0, 0.5, -0.7]),
     "cl": (
         [1.0, 2.0, 0.3, 10.0],
         [2.0, -1.0],
         [],
-        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 20 / 101, -1],
+        lambda _m: [10 * math.cos(0.3), 10 * math.sin(0.3), 20 / 101, -1],
     ),
     "ct": (
         [1.0, 2.0, 0.3, 10.0],
         [0.05, -1.0],
         [],
-        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.5, -1],
+        lambda _m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.5, -1],
     ),
     "uc": (
         [1.0, 2.0, -2.0, 4.0],
         [0.4, 2.0],
         [],
-        lambda m: [4 * math.cos(-2.0), 4 * math.sin(-2.0), 0.4, 2.0],
+        lambda _m: [4 * math.cos(-2.0), 4 * math.sin(-2.0), 0.4, 2.0],
     ),
     "st": (
         [1.0, 2.0, 0.3, 10.0],
         [0.1, 1.0],
         [1.2, 1.5],
-        lambda m: [
+        lambda _m: [
             10 * math.cos(0.3 + _beta(1.2, 1.5, 0.1)),
             10 * math.sin(0.3 + _beta(1.2, 1.5, 0.1)),
             10 / 1.5 * math.sin(_beta(1.2, 1.5, 0.1)),
@@ -192,21 +192,21 @@ CASES: dict[str, tuple[list[float], list[float], list[float], Callable[[MotionMo
         [],
         lambda m: [3.0, -1.0, _np_mlp(m, "f1", [3.0, -1.0, 0.3]), _np_mlp(m, "f2", [3.0, -1.0, -0.6])],
     ),
-    "cv": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 0.0, 0.0]),
-    "ca": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda m: [3.0, 4.0, 5.0, 6.0, 0.0, 0.0]),
+    "cv": ([1.0, 2.0, 3.0, 4.0], [0.5, -0.7], [], lambda _m: [3.0, 4.0, 0.0, 0.0]),
+    "ca": ([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], [0.5, -0.7], [], lambda _m: [3.0, 4.0, 5.0, 6.0, 0.0, 0.0]),
     # x, y, psi, v, omega: inputs ignored
     "ctrv": (
         [1.0, 2.0, 0.3, 10.0, 0.2],
         [0.5, -0.7],
         [],
-        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.2, 0.0, 0.0],
+        lambda _m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.2, 0.0, 0.0],
     ),
     # x, y, psi, v, a, omega
     "ctra": (
         [1.0, 2.0, 0.3, 10.0, -1.5, 0.2],
         [0.5, -0.7],
         [],
-        lambda m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.2, -1.5, 0.0, 0.0],
+        lambda _m: [10 * math.cos(0.3), 10 * math.sin(0.3), 0.2, -1.5, 0.0, 0.0],
     ),
 }
 

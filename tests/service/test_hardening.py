@@ -100,12 +100,9 @@ def test_agents_per_request_limit_is_413(make_service: Any, roundabout_body: dic
     assert r.status_code == 413 and r.json()["errors"][0]["type"] == "too_many_agents", r.text
 
 
-@pytest.mark.parametrize(
-    ("path", "value"),
-    [(("road", "centre"), [1e9, 0.0]), (("road", "centre"), [0.0, -1e300])],
-)
+@pytest.mark.parametrize("value", [[1e9, 0.0], [0.0, -1e300]])
 def test_roundabout_centre_is_bounded(
-    service: FakeService, roundabout_body: dict[str, Any], path: tuple[str, str], value: Any
+    service: FakeService, roundabout_body: dict[str, Any], value: Any
 ) -> None:
     roundabout_body["scenes"][0]["road"]["centre"] = value
     r = service.post("/predict", roundabout_body)

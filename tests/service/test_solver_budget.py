@@ -78,7 +78,7 @@ def _batcher(run: Scripted, max_agents: int = 10) -> Batcher[int, int]:
         max_delay_s=0.0,
         queue_size=100,
         metrics=ServiceMetrics(),
-        scene_agents=lambda s: 4,
+        scene_agents=lambda _s: 4,
         release_agents=8,
     )
 
@@ -135,7 +135,7 @@ def test_deadline_is_checked_between_chunks() -> None:
         max_delay_s=0.0,
         queue_size=10,
         metrics=ServiceMetrics(),
-        scene_agents=lambda s: 4,
+        scene_agents=lambda _s: 4,
     )
     batcher.start()
     try:

@@ -131,7 +131,7 @@ def test_served_metadata_and_reasons_hold_no_absolute_path(tmp_path: Path) -> No
 
 
 def test_read_only_store_caches_in_a_private_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("mtpgo.service.store.os.access", lambda path, mode: False)  # as if read-only
+    monkeypatch.setattr("mtpgo.service.store.os.access", lambda _path, _mode: False)  # as if read-only
     folder = cache_dir(Settings(model_store=tmp_path / "ro"))
     assert folder.is_dir() and (folder.stat().st_mode & 0o077) == 0
     assert folder.name.startswith("mtpgo-onnx-") and folder.name != "mtpgo-onnx-cache"

@@ -34,7 +34,7 @@ def test_gap_table_uses_the_heldout_set_or_the_entrys_own_test_split() -> None:
     assert not any("uc-rk4" in line for line in lines)
 
 
-def _scored(motion: str, unseen: float, ood: float, mr: float = 0.5) -> dict[str, Any]:
+def _scored(_motion: str, unseen: float, ood: float, mr: float = 0.5) -> dict[str, Any]:
     return {
         "dataset": "round",
         "metrics": {"ade": unseen},

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from torch import Tensor
+from typing_extensions import override
 
 from mtpgo.data.cache import load_split
 from mtpgo.data.dataset import make_loader
@@ -38,11 +39,13 @@ class DragIntegrator(MotionModel):
     has_velocity = True
     drag = 0.2  # [1/s]
 
+    @override
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         lead = torch.broadcast_shapes(state.shape[:-1], u.shape[:-1])
         vel = state[..., 2:4].expand(*lead, 2)
         return torch.cat([vel, u.expand(*lead, 2) - self.drag * vel], dim=-1)
 
+    @override
     def state_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         jac = torch.zeros(4, 4, dtype=state.dtype, device=state.device)
         jac[0, 2] = jac[1, 3] = 1.0
@@ -51,12 +54,15 @@ class DragIntegrator(MotionModel):
         return jac.expand(*shape, 4, 4)
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         return b[:, AX] + cls.drag * b[:, VX], b[:, AY] + cls.drag * b[:, VY], always(length)
 
+    @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         return kin[..., :4]
 
+    @override
     def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
         psi = torch.atan2(state[..., 3], state[..., 2]).unsqueeze(-1)
         return torch.cat([state, state.new_zeros((*state.shape[:-1], 2)), psi], dim=-1)

@@ -11,6 +11,7 @@ import pytest
 from _viz_scenes import EXAMPLES
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from typing_extensions import override
 
 from mtpgo.service.errors import install_error_handlers
 from mtpgo.service.routes import viewer
@@ -79,6 +80,7 @@ class _Refs(HTMLParser):
         super().__init__()
         self.refs: list[str] = []
 
+    @override
     def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
         self.refs += [v for k, v in attrs if k in ("src", "href") and v]
 

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import torch
 from torch import Tensor, nn
+from typing_extensions import override
 
 from mtpgo.models.compiled import Compiled
 from mtpgo.models.ekf import covariance_update, reference_jacobian
@@ -103,7 +104,7 @@ class MotionModel(nn.Module):
         return cls(config.input_bounds)
 
     @classmethod
-    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
+    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:  # noqa: ARG003 (hook)
         """The inputs ``(u1, u2, valid)`` (P,) that drove this model between consecutive observed
         kinematics ``a`` and ``b`` (P, 7), ``DT`` apart, of agents of ``length`` (P,) [m]
         (:mod:`mtpgo.models.motion.implied`); ``None``: no physical meaning (keep ``default_bounds``)."""
@@ -114,6 +115,7 @@ class MotionModel(nn.Module):
         """Number of states S."""
         return len(self.state_names)
 
+    @override
     def extra_repr(self) -> str:
         b1, b2 = self.bounds.tolist()
         return f"name={self.name!r}, states={self.state_names}, bounds=({b1:g}, {b2:g})"
@@ -134,7 +136,7 @@ class MotionModel(nn.Module):
         i, j = (KINEMATICS.index(name) for name in self.offset_kinematics)
         return torch.stack([kin[..., i], kin[..., j]], dim=-1)
 
-    def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
+    def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:  # noqa: ARG002 (hook)
         """Static parameters from the vehicle's size (and, for some models, its t0 kinematics).
 
         Args:

@@ -11,6 +11,7 @@ from typing import ClassVar
 
 import torch
 from torch import Tensor
+from typing_extensions import override
 
 from mtpgo.models.motion._tensor import safe_hypot, stack_matrix, wrap_angle
 from mtpgo.models.motion.base import MotionModel
@@ -35,10 +36,12 @@ class ConstantVelocity(DoubleIntegrator):
     offset_kinematics = None
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """None: the inputs are ignored."""
         return None
 
+    @override
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)
 
@@ -58,10 +61,12 @@ class ConstantAcceleration(TripleIntegrator):
     default_bounds = (0.0, 0.0)
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """None: the inputs are ignored."""
         return None
 
+    @override
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)
 
@@ -91,9 +96,11 @@ class TurnRateAcceleration(MotionModel):
     speed_floor: ClassVar[float] = 1.0
     accelerates: ClassVar[bool] = True
 
+    @override
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         return self.derivative_and_jacobian(state, u, static)[0]
 
+    @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         psi, v, omega = state[..., 2], state[..., 3], state[..., -1]
         cos, sin = torch.cos(psi), torch.sin(psi)
@@ -113,6 +120,7 @@ class TurnRateAcceleration(MotionModel):
         rows += [[z] * self.num_states] * (self.num_states - len(rows))
         return torch.stack(torch.broadcast_tensors(*f), dim=-1), stack_matrix(rows)
 
+    @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         """``[x, y, psi, v, (a,) omega]`` from the t0 kinematics (see the class docstring)."""
         psi = kin[..., 6]
@@ -123,6 +131,7 @@ class TurnRateAcceleration(MotionModel):
         middle = [ax * cos + ay * sin] if self.accelerates else []
         return torch.stack([kin[..., 0], kin[..., 1], psi, speed, *middle, omega], dim=-1)
 
+    @override
     def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
         """Velocity along the heading; acceleration ``a`` along it plus ``v omega`` across it."""
         x, y, psi, v, omega = state[..., 0], state[..., 1], state[..., 2], state[..., 3], state[..., -1]

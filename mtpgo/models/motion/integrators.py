@@ -7,6 +7,7 @@ from typing import ClassVar
 import numpy as np
 import torch
 from torch import Tensor
+from typing_extensions import override
 
 from mtpgo.models.motion._tensor import safe_atan2
 from mtpgo.models.motion.base import MotionModel
@@ -47,15 +48,17 @@ class IntegratorModel(MotionModel):
         self.register_buffer("_shift", shift)
         self._discrete: dict[tuple[Tableau, float], tuple[Tensor, Tensor]] = {}
 
-    def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
+    def _inputs(self, state: Tensor, u: Tensor) -> Tensor:  # noqa: ARG002 (hook)
         """The inputs as they enter the highest derivatives (baselines override: zero)."""
         return u
 
+    @override
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         u = self._inputs(state, u)
         lead = torch.broadcast_shapes(state.shape[:-1], u.shape[:-1])
         return torch.cat([state[..., 2:].expand(*lead, -1), u.expand(*lead, 2)], dim=-1)
 
+    @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         return self.derivative(state, u, static), self._shift.to(state.dtype)
 
@@ -92,9 +95,11 @@ class IntegratorModel(MotionModel):
         phi, gamma = (t.to(device=state.device, dtype=state.dtype) for t in self.discrete(solver.tableau, dt))
         return state @ phi.T + self._inputs(state, u) @ gamma.T, phi
 
+    @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         return kin[..., : self.num_states]
 
+    @override
     def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
         """States copied, missing ones 0; ``psi`` is the velocity direction where velocity is a state."""
         n = self.num_states
@@ -121,6 +126,7 @@ class SingleIntegrator(IntegratorModel):
     offset_kinematics: ClassVar[tuple[str, str] | None] = ("vx", "vy")
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """The recorded velocity ``vx, vy`` [m/s]."""
         return b[:, VX], b[:, VY], always(length)
@@ -145,6 +151,7 @@ class DoubleIntegrator(IntegratorModel):
     has_velocity = True
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """The recorded acceleration ``ax, ay`` [m/s^2]."""
         return b[:, AX], b[:, AY], always(length)

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, ClassVar
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from typing_extensions import override
 
 from mtpgo.models.motion._tensor import safe_atan2
 from mtpgo.models.motion.base import MotionModel
@@ -153,6 +154,7 @@ class NeuralODEModel(MotionModel):
             return v1, v2
         return v1 + static[..., 0], v2 + static[..., 1]
 
+    @override
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         return self.derivative_and_jacobian(state, u, static)[0]
 
@@ -181,14 +183,17 @@ class FirstOrderNODE(NeuralODEModel):
     default_output_scale = 10.0
     relative_kinematics = (2, 3)  # vx, vy
 
+    @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         v1, v2, g1, g2 = self.fields(state, u)
         v1, v2 = self._offset_fields(v1, v2, static)
         return torch.stack([v1, v2], dim=-1), torch.stack([g1, g2], dim=-2)
 
+    @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         return kin[..., :2]
 
+    @override
     def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
         """Positions; the rest 0 (velocity needs ``u``)."""
         return torch.cat([state, state.new_zeros((*state.shape[:-1], 5))], dim=-1)
@@ -214,6 +219,7 @@ class SecondOrderNODE(NeuralODEModel):
     relative_kinematics = (4, 5)  # ax, ay
     has_velocity = True
 
+    @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         v1, v2, g1, g2 = self.fields(state, u)
         v1, v2 = self._offset_fields(v1, v2, static)
@@ -223,9 +229,11 @@ class SecondOrderNODE(NeuralODEModel):
         bottom = torch.cat([g1.new_zeros((*v1.shape, 2, 2)), torch.stack([g1, g2], dim=-2)], dim=-1)
         return f, torch.cat([top, bottom], dim=-2)
 
+    @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         return kin[..., :4]
 
+    @override
     def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
         """Positions and velocities; ``ax = ay = 0`` (they need ``u``); ``psi`` the velocity direction."""
         zeros = state.new_zeros((*state.shape[:-1], 2))

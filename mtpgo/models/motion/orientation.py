@@ -7,6 +7,7 @@ from typing import ClassVar
 
 import torch
 from torch import Tensor
+from typing_extensions import override
 
 from mtpgo.models.motion._tensor import safe_hypot, stack_matrix, wrap_angle
 from mtpgo.models.motion.base import MotionModel
@@ -35,9 +36,11 @@ class OrientationModel(MotionModel):
         """:math:`\\chi(v, u_1)` and :math:`\\partial\\chi/\\partial v`, shapes (...,)."""
         raise NotImplementedError
 
+    @override
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         return self.derivative_and_jacobian(state, u, static)[0]
 
+    @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         psi, v = state[..., 2], state[..., 3]
         u1, u2 = u[..., 0], u[..., 1]
@@ -68,11 +71,13 @@ class OrientationModel(MotionModel):
         others would divide by the speed (yaw rate a/v, curvature a/v^2) and blow up near standstill."""
         return torch.zeros_like(a_lat)
 
+    @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         """``[x, y, psi, |(vx, vy)|]``: heading from ``kin``'s ``psi``, speed from the velocity (>= 0)."""
         speed = safe_hypot(kin[..., 2], kin[..., 3])
         return torch.stack([kin[..., 0], kin[..., 1], kin[..., 6], speed], dim=-1)
 
+    @override
     def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
         """``vx = v cos psi``, ``vy = v sin psi``, ``ax = ay = 0`` (they need ``u``), ``psi`` wrapped."""
         x, y, psi, v = state.unbind(-1)
@@ -99,6 +104,7 @@ class Curvilinear(OrientationModel):
     speed_floor: ClassVar[float] = 1.0
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """``v * yaw rate`` and the speed rate, where the vehicle moves (a heading is defined)."""
         return mean_speed(a, b) * yaw_rate(a, b), speed_rate(a, b), moving(a, b)
@@ -107,6 +113,7 @@ class Curvilinear(OrientationModel):
         """CL's ``u1`` is the lateral acceleration itself."""
         return a_lat
 
+    @override
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
         eps2 = self.speed_floor**2
         den = v * v + eps2
@@ -127,11 +134,13 @@ class Curvature(OrientationModel):
     default_bounds = (0.5, 10.0)
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """``yaw rate / v`` and the speed rate, where the vehicle moves."""
         curvature = yaw_rate(a, b) / mean_speed(a, b).clamp_min(MIN_SPEED)
         return curvature, speed_rate(a, b), moving(a, b)
 
+    @override
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
         return u1 * v, torch.broadcast_to(u1, torch.broadcast_shapes(u1.shape, v.shape))
 
@@ -154,6 +163,7 @@ class Unicycle(OrientationModel):
         """The yaw rate and the speed rate."""
         return yaw_rate(a, b), speed_rate(a, b), always(length)
 
+    @override
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
         shape = torch.broadcast_shapes(u1.shape, v.shape)
         return torch.broadcast_to(u1, shape), torch.zeros(shape, dtype=v.dtype, device=v.device)
@@ -185,6 +195,7 @@ class SingleTrack(OrientationModel):
     wheelbase_ratio: ClassVar[float] = 0.6
     min_length: ClassVar[float] = 1.0
 
+    @override
     def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
         half = 0.5 * self.wheelbase_ratio * torch.clamp(length, min=self.min_length)
         return torch.stack([half, half], dim=-1)
@@ -200,6 +211,7 @@ class SingleTrack(OrientationModel):
         delta = torch.atan(torch.tan(torch.asin(sin_beta)) * (lf + lr) / lr)
         return delta, speed_rate(a, b), moving(a, b)
 
+    @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         psi, v = state[..., 2], state[..., 3]
         u1, u2 = u[..., 0], u[..., 1]
