@@ -42,6 +42,7 @@ def write_store(root: Path) -> Path:
 
 
 def free_port() -> int:
+    """A free TCP port on localhost."""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port: int = sock.getsockname()[1]
@@ -49,6 +50,7 @@ def free_port() -> int:
 
 
 def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 600.0) -> None:
+    """Wait until the server at ``url`` is ready; raise if it exits or ``timeout_s`` passes."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -64,6 +66,7 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 600.0
 
 
 def main() -> int:
+    """Serve a seeded store and run schemathesis against it; its exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-examples", type=int, default=700, help="cases per API operation")
     parser.add_argument("--workers", type=int, default=1, help="schemathesis workers")

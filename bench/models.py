@@ -35,8 +35,11 @@ from mtpgo.scene import HISTORY_STEPS
 
 
 def _clock() -> float:
-    """Process CPU time [s]: on a shared machine it does not count the time other processes hold the
-    core (wall-clock medians swung 3x between identical runs here); one thread, so CPU ~ wall."""
+    """Process CPU time [s].
+
+    On a shared machine it does not count the time other processes hold the core (wall-clock medians
+    swung 3x between identical runs here); one thread, so CPU ~ wall.
+    """
     return time.process_time()
 
 
@@ -152,6 +155,7 @@ def _print_table(results: dict[str, dict[str, dict[str, float]]], b: int) -> Non
 
 
 def main(argv: Sequence[str] | None = None) -> None:
+    """Time the models of ``--models`` and print the tables."""
     parser = argparse.ArgumentParser(prog="python -m bench.models", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--models", nargs="+", default=["2xi-rk4", "st-rk4", "node2-rk4"], help="<motion>-<solver>"

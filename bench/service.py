@@ -74,6 +74,7 @@ def write_store(root: Path, jacobian: str) -> Path:
 
 
 def free_port() -> int:
+    """A free TCP port on localhost."""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port: int = sock.getsockname()[1]
@@ -142,6 +143,7 @@ class Cell:
     inference_ms: list[float]
 
     def row(self) -> tuple[float, float, float, float, float]:
+        """The table row: requests/s, p50 and p99 latency [ms], mean batch scenes, median inference [ms]."""
         lat = np.asarray(self.latencies_ms)
         return (
             self.done / self.seconds,
@@ -230,6 +232,7 @@ async def load(url: str, body: bytes, concurrency: int, requests: int, seconds: 
 
 
 def main() -> None:
+    """Run the load cells against a local service and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--requests", type=int, default=320, help="requests per load cell at most")
     parser.add_argument("--seconds", type=float, default=20.0, help="seconds per load cell at most")

@@ -1,5 +1,6 @@
-"""highD/rounD readers, scene preprocessing, on-disk cache and datasets (and the SUMO generator in
-:mod:`mtpgo.data.synth`).
+"""highD/rounD readers, scene preprocessing, on-disk cache and datasets.
+
+The SUMO generator lives in :mod:`mtpgo.data.synth`.
 
 The scene-building path shared with the service is :func:`build_scene` with the road context types
 :class:`HighwayRoad` and :class:`RoundaboutRoad`. The names below are imported lazily (on first use), so

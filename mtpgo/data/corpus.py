@@ -113,8 +113,11 @@ def _train_sites(dataset: str, train: CorpusPart) -> list[int]:
 
 
 def _stale_ranges(raw: Path, family: str) -> bool:
-    """Whether ``raw`` holds no recordings, or recordings drawn from other ranges than ``family``'s
-    today (the generator gained a range, e.g. ramps): they are generated again."""
+    """Whether the recordings of ``raw`` are to be generated again.
+
+    True when ``raw`` holds no recordings, or recordings drawn from other ranges than ``family``'s
+    today (the generator gained a range, e.g. ramps).
+    """
     path = raw / "synth.json"
     if not path.is_file():
         return True
@@ -150,8 +153,10 @@ def build_corpus(
     fraction: float = 1.0,
     workers: int = 1,
 ) -> dict[str, Any]:
-    """Generate and prepare what is missing of the corpus (cached: a part whose spec is unchanged and
-    whose recordings exist is not generated again, and ``prepare`` skips a current cache).
+    """Generate and prepare what is missing of the corpus.
+
+    Cached: a part whose spec is unchanged and whose recordings exist is not generated again, and
+    ``prepare`` skips a current cache.
 
     Args:
         root: corpus folder (see the module docstring).

@@ -144,8 +144,10 @@ class SceneDataset(Dataset[Data]):
 
 
 def spread(total: int, n: int) -> list[int]:
-    """``n`` indices spread evenly over ``range(total)`` (all of them when ``n >= total``): a sample of
-    a split over all its recordings (splits are ordered by recording)."""
+    """``n`` indices spread evenly over ``range(total)`` (all of them when ``n >= total``).
+
+    A sample of a split over all its recordings (splits are ordered by recording).
+    """
     if n >= total:
         return list(range(total))
     return [(i * total) // n for i in range(n)] if n > 0 else []

@@ -160,8 +160,11 @@ class RoundaboutRoad(RoadBase):
         return type(self)(self.centre, inner_radius, outer_radius)
 
     def scene_turn(self, origin: tuple[float, float], context: str | None) -> tuple[bool, float]:
-        """``centre``: translated only; ``ring``: +x along counter-clockwise travel at the target's
-        bearing, the centre towards +y."""
+        """``(flip, rotation)`` of the scene frame of a target at world ``origin``.
+
+        ``centre``: translated only; ``ring``: +x along counter-clockwise travel at the target's
+        bearing, the centre towards +y.
+        """
         if self.check_context(context) != "ring":
             return False, 0.0
         bearing = np.arctan2(origin[1] - self.centre[1], origin[0] - self.centre[0])

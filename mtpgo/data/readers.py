@@ -1,5 +1,6 @@
-"""Readers for highD and rounD recordings, into world-frame tracks (metres, y up): one
-:class:`~mtpgo.data.recording.RecordingReader` subclass per file-format family, in :data:`READERS`.
+"""Readers for highD and rounD recordings, into world-frame tracks (metres, y up).
+
+One :class:`~mtpgo.data.recording.RecordingReader` subclass per file-format family, in :data:`READERS`.
 
 Conversions (see :mod:`mtpgo.data.formats` for the native layouts):
 

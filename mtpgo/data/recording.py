@@ -1,5 +1,8 @@
-"""Recordings in the world frame (metres, y up), and the reader base class every file-format family
-subclasses (:mod:`mtpgo.data.readers` holds the families and the registry of readers)."""
+"""Recordings in the world frame (metres, y up), and the reader base class.
+
+Every file-format family subclasses :class:`RecordingReader` (:mod:`mtpgo.data.readers` holds the
+families and the registry of readers).
+"""
 
 from __future__ import annotations
 
@@ -76,6 +79,7 @@ class RecordingFiles:
 
     @property
     def csvs(self) -> tuple[Path, Path, Path]:
+        """The three CSV files: tracks, tracks meta and recording meta."""
         return self.tracks, self.tracks_meta, self.recording_meta
 
 

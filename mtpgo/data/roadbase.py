@@ -1,5 +1,7 @@
-"""The base class of the road classes (:mod:`mtpgo.data.features`): what scene building, the cache,
-the report and the service ask of a road, whatever its kind."""
+"""The base class of the road classes (:mod:`mtpgo.data.features`).
+
+What scene building, the cache, the report and the service ask of a road, whatever its kind.
+"""
 
 from __future__ import annotations
 
@@ -57,8 +59,10 @@ class RoadBase(ABC):
         return np.abs(-states[..., 2] * np.sin(states[..., 6]) + states[..., 3] * np.cos(states[..., 6]))
 
     def completed(self, context: str, states: NDArray[np.float64]) -> tuple[RoadBase, tuple[str, ...]]:  # noqa: ARG002 (hook)
-        """This road with what ``context`` needs and it lacks estimated from world states (N, 7), and
-        the names of what was estimated."""
+        """This road completed for ``context``, and the names of what was estimated.
+
+        What ``context`` needs and the road lacks is estimated from world states (N, 7).
+        """
         return self, ()
 
     @abstractmethod

@@ -68,6 +68,7 @@ class Compiled(Generic[P, R]):
         self._lock = threading.Lock()
 
     def __call__(self, *args: P.args, **kwargs: P.kwargs) -> R:
+        """``fn(*args, **kwargs)``: compiled, or eager where compiling cannot apply or failed."""
         first = args[0] if args else None
         small = isinstance(first, torch.Tensor) and first.numel() < self.min_numel
         if small or self._failed or not compile_enabled() or _tracing():

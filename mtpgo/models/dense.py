@@ -75,7 +75,8 @@ class DenseGraph(NamedTuple):
         Args:
             steps: number of copies ``T``.
             nodes: rows ``N`` per copy (the length of ``slot``).
-            mask, sq_dist: (T, S, A, A) per step.
+            mask: (T, S, A, A) edge mask per step.
+            sq_dist: (T, S, A, A) squared distances per step.
         """
         s, a = self.node.shape
         t = torch.arange(steps, device=self.node.device)
@@ -145,8 +146,9 @@ def dense_sq_dist(slots: DenseSlots, pos: Tensor) -> Tensor:
 def gatv2_scores(
     x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor, negative_slope: float
 ) -> Tensor:
-    r"""GATv2 attention logits of every slot pair: :math:`s_{ij} = a^\top \operatorname{LeakyReLU}(x^l_j +
-    x^r_i + w_{ij} \theta_e)`, per head.
+    r"""GATv2 attention logits of every slot pair, per head.
+
+    :math:`s_{ij} = a^\top \operatorname{LeakyReLU}(x^l_j + x^r_i + w_{ij} \theta_e)`.
 
     The (S, A, A, heads, C) pre-activation is built in place on one fresh tensor. With autograd on
     (and not tracing), a hand-written backward replaces autograd's: the gradients of the edge term and
@@ -204,8 +206,10 @@ def _formula_backward(
 
 @functools.cache
 def _kernels(negative_slope: float) -> tuple[Compiled[..., Tensor], Compiled[..., tuple[Tensor, ...]]]:
-    """The compiled forward and backward for one slope, closed over as a constant (a float argument
-    would become a 0-d tensor input, converted on every call)."""
+    """The compiled forward and backward for one slope, closed over as a constant.
+
+    A float argument would become a 0-d tensor input, converted on every call.
+    """
 
     def forward(x_l: Tensor, x_r: Tensor, weight: Tensor, w_edge: Tensor, att: Tensor) -> Tensor:
         return _formula_scores(x_l, x_r, weight, w_edge, att, negative_slope)

@@ -1,13 +1,13 @@
-"""Extended Kalman filter time update (paper section VI-C).
+r"""Extended Kalman filter time update (paper section VI-C).
 
 .. math::
-    \\hat x_{k+1} = \\Phi_h(\\hat x_k, u_k), \\qquad
-    P_{k+1} = F_k P_k F_k^\\top + G Q_k G^\\top, \\qquad
-    Q_k = \\begin{pmatrix} \\sigma_1^2 & \\rho\\sigma_1\\sigma_2 \\\\
-                           \\rho\\sigma_1\\sigma_2 & \\sigma_2^2 \\end{pmatrix}
+    \hat x_{k+1} = \Phi_h(\hat x_k, u_k), \qquad
+    P_{k+1} = F_k P_k F_k^\top + G Q_k G^\top, \qquad
+    Q_k = \begin{pmatrix} \sigma_1^2 & \rho\sigma_1\sigma_2 \\
+                           \rho\sigma_1\sigma_2 & \sigma_2^2 \end{pmatrix}
 
-:math:`\\Phi_h` is one solver step, :math:`F_k` the Jacobian of that step (see
-:mod:`mtpgo.models.solvers`) and :math:`G = \\Delta t\\,E` puts the input noise on the states the
+:math:`\Phi_h` is one solver step, :math:`F_k` the Jacobian of that step (see
+:mod:`mtpgo.models.solvers`) and :math:`G = \Delta t\,E` puts the input noise on the states the
 inputs drive (:meth:`mtpgo.models.motion.MotionModel.noise_gain`). The initial covariance
 :math:`P_0 = 10^{-5} I` is the caller's choice.
 
@@ -32,14 +32,14 @@ OneStep = Callable[[Tensor, Tensor, Tensor], Tensor]
 
 
 def process_noise(sigma: Tensor, rho: Tensor) -> Tensor:
-    """Input-noise covariance from standard deviations and correlation.
+    r"""Input-noise covariance from standard deviations and correlation.
 
     Args:
-        sigma: standard deviations :math:`(\\sigma_1, \\sigma_2) > 0`, shape (..., 2), in the inputs' units.
+        sigma: standard deviations :math:`(\sigma_1, \sigma_2) > 0`, shape (..., 2), in the inputs' units.
         rho: correlation in (-1, 1), shape (...,).
 
     Returns:
-        :math:`Q`, shape (..., 2, 2), symmetric positive definite for :math:`|\\rho| < 1`.
+        :math:`Q`, shape (..., 2, 2), symmetric positive definite for :math:`|\rho| < 1`.
     """
     s1, s2 = sigma[..., 0], sigma[..., 1]
     off = rho * s1 * s2
@@ -47,9 +47,9 @@ def process_noise(sigma: Tensor, rho: Tensor) -> Tensor:
 
 
 def process_noise_term(gain: Tensor, q: Tensor) -> Tensor:
-    """:math:`G Q G^\\top`: gain (S, 2), q (..., 2, 2) symmetric -> (..., S, S).
+    r""":math:`G Q G^\top`: gain (S, 2), q (..., 2, 2) symmetric -> (..., S, S).
 
-    Computed as :math:`(Q G^\\top)^\\top G^\\top` (equal for a symmetric ``Q``): only right-multiplications
+    Computed as :math:`(Q G^\top)^\top G^\top` (equal for a symmetric ``Q``): only right-multiplications
     by the constant matrix, which fold the batch into one matrix product (a broadcast left
     multiplication runs one tiny product per batch element, in torch and ONNX Runtime alike).
     """
@@ -58,12 +58,12 @@ def process_noise_term(gain: Tensor, q: Tensor) -> Tensor:
 
 
 def time_update(cov: Tensor, transition: Tensor, noise: Tensor) -> Tensor:
-    """:math:`P' = F P F^\\top + N`, symmetrised against rounding.
+    r""":math:`P' = F P F^\top + N`, symmetrised against rounding.
 
     Args:
         cov: :math:`P`, shape (..., S, S).
         transition: :math:`F`, broadcastable to (..., S, S) (a constant (S, S) matrix works).
-        noise: :math:`N = G Q G^\\top`, broadcastable to (..., S, S).
+        noise: :math:`N = G Q G^\top`, broadcastable to (..., S, S).
 
     Returns:
         :math:`P'`, shape (..., S, S), exactly symmetric.
@@ -87,9 +87,11 @@ _compiled_update = Compiled(_covariance_update, min_numel=8192)  # cov of ~64 ag
 
 
 def covariance_update(cov: Tensor, transition: Tensor, gain: Tensor, q: Tensor) -> Tensor:
-    """:func:`time_update` with the noise :func:`process_noise_term` of ``gain`` and ``q``, compiled
-    into a few fused loops where :mod:`mtpgo.models.compiled` applies (the products of tiny (S, S)
-    matrices are otherwise dozens of batched calls per step)."""
+    """:func:`time_update` with the noise :func:`process_noise_term` of ``gain`` and ``q``, compiled.
+
+    Compiled into a few fused loops where :mod:`mtpgo.models.compiled` applies (the products of tiny
+    (S, S) matrices are otherwise dozens of batched calls per step).
+    """
     # contiguous: the first step's covariance is an expanded identity, a layout of its own to compile
     return _compiled_update(cov.contiguous(), transition.contiguous(), gain, q.contiguous())
 
@@ -97,7 +99,7 @@ def covariance_update(cov: Tensor, transition: Tensor, gain: Tensor, q: Tensor) 
 def reference_jacobian(
     one_step: OneStep, state: Tensor, u: Tensor, static: Tensor, batched: bool = True
 ) -> Tensor:
-    """Jacobian of a one-step map by automatic differentiation (the reference path).
+    r"""Jacobian of a one-step map by automatic differentiation (the reference path).
 
     Args:
         one_step: ``(state (S,) or (B, S), u, static) -> next state``, written for any leading dims.
@@ -110,7 +112,7 @@ def reference_jacobian(
             adaptive samples share one step-size sequence there, as in the forward pass).
 
     Returns:
-        :math:`\\partial x_{k+1} / \\partial x_k`, shape (..., S, S).
+        :math:`\partial x_{k+1} / \partial x_k`, shape (..., S, S).
     """
     n = state.shape[-1]
     lead = torch.broadcast_shapes(state.shape[:-1], u.shape[:-1], static.shape[:-1])

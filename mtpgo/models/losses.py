@@ -128,7 +128,9 @@ def ewta_loss(mean: Tensor, target: Tensor, mask: Tensor, k: int) -> Tensor:
     schedule lowers ``k`` from ``M`` to 1 so that components spread out over the modes.
 
     Args:
-        mean: (N, M, H, 2); target: (N, H, 2); mask: (N, H) bool.
+        mean: (N, M, H, 2) component means.
+        target: (N, H, 2) ground-truth positions.
+        mask: (N, H) bool.
         k: number of winners, ``1 <= k <= M``.
 
     Returns:

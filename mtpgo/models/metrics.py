@@ -143,6 +143,11 @@ class MetricAccumulator:
         """Add one batch (shapes as :func:`agent_metrics`).
 
         Args:
+            pi: (N, M) mixture weights.
+            mean: (N, M, H, 2) component means.
+            cov: (N, M, H, 2, 2) component covariances.
+            target: (N, H, 2) ground-truth positions.
+            mask: (N, H) bool, agent observed at that future step.
             agent_mask: optional (N,) bool selecting the agents to count (e.g. ``batch.is_target``).
         """
         if agent_mask is not None:

@@ -116,13 +116,15 @@ class GATPlus(nn.Module):
         return self.log_bandwidth.exp()
 
     def forward(self, x: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
+        """Nodes ``x`` (N, in) over edges ``edge_index`` (2, E) at ``sq_dist`` (E,) [m^2] -> (N, out)."""
         weight = torch.exp(-sq_dist * torch.exp(-2.0 * self.log_bandwidth))  # (E,)
         out: Tensor = self.lin(x) + self.gat(x, edge_index, weight[:, None])
         return out
 
     def forward_dense(self, x: Tensor, graph: DenseGraph) -> Tensor:
-        r"""The same layer over dense padded graphs (no scatter): equal to :meth:`forward` on the edges
-        of ``graph.mask``.
+        r"""The same layer over dense padded graphs (no scatter).
+
+        Equal to :meth:`forward` on the edges of ``graph.mask``.
 
         With :math:`x^l = \Theta_l x`, :math:`x^r = \Theta_r x` gathered into (S, A, heads, C) slots,
         :math:`e_{sij} = x^l_{sj} + x^r_{si} + \Theta_e w_{sij}` and :math:`s_{sij} = a^\top
@@ -188,6 +190,7 @@ class GNN(nn.Module):
         )
 
     def forward(self, x: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
+        """The layers in turn (ELU between them), shapes as :meth:`GATPlus.forward`."""
         for i, layer in enumerate(self.layers):
             if i:
                 x = F.elu(x)
@@ -245,6 +248,7 @@ class GraphGRUCell(nn.Module):
         return _gru_update(gx, self.gnn_h(h, edge_index, sq_dist), h)
 
     def forward(self, f: Tensor, h: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
+        """The new hidden state (N, hidden) from input ``f`` and hidden state ``h``."""
         return self.step(self.input_gates(f, edge_index, sq_dist), h, edge_index, sq_dist)
 
     def input_gates_dense(self, f: Tensor, graph: DenseGraph) -> Tensor:
@@ -295,7 +299,8 @@ def temporal_attention(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor
 
     Args:
         query: (N, C).
-        keys, values: (N, T, C).
+        keys: (N, T, C).
+        values: (N, T, C).
         mask: (N, T) bool, the steps that may be attended (at least one per agent).
         scale: factor of the logits (``1 / sqrt(C)``).
 

@@ -81,6 +81,7 @@ class Encoder(nn.Module):
         self.mixture = nn.Linear(hid, config.components)
 
     def forward(self, x: Tensor, hist_mask: Tensor, pos: Tensor, edge_index: Tensor) -> tuple[Tensor, Tensor]:
+        """``(enc, pi)`` of the history (shapes in the class docstring)."""
         n, t = hist_mask.shape
         live = present_edges(edge_index, hist_mask)  # (E, T)
         sq = edge_sq_dist(edge_index, pos)  # (E, T)
@@ -160,6 +161,7 @@ class Decoder(nn.Module):
         edge_index: Tensor,
         sq_dist: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """One decoder step: ``(h, u, sigma, rho)`` (shapes in the class docstring)."""
         h = self.cell(self._cell_input(kin, h, enc, keys, hist_mask), h, edge_index, sq_dist)
         return self._outputs(h)
 
@@ -242,8 +244,10 @@ class MTPGO(nn.Module):
         )
 
     def predict(self, batch: Batch, calibrated: bool = True) -> Prediction:
-        """The prediction users get: :meth:`forward` in eval mode, then :meth:`calibrate` (unless not
-        ``calibrated``: the raw mixture the network outputs)."""
+        """The prediction users get: :meth:`forward` in eval mode, then :meth:`calibrate`.
+
+        With ``calibrated`` false: the raw mixture the network outputs.
+        """
         self.eval()
         pred = self(batch)
         return self.calibrate(pred) if calibrated else pred
@@ -271,10 +275,12 @@ class MTPGO(nn.Module):
             x: (N, T, 9) history features; ``x[:, -1, :7]`` is the t0 kinematics.
             hist_mask: (N, T) bool; ``hist_mask[:, -1]`` all True.
             batch: (N,) int64 scene index.
-            length, width: (N,) vehicle size [m].
+            length: (N,) vehicle length [m].
+            width: (N,) vehicle width [m].
             edge_index: (2, E) all within-scene pairs (:func:`~mtpgo.models.network.scene_edges` of
                 ``batch``); computed here when ``None``.
-            y, fut_mask: (N, H, 7) / (N, H) ground truth, only for teacher forcing.
+            y: (N, H, 7) ground truth, only for teacher forcing.
+            fut_mask: (N, H) bool, the observed steps of ``y``.
             teacher_forcing: probability of feeding ``y`` to the decoder (``y`` required if > 0).
 
         Returns:

@@ -1,11 +1,11 @@
-"""One-step ODE solvers for the motion models, with the Jacobian of the step they take.
+r"""One-step ODE solvers for the motion models, with the Jacobian of the step they take.
 
 The motion models are autonomous over one step: the input ``u`` is held constant for the step, and the
 caller closes over it, so a solver only ever sees ``f(x)``. Every solver advances ``x`` by one step ``h``
 (``mtpgo.scene.DT`` = 0.2 s in this project) and can also return
 
 .. math::
-    F = \\frac{\\partial x_{k+1}}{\\partial x_k},
+    F = \frac{\partial x_{k+1}}{\partial x_k},
 
 the state-transition matrix of the extended Kalman filter's time update.
 
@@ -16,10 +16,10 @@ Which step each Jacobian differentiates:
   model Jacobian :math:`J_f` through the stages:
 
   .. math::
-      k_i = f\\Big(x + h \\sum_j a_{ij} k_j\\Big), \\quad
-      \\frac{\\partial k_i}{\\partial x} = J_f(\\text{stage}_i)
-          \\Big(I + h \\sum_j a_{ij} \\frac{\\partial k_j}{\\partial x}\\Big), \\quad
-      F = I + h \\sum_i b_i \\frac{\\partial k_i}{\\partial x}.
+      k_i = f\Big(x + h \sum_j a_{ij} k_j\Big), \quad
+      \frac{\partial k_i}{\partial x} = J_f(\text{stage}_i)
+          \Big(I + h \sum_j a_{ij} \frac{\partial k_j}{\partial x}\Big), \quad
+      F = I + h \sum_i b_i \frac{\partial k_i}{\partial x}.
 
   This agrees with automatic differentiation of :meth:`Solver.step` to rounding error (tested). The
   original MTP-GO implementation instead took a forward-Euler Jacobian :math:`I + h J_f(x)` whatever the
@@ -31,7 +31,7 @@ Which step each Jacobian differentiates:
   integrating the variational equation together with the state,
 
   .. math::
-      \\dot x = f(x), \\quad \\dot\\Phi = J_f(x)\\,\\Phi, \\quad \\Phi(0) = I, \\quad F = \\Phi(h),
+      \dot x = f(x), \quad \dot\Phi = J_f(x)\,\Phi, \quad \Phi(0) = I, \quad F = \Phi(h),
 
   so it is the solver's approximation of the Jacobian of the exact flow over one step. The step-size
   control watches the state only, so the state takes exactly the steps :meth:`Solver.step` takes, and
@@ -244,10 +244,10 @@ class Solver(ABC):
 
 
 class RungeKuttaSolver(Solver):
-    """Fixed-step explicit Runge-Kutta method given by a Butcher tableau.
+    r"""Fixed-step explicit Runge-Kutta method given by a Butcher tableau.
 
     .. math::
-        k_i = f\\Big(x_k + h \\sum_{j<i} a_{ij} k_j\\Big), \\qquad x_{k+1} = x_k + h \\sum_i b_i k_i
+        k_i = f\Big(x_k + h \sum_{j<i} a_{ij} k_j\Big), \qquad x_{k+1} = x_k + h \sum_i b_i k_i
 
     Args:
         name: registry name, a key of :data:`TABLEAUS`.

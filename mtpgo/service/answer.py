@@ -37,8 +37,10 @@ log = logging.getLogger(__name__)
 
 
 def check_limits(request: PredictRequest, settings: Settings) -> None:
-    """:class:`PayloadTooLarge` (413) for too many scenes, agents per scene or per request, or states
-    per history."""
+    """:class:`PayloadTooLarge` (413) for a request over the size limits.
+
+    Too many scenes, agents per scene or per request, or states per history.
+    """
     problems: list[ErrorDetail] = []
     if len(request.scenes) > settings.max_scenes:
         message = f"{len(request.scenes)} scenes, at most {settings.max_scenes} per request"
@@ -99,9 +101,12 @@ def _prepare(
 
 @dataclass(frozen=True)
 class Answer:
-    """The answer to a predict request: the :class:`~mtpgo.service.schemas.PredictResponse` body as
-    plain data (agents' means and covariances as numpy arrays, see
-    :func:`~mtpgo.service.prepare.agent_predictions`; :meth:`json` encodes it) and its timing."""
+    """The answer to a predict request and its timing.
+
+    The :class:`~mtpgo.service.schemas.PredictResponse` body as plain data (agents' means and
+    covariances as numpy arrays, see :func:`~mtpgo.service.prepare.agent_predictions`; :meth:`json`
+    encodes it).
+    """
 
     body: dict[str, Any]
     timing: Timing
@@ -175,8 +180,11 @@ async def run_predict(
 
 
 def _check_output(model_id: str, k: int, scene: PreparedScene, out: SceneOutput) -> None:
-    """A finite output (else a model fault, 500) whose means stay within what any agent can reach
-    at :data:`~mtpgo.service.schemas.MAX_SPEED` (else inputs the model cannot take, 422)."""
+    """Check that the output is finite and physically reachable.
+
+    A finite output (else a model fault, 500) whose means stay within what any agent can reach at
+    :data:`~mtpgo.service.schemas.MAX_SPEED` (else inputs the model cannot take, 422).
+    """
     if not out.finite():
         message = f"model {model_id} gave a non-finite prediction for scene {k}"
         log.error("%s (model fault: valid input, NaN or infinite output)", message)

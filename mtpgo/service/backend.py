@@ -73,7 +73,10 @@ def split(
 
 
 def calibrate_output(output: SceneOutput, calibration: Calibration) -> SceneOutput:
-    """``output`` with ``calibration`` applied (:func:`mtpgo.models.calibration.apply_calibration`, the
-    function :meth:`mtpgo.models.predictor.MTPGO.predict` uses); the means are shared, not copied."""
+    """``output`` with ``calibration`` applied; the means are shared, not copied.
+
+    :func:`mtpgo.models.calibration.apply_calibration`, the function
+    :meth:`mtpgo.models.predictor.MTPGO.predict` uses.
+    """
     pi, cov = apply_calibration(calibration, torch.from_numpy(output.pi), torch.from_numpy(output.cov))
     return SceneOutput(pi.numpy(), output.mean, cov.numpy())

@@ -219,8 +219,11 @@ class Batcher(Generic[In, Out]):
             return batch
 
     def _drop_gone(self) -> None:
-        """Before queued items count toward a batch: forget those whose client has gone, answer those
-        past their deadline (504)."""
+        """Drop queued items that will not be batched.
+
+        Before queued items count toward a batch: forget those whose client has gone, answer those past
+        their deadline (504).
+        """
         now = time.perf_counter()
         if any(item.future.cancelled() or now > item.deadline for item in self._items):
             self._items = deque(self._live(list(self._items)))

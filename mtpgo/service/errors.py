@@ -144,8 +144,10 @@ class NonFinitePrediction(InferenceFailed):
 
 
 class SolverGaveUp(ServiceError):
-    """The model's adaptive solver went past its evaluation budget on these scenes (422): their
-    histories are too erratic to integrate (the inference thread goes on with other work)."""
+    """The model's adaptive solver went past its evaluation budget on these scenes (422).
+
+    Their histories are too erratic to integrate (the inference thread goes on with other work).
+    """
 
     status = 422
     code = "solver_gave_up"

@@ -102,8 +102,10 @@ def _column(states: Sequence[State], names: tuple[str, ...], loc: Loc) -> NDArra
 
 
 def _gradient(values: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``numpy.gradient(values, t, axis=0, edge_order=2)`` (edge order 1 for two samples), written out:
-    the same second-order formulas for uneven spacing at about half the general function's cost."""
+    """``numpy.gradient(values, t, axis=0, edge_order=2)`` (edge order 1 for two samples), written out.
+
+    The same second-order formulas for uneven spacing at about half the general function's cost.
+    """
     f = values
     if len(t) < 3:
         slope = (f[1] - f[0]) / (t[1] - t[0])

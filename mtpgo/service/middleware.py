@@ -1,5 +1,7 @@
-"""Pure ASGI middleware: request metrics, the request-body limit (413 with an error body), and HEAD and
-OPTIONS for every route."""
+"""Pure ASGI middleware.
+
+Request metrics, the request-body limit (413 with an error body), and HEAD and OPTIONS for every route.
+"""
 
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ class RequestMetricsMiddleware:
         self.metrics = metrics
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Pass the request on; count and time it once answered."""
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
@@ -71,6 +74,7 @@ class BodyLimitMiddleware:
         return f"request body of {size} bytes is over the limit of {self.max_bytes} bytes"
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Pass the request on, answering 413 once its body goes over ``max_bytes``."""
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
@@ -95,8 +99,10 @@ class BodyLimitMiddleware:
 
 
 class MethodsMiddleware:
-    """``HEAD`` on a ``GET`` route is that ``GET`` (the server sends no body); ``OPTIONS`` on any
-    route answers 204 with ``Allow`` (both were 405).
+    """``HEAD`` and ``OPTIONS`` for every route (both were 405).
+
+    ``HEAD`` on a ``GET`` route is that ``GET`` (the server sends no body); ``OPTIONS`` on any route
+    answers 204 with ``Allow``.
 
     Args:
         app: the wrapped ASGI app (its ``routes`` say which methods a path allows).
@@ -124,6 +130,7 @@ class MethodsMiddleware:
         return methods
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Answer ``HEAD`` and ``OPTIONS`` where the app would not; pass everything else on."""
         if scope["type"] == "http" and scope["method"] in ("HEAD", "OPTIONS"):
             allowed = self._allowed(scope)
             if scope["method"] == "OPTIONS" and allowed:

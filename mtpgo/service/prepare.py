@@ -94,8 +94,10 @@ def _road(scene: SceneInput, dataset: str, y_sign: float) -> Road:
 def prepare_scene(
     scene: SceneInput, index: int, dataset: str, steps: int, context: str | None = None
 ) -> PreparedScene:
-    """Validate and convert scene ``index`` of a request for a model of ``dataset`` reading ``steps``
-    in road ``context`` (``None``: the data set's paper context).
+    """Validate and convert scene ``index`` of a request.
+
+    For a model of ``dataset`` reading ``steps`` in road ``context`` (``None``: the data set's paper
+    context).
 
     Raises:
         InvalidInput: every problem found in the scene, each with its JSON path.

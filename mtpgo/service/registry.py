@@ -26,8 +26,10 @@ SceneRunner = Callable[[list[PreparedScene]], list[SceneOutput]]
 
 @dataclass
 class LoadedModel:
-    """A servable model: its facts, the history length it reads, its batcher and the calibration that
-    ``/predict`` applies to the batcher's raw outputs (``None``: none fitted).
+    """A servable model.
+
+    Its facts, the history length it reads, its batcher and the calibration that ``/predict`` applies to
+    the batcher's raw outputs (``None``: none fitted).
 
     ``metrics_verified``: its metrics come from a sidecar whose sha256 matched the checkpoint (only
     those rank it for the default; a checkpoint's own claims do not).
@@ -62,10 +64,13 @@ def _rank(model: LoadedModel) -> tuple[float, int, str]:
 
 
 def _pick_default(candidates: list[LoadedModel]) -> LoadedModel:
-    """Automatic default of one road type: the best test ADE, but an ONNX-served model whose ADE is
-    within :data:`DEFAULT_ADE_MARGIN` of the best one beats a torch-served one (it answers several
-    times faster); then :func:`_rank`. Models tested on sites their training never saw are preferred
-    to models tested on their own training sites: the two ADEs do not compare."""
+    """Automatic default of one road type.
+
+    The best test ADE, but an ONNX-served model whose ADE is within :data:`DEFAULT_ADE_MARGIN` of the
+    best one beats a torch-served one (it answers several times faster); then :func:`_rank`. Models
+    tested on sites their training never saw are preferred to models tested on their own training
+    sites: the two ADEs do not compare.
+    """
     unseen = [m for m in candidates if m.info.tested_on == "unseen sites" and math.isfinite(_ade(m))]
     candidates = unseen or candidates
     best = min(_ade(m) for m in candidates)

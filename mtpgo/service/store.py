@@ -105,8 +105,9 @@ def _data_facts(training: dict[str, Any]) -> dict[str, Any]:
 
 
 def model_info(model: MTPGO, meta: dict[str, Any], checkpoint: str, sha256: str, backend: str) -> ModelInfo:
-    """The :class:`ModelInfo` of a loaded model (``meta``: its verified sidecar, else the checkpoint's
-    metadata).
+    """The :class:`ModelInfo` of a loaded model.
+
+    ``meta``: its verified sidecar, else the checkpoint's metadata.
 
     Test metrics are read from ``meta["metrics"]`` (numbers only); ``meta["training"]`` is reported as
     the training facts, or, without that key, every other metadata entry; absolute paths in them are
@@ -254,8 +255,10 @@ def load_model(path: Path, settings: Settings, metrics: ServiceMetrics) -> Loade
 
 
 def _canonical_first(store: Path, path: Path) -> tuple[bool, str]:
-    """Load order: checkpoints at their place in a data-set folder first, so that a stray file
-    claiming the same id is the duplicate refused."""
+    """Load order: checkpoints at their place in a data-set folder first.
+
+    So a stray file claiming the same id is the duplicate refused.
+    """
     parts = path.relative_to(store).parts
     return (not (len(parts) == 2 and parts[0] in DATASET_ROAD), path.as_posix())
 

@@ -75,8 +75,10 @@ def fit_model_calibration(
 
 
 def calibrate_checkpoint(path: Path, cache: Path, split: str = "val", out: Path | None = None) -> Calibration:
-    """Fit the calibration of the checkpoint ``path`` on ``split`` of the scene cache ``cache`` and save
-    the checkpoint (its weights and meta unchanged) to ``out`` (default: in place)."""
+    """Fit the calibration of the checkpoint ``path`` on ``split`` of the scene cache ``cache``.
+
+    The checkpoint is saved (its weights and meta unchanged) to ``out`` (default: in place).
+    """
     from mtpgo.data.cache import load_split
 
     model, meta = load_checkpoint(path)
@@ -88,8 +90,10 @@ def calibrate_checkpoint(path: Path, cache: Path, split: str = "val", out: Path 
 
 
 def calibrate_store_entry(store: Path, model_id: str, cache: Path, split: str = "val") -> dict[str, Any]:
-    """Fit the calibration of a store entry on ``split``, re-evaluate it on the test split (inference
-    timing kept from the sidecar) and rewrite the entry with :func:`~mtpgo.training.store.write_entry`.
+    """Fit the calibration of a store entry on ``split`` and rewrite the entry.
+
+    The entry is re-evaluated on the test split (inference timing kept from the sidecar) and rewritten
+    with :func:`~mtpgo.training.store.write_entry`.
 
     Returns:
         The new sidecar.

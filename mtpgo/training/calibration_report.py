@@ -1,5 +1,7 @@
-"""The report's calibration section and figures, from the store's ``uncertainty`` and ``calibration``
-sidecar blocks (:func:`mtpgo.training.evaluate.full_evaluation`).
+"""The report's calibration section and figures.
+
+From the store's ``uncertainty`` and ``calibration`` sidecar blocks
+(:func:`mtpgo.training.evaluate.full_evaluation`).
 
 - A table per data set: test coverage of the 50/90/95 % HPD regions and of the top component's 95 %
   ellipse, ANLL, minADE_6/minFDE_6, Brier-minFDE and the mode ECE, of the raw mixture and the
@@ -68,8 +70,11 @@ def _cell(entry: dict[str, Any], key: str, fmt: str) -> str:
 
 
 def format_uncertainty(result: dict[str, Any]) -> str:
-    """Plain-text lines of a :func:`~mtpgo.training.evaluate.full_evaluation` result's uncertainty
-    metrics and calibration (``raw -> calibrated`` where they differ), for ``mtpgo evaluate``."""
+    """Plain-text lines of an evaluation's uncertainty metrics and calibration, for ``mtpgo evaluate``.
+
+    From a :func:`~mtpgo.training.evaluate.full_evaluation` result (``raw -> calibrated`` where they
+    differ).
+    """
     cells = [f"{name} {_cell(result, key, fmt)}" for name, key, fmt in _COLUMNS]
     return f"uncertainty (all agents; calibration: {_fit(result)}): " + ", ".join(cells)
 

@@ -39,8 +39,9 @@ def _train_flags() -> list[str]:
 
 
 def _train_config(args: argparse.Namespace) -> Any:
-    """The TrainConfig of ``mtpgo train``'s flags: ``--config``'s file with the given flags over it,
-    or the flags over the dataclass defaults.
+    """The TrainConfig of ``mtpgo train``'s flags.
+
+    ``--config``'s file with the given flags over it, or the flags over the dataclass defaults.
 
     Raises:
         ValueError: a bad ``--config`` file or flag value, or neither ``--config`` nor

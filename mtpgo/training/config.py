@@ -166,9 +166,10 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict`; also reads the flat dicts written before ``model`` existed (the
-        model fields beside the others, the ones added since read as they meant then,
-        :func:`~mtpgo.models.build.with_legacy_defaults`).
+        """Inverse of :meth:`to_dict`; also reads the flat dicts written before ``model`` existed.
+
+        Those hold the model fields beside the others; the ones added since are read as they meant then
+        (:func:`~mtpgo.models.build.with_legacy_defaults`).
 
         Raises:
             ValueError: unknown keys (listing the valid ones) or invalid values.

@@ -162,7 +162,7 @@ class _NoiseBasis:
 def fit_baseline_noise(
     config: ModelConfig, train: Dataset[Data], scenes: int = 512
 ) -> tuple[tuple[float, float], dict[str, Any]]:
-    """Fit the baseline's :math:`(\\sigma_1, \\sigma_2)` on training scenes (see the module docstring).
+    r"""Fit the baseline's :math:`(\sigma_1, \sigma_2)` on training scenes (see the module docstring).
 
     Args:
         config: a baseline's config (``cv``, ``ca``, ``ctrv``, ``ctra``).

@@ -126,7 +126,7 @@ def _metric(entry: dict[str, Any] | None, test_set: str, key: str) -> float:
 
 
 def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
-    """The corpus issue's targets per data set, as Markdown bullets (all agents, RK4 entries):
+    """The corpus issue's targets per data set, as Markdown bullets (all agents, RK4 entries).
 
     1. on unseen sites every learned model beats CTRA on ADE, FDE and MR;
     2. on unseen sites the best learned ADE is at most a third of CV's;
@@ -174,8 +174,11 @@ def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
-    """The results' Markdown section: per store entry the ADE (all agents) on held-out recordings of
-    its training sites, on unseen sites, their ratio (the generalisation gap) and on out-of-range sites."""
+    """The results' Markdown section on generalisation.
+
+    Per store entry the ADE (all agents) on held-out recordings of its training sites, on unseen sites,
+    their ratio (the generalisation gap) and on out-of-range sites.
+    """
     from mtpgo.training.store import trained_on_corpus
 
     head = ["## Generalisation to unseen sites", ""]

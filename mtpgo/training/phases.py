@@ -101,8 +101,11 @@ def phase_ade(
 
 
 def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -> list[str]:
-    """The results' Markdown section: rounD test ADE by phase for the baselines in the store and the best
-    learned entry of the paper's road context (the standard test split's)."""
+    """The results' Markdown section: rounD test ADE by phase.
+
+    For the baselines in the store and the best learned entry of the paper's road context (the standard
+    test split's).
+    """
     from mtpgo.data.cache import load_split
     from mtpgo.data.synth.scenarios import RoundaboutScenario, get_scenario
     from mtpgo.models.build import load_checkpoint

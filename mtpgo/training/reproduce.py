@@ -146,8 +146,11 @@ def _add_baseline(entry: GridEntry, opts: ReproduceOptions, data: _Data) -> None
 
 
 def _take_init(entry: GridEntry, opts: ReproduceOptions, run: Path) -> None:
-    """Copy the store's checkpoint of ``entry`` to ``RUN/init.pt`` and what it was trained on to
-    ``RUN/init.json`` (a resumed run keeps the init it has: the store may hold its result by now)."""
+    """Copy the store's checkpoint of ``entry`` to ``RUN/init.pt``, its training facts to ``init.json``.
+
+    What it was trained on goes to ``RUN/init.json``; a resumed run keeps the init it has (the store
+    may hold its result by now).
+    """
     if opts.resume and (run / "init.pt").is_file():
         return
     for name in ("init.pt", "init.json"):

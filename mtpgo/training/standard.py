@@ -86,8 +86,9 @@ def _generate(spec: StandardSpec, raw: Path) -> float:
 
 
 def ensure_standard(datasets: Sequence[str] | None = None, root: Path = DEFAULT_ROOT) -> dict[str, Any]:
-    """Generate (``mtpgo data synth``) and prepare (``mtpgo data prepare``) what is missing of
-    ``datasets`` (``None``: every data set with a standard set, in registry order).
+    """Generate (``mtpgo data synth``) and prepare (``mtpgo data prepare``) what is missing.
+
+    Of ``datasets`` (``None``: every data set with a standard set, in registry order).
 
     Returns:
         The updated ``standard.json`` content: per dataset the spec, ``generate_s``, ``prepare_s``

@@ -153,8 +153,10 @@ def scrub_sidecars(store: Path) -> list[Path]:
 
 
 def scrub_checkpoints(store: Path) -> list[Path]:
-    """Strip absolute paths from the ``meta`` of every checkpoint of ``store`` (weights, config and
-    calibration unchanged) and put the new ``sha256`` into its sidecar; the rewritten checkpoints."""
+    """Strip absolute paths from the ``meta`` of every checkpoint of ``store``; the rewritten ones.
+
+    Weights, config and calibration are unchanged; the new ``sha256`` goes into the sidecar.
+    """
     changed = []
     for pt in sorted(Path(store).glob("*/*.pt")):
         model, meta = load_checkpoint(pt)

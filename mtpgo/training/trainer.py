@@ -123,8 +123,9 @@ INHERITED_FIELDS = ("hidden", "gnn_layers", "heads", "components", "history_step
 
 
 def init_config(cfg: TrainConfig) -> tuple[ModelConfig, MTPGO | None]:
-    """``cfg.model`` with what ``cfg.init``'s network fixes (:data:`INHERITED_FIELDS` and, unless
-    ``cfg.model`` gives them, the input bounds), and that network (``None`` without an init).
+    """``cfg.model`` with what ``cfg.init``'s network fixes, and that network (``None`` without an init).
+
+    The network fixes :data:`INHERITED_FIELDS` and, unless ``cfg.model`` gives them, the input bounds.
 
     Raises:
         ValueError: the init is of another data set or motion model.
@@ -223,8 +224,10 @@ def _over(session: Session) -> str:
 
 
 def train_epoch(session: Session) -> EpochResult:
-    """The optimizer steps of the current epoch from where it stands, until it ends or a stop
-    (``session.stop_reason`` set); ``last.pt`` is also written every ``checkpoint_minutes``."""
+    """The optimizer steps of the current epoch from where it stands, until it ends or a stop.
+
+    A stop sets ``session.stop_reason``; ``last.pt`` is also written every ``checkpoint_minutes``.
+    """
     cfg, progress, world = session.cfg, session.progress, session.world
     epoch, planned = progress.epoch, progress.planned_epochs
     weights = cfg.schedule(planned).at(epoch)
@@ -268,8 +271,11 @@ def train_epoch(session: Session) -> EpochResult:
 
 
 def end_epoch(session: Session, result: EpochResult) -> None:
-    """Validate (on the main rank), log the ``metrics.csv`` row, keep ``best.pt`` when the validation
-    ADE improved, refit the plan to the budget once the epoch is done and move to the next epoch."""
+    """End an epoch: validate, log, keep the best checkpoint, refit the plan and move on.
+
+    Validate (on the main rank), log the ``metrics.csv`` row, keep ``best.pt`` when the validation ADE
+    improved, refit the plan to the budget once the epoch is done and move to the next epoch.
+    """
     cfg, progress, world = session.cfg, session.progress, session.world
     done = result.done(progress, cfg.batch_size)
     planned, steps_here = result.planned, max(1, result.batches)

@@ -29,8 +29,10 @@ _ROUND = 2  # decimals of the extent [m]
 
 
 def meters_per_pixel(recording: Recording, manifest: dict[str, Any]) -> float:
-    """Scale of the recording's background image: the generator's, else its reader's convention
-    (:meth:`mtpgo.data.readers.RecordingReader.meters_per_pixel`)."""
+    """Scale of the recording's background image: the generator's, else its reader's convention.
+
+    See :meth:`mtpgo.data.readers.RecordingReader.meters_per_pixel`.
+    """
     site = manifest.get("site", {})
     if "imageMetersPerPixel" in site:
         return float(site["imageMetersPerPixel"])

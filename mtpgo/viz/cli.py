@@ -1,8 +1,8 @@
-"""``mtpgo plot``: draw a scene file with the predictions of one or more models to an image.
+r"""``mtpgo plot``: draw a scene file with the predictions of one or more models to an image.
 
 Example::
 
-    mtpgo plot mtpgo/service/examples/roundabout.json --model round/2xi-heun --model round/st-rk4 \\
+    mtpgo plot mtpgo/service/examples/roundabout.json --model round/2xi-heun --model round/st-rk4 \
         --server http://127.0.0.1:8000 --out fig.png
 """
 

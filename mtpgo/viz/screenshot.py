@@ -1,11 +1,11 @@
-"""Drive the viewer page in headless Chromium: open it, load an example, predict, take a screenshot.
+r"""Drive the viewer page in headless Chromium: open it, load an example, predict, take a screenshot.
 
 Uses Debian's ``chromium`` (``/usr/bin/chromium``) through the Python ``playwright`` package (a dev
 dependency; its bundled driver is used, ``playwright install`` is never needed). The screenshot
 of docs/viewer.md is made with a running service::
 
     mtpgo serve --port 8000 &
-    python -m mtpgo.viz.screenshot --server http://127.0.0.1:8000 --example roundabout \\
+    python -m mtpgo.viz.screenshot --server http://127.0.0.1:8000 --example roundabout \
         --model round/2xi-heun --model round/st-rk4 --out docs/img/viewer.png
 """
 

@@ -36,6 +36,7 @@ def approaching(start: tuple[float, float], speed: float, t: np.ndarray) -> np.n
 
 
 def main() -> None:
+    """Ask the service for a prediction of a roundabout scene and print it."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--base-url", default=None, help="service URL (default: $MTPGO_BASE_URL or :8000)")
     parser.add_argument("--model", default=None, help="model id (default: the service's roundabout default)")

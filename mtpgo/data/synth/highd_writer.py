@@ -83,7 +83,7 @@ class HighwayGeometry:
         return len(self.upper_markings) - 1, len(self.lower_markings) - 1
 
     def lane_ids(self, y_image: np.ndarray) -> np.ndarray:
-        """highD ``laneId`` of image ``y`` values: 1 + the number of markings at or above them."""
+        """HighD ``laneId`` of image ``y`` values: 1 + the number of markings at or above them."""
         markings = np.asarray(self.upper_markings + self.lower_markings)
         return 1 + np.searchsorted(markings, y_image, side="right")
 

@@ -36,8 +36,10 @@ _STOP_CLEARANCE: float = 10.0
 
 @dataclass(frozen=True)
 class AuxLane:
-    """An auxiliary lane of one road: from ``start`` to ``end`` (``s``, metres), fed by an on-ramp
-    and/or leading to an off-ramp."""
+    """An auxiliary lane of one road.
+
+    From ``start`` to ``end`` (``s``, metres), fed by an on-ramp and/or leading to an off-ramp.
+    """
 
     start: float
     end: float
@@ -197,8 +199,10 @@ def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
 
 
 def stop_edge(scn: HighwayScenario, road: int, position: float) -> tuple[str, float, int]:
-    """The recorded edge of road ``road`` at ``position`` (``s``): ``(edge id, position on it, lanes
-    added on its right)``; the last is 1 on an auxiliary lane's edge, whose main lanes shift by one.
+    """The recorded edge of road ``road`` at ``position`` (``s``).
+
+    Returns ``(edge id, position on it, lanes added on its right)``; the last is 1 on an auxiliary
+    lane's edge, whose main lanes shift by one.
 
     Raises:
         ValueError: ``position`` is not inside the recorded section.

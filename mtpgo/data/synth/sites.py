@@ -197,8 +197,11 @@ SITE_FAMILIES: Final[dict[str, SiteFamily]] = {
 
 
 def site_rngs(seed: int, count: int) -> list[np.random.Generator]:
-    """``count`` independent site generators from ``seed`` (independent of the traffic seeds of
-    :func:`mtpgo.data.synth.generate.recording_seeds`, which spawn from ``seed`` alone)."""
+    """``count`` independent site generators from ``seed``.
+
+    They are independent of the traffic seeds of :func:`mtpgo.data.synth.generate.recording_seeds`,
+    which spawn from ``seed`` alone.
+    """
     return [np.random.default_rng(s) for s in np.random.SeedSequence([seed, 1]).spawn(count)]
 
 

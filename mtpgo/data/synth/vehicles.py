@@ -1,5 +1,8 @@
-"""Vehicle classes of the synthetic traffic: SUMO vehicle/driver parameters per class, and the default
-class mixes of the highway (highD: Car, Truck) and roundabout (rounD classes) scenarios."""
+"""Vehicle classes of the synthetic traffic.
+
+SUMO vehicle/driver parameters per class, and the default class mixes of the highway (highD: Car,
+Truck) and roundabout (rounD classes) scenarios.
+"""
 
 from __future__ import annotations
 

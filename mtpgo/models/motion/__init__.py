@@ -72,8 +72,10 @@ MOTION_MODELS: dict[str, type[MotionModel]] = {
 
 
 class _RegistryView(Mapping[str, type[MotionModel]]):
-    """The rows of :data:`MOTION_MODELS` whose class passes ``keep``, read at every access (so a row
-    added to the table, such as a test's model, is in the view too)."""
+    """The rows of :data:`MOTION_MODELS` whose class passes ``keep``, read at every access.
+
+    So a row added to the table, such as a test's model, is in the view too.
+    """
 
     def __init__(self, keep: Callable[[type[MotionModel]], bool]) -> None:
         self._keep = keep

@@ -1,6 +1,6 @@
-"""The motion-model base class: input clamping, the solver call and the EKF time update.
+r"""The motion-model base class: input clamping, the solver call and the EKF time update.
 
-A motion model is a controllable ODE :math:`\\dot x = f(x, u; s)` with state ``x`` (positions first),
+A motion model is a controllable ODE :math:`\dot x = f(x, u; s)` with state ``x`` (positions first),
 input ``u = [u1, u2]`` predicted by the network (held constant over a step) and per-agent static
 parameters ``s`` (the single-track model's axle distances; empty for the others). A subclass declares its
 facts as class attributes and implements :meth:`MotionModel.derivative`,
@@ -41,14 +41,14 @@ _COMPILED_STEPS: weakref.WeakKeyDictionary[
 
 
 class MotionModel(nn.Module):
-    """Base class of the differentially constrained motion models.
+    r"""Base class of the differentially constrained motion models.
 
     Class attributes (the facts a subclass declares):
         name: registry name.
         state_names: state variables, ``x`` and ``y`` first.
         input_names: the two inputs ``u1, u2``.
         input_states: the states where ``u1`` and ``u2`` enter (their process noise enters there too).
-        default_bounds: symmetric input bounds ``(b1, b2)``, :math:`|u_i| \\le b_i`, in the inputs' units.
+        default_bounds: symmetric input bounds ``(b1, b2)``, :math:`|u_i| \le b_i`, in the inputs' units.
         static_names: per-agent static parameters (empty for most models).
         learnable: False for the baselines, whose inputs are ignored (no network needed).
         linear: True when :math:`f` is affine in the state, so its Jacobian is a constant (S, S) matrix
@@ -105,9 +105,12 @@ class MotionModel(nn.Module):
 
     @classmethod
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:  # noqa: ARG003 (hook)
-        """The inputs ``(u1, u2, valid)`` (P,) that drove this model between consecutive observed
-        kinematics ``a`` and ``b`` (P, 7), ``DT`` apart, of agents of ``length`` (P,) [m]
-        (:mod:`mtpgo.models.motion.implied`); ``None``: no physical meaning (keep ``default_bounds``)."""
+        """The inputs ``(u1, u2, valid)`` (P,) that drove this model from ``a`` to ``b``.
+
+        ``a`` and ``b`` (P, 7) are consecutive observed kinematics, ``DT`` apart, of agents of ``length``
+        (P,) [m] (:mod:`mtpgo.models.motion.implied`); ``None``: no physical meaning (keep
+        ``default_bounds``).
+        """
         return None
 
     @property
@@ -122,7 +125,7 @@ class MotionModel(nn.Module):
 
     # --- inputs and parameters -------------------------------------------------------------------------
     def clamp(self, u: Tensor) -> Tensor:
-        """HardTanh per input: :math:`u_i \\mapsto \\min(\\max(u_i, -b_i), b_i)`; u (..., 2) -> (..., 2)."""
+        r"""HardTanh per input: :math:`u_i \mapsto \min(\max(u_i, -b_i), b_i)`; u (..., 2) -> (..., 2)."""
         bounds = self.bounds.to(u.dtype)
         return torch.minimum(torch.maximum(u, -bounds), bounds)
 
@@ -168,13 +171,13 @@ class MotionModel(nn.Module):
         raise NotImplementedError
 
     def state_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
-        """Closed-form :math:`\\partial f / \\partial x`, shape (..., S, S) (``J[..., i, j] = df_i/dx_j``)."""
+        r"""Closed-form :math:`\partial f / \partial x`, shape (..., S, S) (``J[..., i, j] = df_i/dx_j``)."""
         _, jac = self.derivative_and_jacobian(state, u, static)
         shape = torch.broadcast_shapes(state.shape[:-1], u.shape[:-1], static.shape[:-1])
         return jac.expand(*shape, self.num_states, self.num_states)
 
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        """:math:`f` and :math:`\\partial f/\\partial x` together, sharing work.
+        r""":math:`f` and :math:`\partial f/\partial x` together, sharing work.
 
         The Jacobian is only broadcastable to (..., S, S): linear models return their constant (S, S)
         matrix. Subclasses override this (or :meth:`state_jacobian`, never both defaults).
@@ -182,7 +185,7 @@ class MotionModel(nn.Module):
         return self.derivative(state, u, static), self.state_jacobian(state, u, static)
 
     def noise_gain(self, dt: float) -> Tensor:
-        """Process-noise gain :math:`G = \\Delta t\\,E`, shape (S, 2).
+        r"""Process-noise gain :math:`G = \Delta t\,E`, shape (S, 2).
 
         ``E`` selects the states in :attr:`input_states`: column 0 (noise of ``u1``) is 1 at the state
         ``u1`` drives, column 1 at the state ``u2`` drives.
@@ -192,7 +195,7 @@ class MotionModel(nn.Module):
     def step(
         self, state: Tensor, u: Tensor, static: Tensor, solver: Solver, dt: float
     ) -> tuple[Tensor, Tensor]:
-        """One solver step with its state-transition matrix.
+        r"""One solver step with its state-transition matrix.
 
         Args:
             state: (..., S).
@@ -202,7 +205,7 @@ class MotionModel(nn.Module):
             dt: step [s].
 
         Returns:
-            next state (..., S) and :math:`F = \\partial x_{k+1} / \\partial x_k` (..., S, S).
+            next state (..., S) and :math:`F = \partial x_{k+1} / \partial x_k` (..., S, S).
         """
         x_next, jac = self._step(state, u, static, solver, dt)
         return x_next, jac.expand(*x_next.shape, x_next.shape[-1])
@@ -215,8 +218,11 @@ class MotionModel(nn.Module):
     def _batched_step(
         self, solver: Solver, dt: float
     ) -> Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]:
-        """:meth:`_step` of ``solver`` and ``dt``: compiled for the nonlinear models' batches with the
-        Runge-Kutta solvers (stages and Jacobian products are ~100 small ops per step), else plain."""
+        """:meth:`_step` of ``solver`` and ``dt``, compiled where that pays.
+
+        Compiled for the nonlinear models' batches with the Runge-Kutta solvers (stages and Jacobian
+        products are ~100 small ops per step), else plain.
+        """
         if self.linear or not solver.exportable:  # adaptive solvers: data-dependent control flow
             return lambda state, u, static: self._step(state, u, static, solver, dt)
         steps = _COMPILED_STEPS.setdefault(self, {})
@@ -240,12 +246,12 @@ class MotionModel(nn.Module):
         dt: float,
         jacobian: str = "closed",
     ) -> tuple[Tensor, Tensor]:
-        """EKF time update.
+        r"""EKF time update.
 
         .. math::
-            x_{k+1} = \\Phi_h(x_k, u_k), \\qquad P_{k+1} = F P_k F^\\top + G Q_k G^\\top
+            x_{k+1} = \Phi_h(x_k, u_k), \qquad P_{k+1} = F P_k F^\top + G Q_k G^\top
 
-        with :math:`\\Phi_h` the solver's step, :math:`F` its state Jacobian and :math:`G` from
+        with :math:`\Phi_h` the solver's step, :math:`F` its state Jacobian and :math:`G` from
         :meth:`noise_gain`.
 
         Args:

@@ -1,5 +1,7 @@
-"""Baselines without learning: constant velocity and acceleration (paper section VII), and the
-classical constant turn rate and velocity (CTRV) and constant turn rate and acceleration (CTRA) models.
+"""Baselines without learning.
+
+Constant velocity and acceleration (paper section VII), and the classical constant turn rate and
+velocity (CTRV) and constant turn rate and acceleration (CTRA) models.
 
 All four ignore their inputs; the predictor rolls them out with zero input and a constant process-noise
 covariance fitted on the training split (:func:`mtpgo.training.evaluate.fit_baseline_noise`).
@@ -22,10 +24,10 @@ __all__ = ["ConstantAcceleration", "ConstantTurnRate", "ConstantVelocity", "Turn
 
 
 class ConstantVelocity(DoubleIntegrator):
-    """CV: the 2XI model with zero input; the inputs are ignored and bounded to 0.
+    r"""CV: the 2XI model with zero input; the inputs are ignored and bounded to 0.
 
     .. math::
-        \\dot x = v_x, \\quad \\dot y = v_y, \\quad \\dot v_x = 0, \\quad \\dot v_y = 0
+        \dot x = v_x, \quad \dot y = v_y, \quad \dot v_x = 0, \quad \dot v_y = 0
 
     Process noise (if a caller gives one) enters ``vx, vy``: a white-noise-acceleration model.
     """
@@ -47,11 +49,11 @@ class ConstantVelocity(DoubleIntegrator):
 
 
 class ConstantAcceleration(TripleIntegrator):
-    """CA: the 3XI model with zero input; the inputs are ignored and bounded to 0.
+    r"""CA: the 3XI model with zero input; the inputs are ignored and bounded to 0.
 
     .. math::
-        \\dot x = v_x, \\ \\dot y = v_y, \\ \\dot v_x = a_x, \\ \\dot v_y = a_y, \\
-        \\dot a_x = 0, \\ \\dot a_y = 0
+        \dot x = v_x, \ \dot y = v_y, \ \dot v_x = a_x, \ \dot v_y = a_y, \
+        \dot a_x = 0, \ \dot a_y = 0
 
     Process noise (if a caller gives one) enters ``ax, ay``: a white-noise-jerk model.
     """
@@ -72,16 +74,16 @@ class ConstantAcceleration(TripleIntegrator):
 
 
 class TurnRateAcceleration(MotionModel):
-    """CTRA: constant turn rate and constant acceleration along the heading.
+    r"""CTRA: constant turn rate and constant acceleration along the heading.
 
     .. math::
-        \\dot x = v\\cos\\psi, \\ \\dot y = v\\sin\\psi, \\ \\dot\\psi = \\omega, \\ \\dot v = a, \\
-        \\dot a = 0, \\ \\dot\\omega = 0
+        \dot x = v\cos\psi, \ \dot y = v\sin\psi, \ \dot\psi = \omega, \ \dot v = a, \
+        \dot a = 0, \ \dot\omega = 0
 
     States ``x, y`` [m], ``psi`` [rad], ``v`` [m/s], ``a`` [m/s^2], ``omega`` [rad/s]. At t0 the
     heading is the data's ``psi``, the speed that of the velocity, ``a`` the acceleration along the
-    heading and :math:`\\omega = a_{lat} v / (v^2 + \\varepsilon^2)` from the acceleration across it
-    (:math:`a_{lat}/v`, kept finite near standstill; ``speed_floor`` :math:`\\varepsilon` = 1 m/s as in
+    heading and :math:`\omega = a_{lat} v / (v^2 + \varepsilon^2)` from the acceleration across it
+    (:math:`a_{lat}/v`, kept finite near standstill; ``speed_floor`` :math:`\varepsilon` = 1 m/s as in
     CL). Process noise enters ``omega`` (yaw acceleration [rad/s^2], ``sigma1``) and ``a`` (jerk
     [m/s^3], ``sigma2``). The inputs are ignored.
     """
@@ -143,11 +145,11 @@ class TurnRateAcceleration(MotionModel):
 
 
 class ConstantTurnRate(TurnRateAcceleration):
-    """CTRV: constant turn rate and constant speed, CTRA without the acceleration state.
+    r"""CTRV: constant turn rate and constant speed, CTRA without the acceleration state.
 
     .. math::
-        \\dot x = v\\cos\\psi, \\ \\dot y = v\\sin\\psi, \\ \\dot\\psi = \\omega, \\ \\dot v = 0, \\
-        \\dot\\omega = 0
+        \dot x = v\cos\psi, \ \dot y = v\sin\psi, \ \dot\psi = \omega, \ \dot v = 0, \
+        \dot\omega = 0
 
     Process noise enters ``omega`` (yaw acceleration [rad/s^2], ``sigma1``) and ``v`` (acceleration
     [m/s^2], ``sigma2``).

@@ -25,7 +25,7 @@ VX, VY, AX, AY, PSI = (KINEMATICS.index(k) for k in ("vx", "vy", "ax", "ay", "ps
 
 
 def speed(kin: Tensor) -> Tensor:
-    """:math:`\\|(v_x, v_y)\\|` (P,)."""
+    r""":math:`\|(v_x, v_y)\|` (P,)."""
     return torch.hypot(kin[:, VX], kin[:, VY])
 
 

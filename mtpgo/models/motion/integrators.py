@@ -19,17 +19,17 @@ __all__ = ["DoubleIntegrator", "IntegratorModel", "SingleIntegrator", "TripleInt
 
 
 class IntegratorModel(MotionModel):
-    """Chain of integrators per axis; the states are a prefix of ``mtpgo.scene.KINEMATICS``.
+    r"""Chain of integrators per axis; the states are a prefix of ``mtpgo.scene.KINEMATICS``.
 
     .. math::
-        \\dot x_i = x_{i+2} \\quad (i < S - 2), \\qquad
-        (\\dot x_{S-2}, \\dot x_{S-1}) = (u_1, u_2)
+        \dot x_i = x_{i+2} \quad (i < S - 2), \qquad
+        (\dot x_{S-2}, \dot x_{S-1}) = (u_1, u_2)
 
     The state Jacobian is the constant nilpotent shift :math:`A` (``linear = True``), so :math:`F` is a
     constant matrix (:math:`e^{hA}` for RK methods of order >= S/2 - 1) with no per-sample work.
 
-    With :math:`\\dot x = A x + B u` linear and ``u`` constant over the step, an explicit Runge-Kutta
-    step is itself linear, :math:`x_{k+1} = \\Phi x_k + \\Gamma u_k`, with :math:`\\Phi = F`. Those
+    With :math:`\dot x = A x + B u` linear and ``u`` constant over the step, an explicit Runge-Kutta
+    step is itself linear, :math:`x_{k+1} = \Phi x_k + \Gamma u_k`, with :math:`\Phi = F`. Those
     matrices are computed once per tableau and step (:meth:`discrete`), and the step is two small
     matrix products instead of the solver's stages (the same map; in an exported graph 2 nodes
     instead of about 170 per step).
@@ -63,10 +63,10 @@ class IntegratorModel(MotionModel):
         return self.derivative(state, u, static), self._shift.to(state.dtype)
 
     def discrete(self, tableau: Tableau, dt: float) -> tuple[Tensor, Tensor]:
-        """:math:`(\\Phi, \\Gamma)` of one explicit RK step of length ``dt``, float64 (S, S) and (S, 2).
+        r""":math:`(\Phi, \Gamma)` of one explicit RK step of length ``dt``, float64 (S, S) and (S, 2).
 
-        The stages of the augmented system :math:`z = (x, u)`, :math:`\\dot z = M z`, are
-        :math:`K_i = M (I + h \\sum_{j<i} a_{ij} K_j)` and the step is :math:`I + h \\sum_i b_i K_i`.
+        The stages of the augmented system :math:`z = (x, u)`, :math:`\dot z = M z`, are
+        :math:`K_i = M (I + h \sum_{j<i} a_{ij} K_j)` and the step is :math:`I + h \sum_i b_i K_i`.
         """
         key = (tableau, float(dt))
         cached = self._discrete.get(key)
@@ -109,10 +109,10 @@ class IntegratorModel(MotionModel):
 
 
 class SingleIntegrator(IntegratorModel):
-    """1XI: the network sets the velocity.
+    r"""1XI: the network sets the velocity.
 
     .. math::
-        \\dot x = u_1, \\qquad \\dot y = u_2
+        \dot x = u_1, \qquad \dot y = u_2
 
     Inputs: ``u1 = vx``, ``u2 = vy`` [m/s]; default bounds 12 and 60 m/s (the original's; the lateral
     bound is loose). States ``x, y`` [m].
@@ -133,10 +133,10 @@ class SingleIntegrator(IntegratorModel):
 
 
 class DoubleIntegrator(IntegratorModel):
-    """2XI: the network sets the acceleration.
+    r"""2XI: the network sets the acceleration.
 
     .. math::
-        \\dot x = v_x, \\quad \\dot y = v_y, \\quad \\dot v_x = u_1, \\quad \\dot v_y = u_2
+        \dot x = v_x, \quad \dot y = v_y, \quad \dot v_x = u_1, \quad \dot v_y = u_2
 
     Inputs: ``u1 = ax``, ``u2 = ay`` [m/s^2]; default bounds 8 and 10. States ``x, y`` [m],
     ``vx, vy`` [m/s].
@@ -158,11 +158,11 @@ class DoubleIntegrator(IntegratorModel):
 
 
 class TripleIntegrator(IntegratorModel):
-    """3XI: the network sets the jerk.
+    r"""3XI: the network sets the jerk.
 
     .. math::
-        \\dot x = v_x, \\ \\dot y = v_y, \\ \\dot v_x = a_x, \\ \\dot v_y = a_y, \\
-        \\dot a_x = u_1, \\ \\dot a_y = u_2
+        \dot x = v_x, \ \dot y = v_y, \ \dot v_x = a_x, \ \dot v_y = a_y, \
+        \dot a_x = u_1, \ \dot a_y = u_2
 
     Inputs: ``u1 = jx``, ``u2 = jy`` [m/s^3]; default bounds 18 and 22. States ``x, y`` [m],
     ``vx, vy`` [m/s], ``ax, ay`` [m/s^2].

@@ -20,13 +20,13 @@ __all__ = ["FirstOrderNODE", "NeuralODEModel", "ScalarMLP", "SecondOrderNODE"]
 
 
 class ScalarMLP(nn.Module):
-    """Scalar field :math:`g: \\mathbb{R}^{d} \\to \\mathbb{R}`, ``layers`` hidden ELU layers.
+    r"""Scalar field :math:`g: \mathbb{R}^{d} \to \mathbb{R}`, ``layers`` hidden ELU layers.
 
     .. math::
-        h_0 = z,\\quad h_l = \\mathrm{ELU}(W_l h_{l-1} + b_l),\\quad g(z) = w^\\top h_L + c
+        h_0 = z,\quad h_l = \mathrm{ELU}(W_l h_{l-1} + b_l),\quad g(z) = w^\top h_L + c
 
-    :meth:`value_and_grad` also returns :math:`\\partial g/\\partial z` in closed form (reverse chain
-    rule through the layers, with :math:`\\mathrm{ELU}'(a) = e^{\\min(a, 0)}`), as plain tensor
+    :meth:`value_and_grad` also returns :math:`\partial g/\partial z` in closed form (reverse chain
+    rule through the layers, with :math:`\mathrm{ELU}'(a) = e^{\min(a, 0)}`), as plain tensor
     operations that export to ONNX.
 
     Args:
@@ -140,8 +140,10 @@ class NeuralODEModel(MotionModel):
         return v1, v2, g1, g2
 
     def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
-        """The t0 values the fields are relative to: (..., 0), or (..., 2) for a relative model (its
-        t0 derivatives, ``relative_kinematics``)."""
+        """The t0 values the fields are relative to.
+
+        (..., 0), or (..., 2) for a relative model (its t0 derivatives, ``relative_kinematics``).
+        """
         if not self.relative or self.relative_kinematics is None:
             return super().static_params(length, width, kin)
         if kin is None:
@@ -160,17 +162,17 @@ class NeuralODEModel(MotionModel):
 
 
 class FirstOrderNODE(NeuralODEModel):
-    """NODE1: learned first-order dynamics of the position.
+    r"""NODE1: learned first-order dynamics of the position.
 
     .. math::
-        \\dot x = f_1(x, y, u_1), \\qquad \\dot y = f_2(x, y, u_2)
+        \dot x = f_1(x, y, u_1), \qquad \dot y = f_2(x, y, u_2)
 
     States ``x, y`` [m]; :math:`f_1, f_2` are :class:`ScalarMLP` fields (16 hidden, ELU) that read the
     positions in units of 50 m (highway agents lie up to 300 m from the target: keeps the MLPs' inputs
     O(1)) and output velocities in units of 10 m/s (``default_output_scale``: O(1) outputs reach highway
     speeds; see docs/library.md).
 
-    Relative (``ModelConfig.input_offset``): :math:`\\dot x = v_{x,0} + f_1, \\ \\dot y = v_{y,0} + f_2`
+    Relative (``ModelConfig.input_offset``): :math:`\dot x = v_{x,0} + f_1, \ \dot y = v_{y,0} + f_2`
     with the t0 velocity as static parameters, so zero fields are constant velocity (a field of
     absolute highway speeds from positions and one input is the ill-conditioned problem of 1XI).
     """
@@ -200,14 +202,14 @@ class FirstOrderNODE(NeuralODEModel):
 
 
 class SecondOrderNODE(NeuralODEModel):
-    """NODE2: integrator positions, learned velocity dynamics.
+    r"""NODE2: integrator positions, learned velocity dynamics.
 
     .. math::
-        \\dot x = v_x, \\quad \\dot y = v_y, \\quad
-        \\dot v_x = f_1(v_x, v_y, u_1), \\quad \\dot v_y = f_2(v_x, v_y, u_2)
+        \dot x = v_x, \quad \dot y = v_y, \quad
+        \dot v_x = f_1(v_x, v_y, u_1), \quad \dot v_y = f_2(v_x, v_y, u_2)
 
     States ``x, y`` [m], ``vx, vy`` [m/s]; :math:`f_1, f_2` are :class:`ScalarMLP` fields.
-    Relative (``ModelConfig.input_offset``): :math:`\\dot v_x = a_{x,0} + f_1`, :math:`\\dot v_y =
+    Relative (``ModelConfig.input_offset``): :math:`\dot v_x = a_{x,0} + f_1`, :math:`\dot v_y =
     a_{y,0} + f_2` with the t0 acceleration as static parameters, so zero fields are constant
     acceleration.
     """

@@ -17,11 +17,11 @@ __all__ = ["Curvature", "Curvilinear", "OrientationModel", "SingleTrack", "Unicy
 
 
 class OrientationModel(MotionModel):
-    """Heading-and-speed model with a model-specific turn rate :math:`\\chi`.
+    r"""Heading-and-speed model with a model-specific turn rate :math:`\chi`.
 
     .. math::
-        \\dot x = v\\cos\\psi, \\quad \\dot y = v\\sin\\psi, \\quad \\dot\\psi = \\chi(v, u_1),
-        \\quad \\dot v = u_2
+        \dot x = v\cos\psi, \quad \dot y = v\sin\psi, \quad \dot\psi = \chi(v, u_1),
+        \quad \dot v = u_2
 
     States: ``x, y`` [m], ``psi`` [rad] (yaw, unwrapped), ``v`` [m/s] (signed speed). Input ``u2`` is
     the longitudinal acceleration [m/s^2]; ``u1`` drives ``psi`` and ``u2`` drives ``v``, which is where
@@ -33,7 +33,7 @@ class OrientationModel(MotionModel):
     has_velocity = True
 
     def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
-        """:math:`\\chi(v, u_1)` and :math:`\\partial\\chi/\\partial v`, shapes (...,)."""
+        r""":math:`\chi(v, u_1)` and :math:`\partial\chi/\partial v`, shapes (...,)."""
         raise NotImplementedError
 
     @override
@@ -60,15 +60,21 @@ class OrientationModel(MotionModel):
         return f, jac
 
     def input_offset(self, kin: Tensor) -> Tensor | None:
-        """``(u1_0, a_0)``: the t0 acceleration along the heading ``psi`` for ``u2``, and
-        :meth:`turn_offset` of the acceleration across it for ``u1``."""
+        """``(u1_0, a_0)``, the inputs the t0 kinematics imply.
+
+        The t0 acceleration along the heading ``psi`` for ``u2``, and :meth:`turn_offset` of the
+        acceleration across it for ``u1``.
+        """
         cos, sin = torch.cos(kin[..., 6]), torch.sin(kin[..., 6])
         ax, ay = kin[..., 4], kin[..., 5]
         return torch.stack([self.turn_offset(ay * cos - ax * sin), ax * cos + ay * sin], dim=-1)
 
     def turn_offset(self, a_lat: Tensor) -> Tensor:
-        """``u1`` implied by the t0 lateral acceleration: 0 (straight on; CL overrides), since the
-        others would divide by the speed (yaw rate a/v, curvature a/v^2) and blow up near standstill."""
+        """``u1`` implied by the t0 lateral acceleration: 0 (straight on; CL overrides).
+
+        The others would divide by the speed (yaw rate a/v, curvature a/v^2) and blow up near
+        standstill.
+        """
         return torch.zeros_like(a_lat)
 
     @override
@@ -86,15 +92,15 @@ class OrientationModel(MotionModel):
 
 
 class Curvilinear(OrientationModel):
-    """CL, curvilinear motion: ``u1`` is the acceleration normal to the path [m/s^2].
+    r"""CL, curvilinear motion: ``u1`` is the acceleration normal to the path [m/s^2].
 
     .. math::
-        \\dot\\psi = \\frac{u_1}{v} \\approx \\frac{u_1\\, v}{v^2 + \\varepsilon^2}
+        \dot\psi = \frac{u_1}{v} \approx \frac{u_1\, v}{v^2 + \varepsilon^2}
 
-    The right-hand form is used: it equals :math:`u_1/v` to within :math:`\\varepsilon^2/v^2` for
-    :math:`|v| \\gg \\varepsilon` (1 % at 10 m/s), is smooth and odd in :math:`v`, and goes to 0 as the
-    vehicle stops instead of diverging; its largest turn rate is :math:`|u_1|/(2\\varepsilon)` at
-    :math:`|v| = \\varepsilon`. ``speed_floor`` :math:`\\varepsilon` = 1 m/s. Default bounds 10 m/s^2
+    The right-hand form is used: it equals :math:`u_1/v` to within :math:`\varepsilon^2/v^2` for
+    :math:`|v| \gg \varepsilon` (1 % at 10 m/s), is smooth and odd in :math:`v`, and goes to 0 as the
+    vehicle stops instead of diverging; its largest turn rate is :math:`|u_1|/(2\varepsilon)` at
+    :math:`|v| = \varepsilon`. ``speed_floor`` :math:`\varepsilon` = 1 m/s. Default bounds 10 m/s^2
     (``u1``) and 8 m/s^2 (``u2``).
     """
 
@@ -121,10 +127,10 @@ class Curvilinear(OrientationModel):
 
 
 class Curvature(OrientationModel):
-    """CT, curvature: ``u1`` is the curvature of the path [1/m].
+    r"""CT, curvature: ``u1`` is the curvature of the path [1/m].
 
     .. math::
-        \\dot\\psi = u_1 v
+        \dot\psi = u_1 v
 
     Default bounds 0.5 1/m (``u1``) and 10 m/s^2 (``u2``).
     """
@@ -146,10 +152,10 @@ class Curvature(OrientationModel):
 
 
 class Unicycle(OrientationModel):
-    """UC, unicycle: ``u1`` is the yaw rate [rad/s].
+    r"""UC, unicycle: ``u1`` is the yaw rate [rad/s].
 
     .. math::
-        \\dot\\psi = u_1
+        \dot\psi = u_1
 
     Default bounds pi rad/s (``u1``) and 10 m/s^2 (``u2``).
     """
@@ -170,16 +176,16 @@ class Unicycle(OrientationModel):
 
 
 class SingleTrack(OrientationModel):
-    """ST, kinematic single track (bicycle) model: ``u1`` is the front steering angle [rad].
+    r"""ST, kinematic single track (bicycle) model: ``u1`` is the front steering angle [rad].
 
     .. math::
-        \\beta = \\arctan\\Big(\\frac{l_r}{l_f + l_r}\\tan u_1\\Big), \\quad
-        \\dot x = v\\cos(\\psi + \\beta), \\quad \\dot y = v\\sin(\\psi + \\beta), \\quad
-        \\dot\\psi = \\frac{v}{l_r}\\sin\\beta, \\quad \\dot v = u_2
+        \beta = \arctan\Big(\frac{l_r}{l_f + l_r}\tan u_1\Big), \quad
+        \dot x = v\cos(\psi + \beta), \quad \dot y = v\sin(\psi + \beta), \quad
+        \dot\psi = \frac{v}{l_r}\sin\beta, \quad \dot v = u_2
 
-    ``psi`` is the heading of the vehicle body; the velocity points along :math:`\\psi + \\beta`.
+    ``psi`` is the heading of the vehicle body; the velocity points along :math:`\psi + \beta`.
     Static parameters ``lf, lr`` [m]: distances from the centre of gravity to the front and rear axles,
-    estimated from the length :math:`L` as :math:`l_f = l_r = 0.3\\,\\max(L, 1\\,\\mathrm{m})`. The
+    estimated from the length :math:`L` as :math:`l_f = l_r = 0.3\,\max(L, 1\,\mathrm{m})`. The
     wheelbase of road vehicles is close to 0.6 of their length (compact to large cars 0.60-0.62, vans
     about 0.6, bicycles about 0.6); the data give no axle loads, so the centre of gravity is put midway;
     the 1 m floor keeps :math:`1/l_r` finite for degenerate lengths (padding, pedestrians). Default bounds
@@ -202,9 +208,11 @@ class SingleTrack(OrientationModel):
 
     @classmethod
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
-        """The steering angle from :math:`\\dot\\psi = v \\sin\\beta / l_r`,
-        :math:`\\delta = \\arctan(\\tan\\beta\\,(l_f + l_r)/l_r)`, and the speed rate, where the
-        vehicle moves."""
+        r"""The steering angle and the speed rate, where the vehicle moves.
+
+        The steering angle from :math:`\dot\psi = v \sin\beta / l_r`,
+        :math:`\delta = \arctan(\tan\beta\,(l_f + l_r)/l_r)`.
+        """
         lf = lr = 0.5 * cls.wheelbase_ratio * length.clamp_min(cls.min_length)
         v = mean_speed(a, b).clamp_min(MIN_SPEED)
         sin_beta = (yaw_rate(a, b) * lr / v).clamp(-0.999, 0.999)

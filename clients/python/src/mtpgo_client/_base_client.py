@@ -1,5 +1,8 @@
-"""What :class:`~mtpgo_client.Client` and :class:`~mtpgo_client.AsyncClient` share: configuration,
-request bodies, the retry decision and response parsing (the I/O loops live in ``_client.py``)."""
+"""What :class:`~mtpgo_client.Client` and :class:`~mtpgo_client.AsyncClient` share.
+
+Configuration, request bodies, the retry decision and response parsing (the I/O loops live in
+``_client.py``).
+"""
 
 from __future__ import annotations
 
@@ -79,8 +82,11 @@ class BaseClient:
         decimals: int,
         calibrated: bool = True,
     ) -> dict[str, Any]:
-        """The JSON body of ``POST /predict``; options are validated here, scenes given as dicts by the
-        service (which answers 422 with the offending field's path)."""
+        """The JSON body of ``POST /predict``.
+
+        Options are validated here, scenes given as dicts by the service (which answers 422 with the
+        offending field's path).
+        """
         items = [scenes] if isinstance(scenes, SceneInput | Mapping) else list(scenes)
         options = PredictOptions(
             agents=list(agents) if agents is not None else None,

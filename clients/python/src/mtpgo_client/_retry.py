@@ -1,11 +1,11 @@
-"""The retry policy: which answers are retried and how long to wait before the next attempt.
+r"""The retry policy: which answers are retried and how long to wait before the next attempt.
 
 The wait before retry ``n`` (0-based) is the server's ``Retry-After`` when it sends one of at most
 :data:`~mtpgo_client._constants.MAX_RETRY_AFTER` seconds, otherwise an exponential backoff with jitter:
 
 .. math::
 
-    d_n = \\min(d_0 \\, 2^n, d_{max}) \\, (1 - j u), \\qquad u \\sim U[0, 1)
+    d_n = \min(d_0 \, 2^n, d_{max}) \, (1 - j u), \qquad u \sim U[0, 1)
 
 with :math:`d_0` = ``INITIAL_RETRY_DELAY``, :math:`d_{max}` = ``MAX_RETRY_DELAY`` and :math:`j` =
 ``RETRY_JITTER``.
