@@ -12,7 +12,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-# subcommand name -> module with `register(subparsers: argparse._SubParsersAction) -> None`
+# subcommand name -> module with `register(subparsers: argparse._SubParsersAction[...]) -> None`
 SUBCOMMANDS: dict[str, str] = {
     "data": "mtpgo.data.cli",
     "serve": "mtpgo.service.cli",

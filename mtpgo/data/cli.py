@@ -83,7 +83,7 @@ def _corpus(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_data_commands(data_sub: argparse._SubParsersAction) -> None:
+def add_data_commands(data_sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``prepare``, ``report`` and ``corpus`` to the ``mtpgo data`` sub-parsers."""
     prep = data_sub.add_parser("prepare", help="preprocess highD/rounD recordings into the scene cache")
     prep.add_argument("--dataset", required=True, choices=DATASETS)
@@ -127,7 +127,7 @@ def add_data_commands(data_sub: argparse._SubParsersAction) -> None:
     cor.set_defaults(func=_corpus)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``mtpgo data`` with its subcommands to the top-level ``subparsers``."""
     data = subparsers.add_parser("data", help="read, generate, check and preprocess recordings")
     data_sub = data.add_subparsers(dest="data_command", required=True)

@@ -86,7 +86,8 @@ def _point_segment(
 ) -> NDArray[np.float64]:
     ab = b - a
     t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
-    return np.hypot(*np.moveaxis(p - (a + t[..., None] * ab), -1, 0))
+    dist: NDArray[np.float64] = np.hypot(*np.moveaxis(p - (a + t[..., None] * ab), -1, 0))
+    return dist
 
 
 def box_distance(

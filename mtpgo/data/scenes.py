@@ -141,11 +141,13 @@ class SceneFrame:
 
     def to_scene(self, xy: ArrayT) -> ArrayT:
         """World positions (..., 2) -> scene positions (..., 2); numpy or torch, dtype kept."""
-        return self.vec_to_scene(xy - _like(self.origin, xy))
+        shifted: ArrayT = xy - _like(self.origin, xy)
+        return self.vec_to_scene(shifted)
 
     def to_world(self, xy: ArrayT) -> ArrayT:
         """Scene positions (..., 2) -> world positions (..., 2); numpy or torch, dtype kept."""
-        return self.vec_to_world(xy) + _like(self.origin, xy)
+        world: ArrayT = self.vec_to_world(xy) + _like(self.origin, xy)
+        return world
 
     def cov_to_world(self, cov: ArrayT) -> ArrayT:
         r"""Scene position covariances (..., 2, 2) -> world: :math:`R \Sigma R^T`.
@@ -153,13 +155,15 @@ class SceneFrame:
         A rotation by 180 degrees leaves a covariance unchanged (a copy is returned).
         """
         if self.rotation == 0.0 or self.flip:
-            return cov * (self.sign * self.sign)
+            scaled: ArrayT = cov * (self.sign * self.sign)
+            return scaled
         c, s = float(np.cos(self.rotation)), float(np.sin(self.rotation))
         rot = np.array([[c, -s], [s, c]])
         if isinstance(cov, torch.Tensor):
             r = torch.as_tensor(rot, dtype=cov.dtype, device=cov.device)
             return r @ cov @ r.T
-        return (rot @ cov @ rot.T).astype(cov.dtype, copy=False)
+        turned: ArrayT = (rot @ cov @ rot.T).astype(cov.dtype, copy=False)
+        return turned
 
     def angle_to_world(self, psi: ArrayT) -> ArrayT:
         """Scene yaw angles [rad] -> world yaw angles, wrapped to (-pi, pi]."""

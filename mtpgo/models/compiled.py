@@ -47,7 +47,9 @@ def compile_enabled() -> bool:
 
 
 def _tracing() -> bool:
-    return bool(torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
+    # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
+    tracing = torch.jit.is_tracing()  # type: ignore[attr-defined, no-untyped-call]
+    return bool(tracing or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
 
 
 class Compiled(Generic[P, R]):

@@ -167,15 +167,17 @@ def gatv2_scores(
     Returns:
         (S, A, A, heads) logits ``[s, i, j, h]``.
     """
-    tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
+    # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
+    tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()  # type: ignore[attr-defined, no-untyped-call]
     needs_grad = any(t.requires_grad for t in (x_l, x_r, weight, w_edge, att)) and torch.is_grad_enabled()
     if not tracing and compile_enabled():
         if needs_grad:
-            fused: Tensor = _FusedScores.apply(x_l, x_r, weight, w_edge, att, negative_slope)
+            # torch leaves autograd.Function.apply unannotated
+            fused: Tensor = _FusedScores.apply(x_l, x_r, weight, w_edge, att, negative_slope)  # type: ignore[no-untyped-call]
             return fused
         return _kernels(negative_slope)[0](x_l, x_r, weight, w_edge, att)
     if needs_grad and not tracing:
-        out: Tensor = _GATv2Scores.apply(x_l, x_r, weight, w_edge, att, negative_slope)
+        out: Tensor = _GATv2Scores.apply(x_l, x_r, weight, w_edge, att, negative_slope)  # type: ignore[no-untyped-call]
         return out
     return _scores(x_l, x_r, weight, w_edge, att, negative_slope)[0]
 

@@ -121,9 +121,11 @@ def reference_jacobian(
     uu = u.expand(*lead, u.shape[-1]).reshape(batch, u.shape[-1])
     p = static.expand(*lead, static.shape[-1]).reshape(batch, static.shape[-1])
     if batched:
-        jac = torch.func.vmap(torch.func.jacrev(one_step, argnums=0))(s, uu, p)
+        jac: Tensor = torch.func.vmap(torch.func.jacrev(one_step, argnums=0))(s, uu, p)
     else:
         # torchdiffeq's custom autograd.Function does not support torch.func transforms
-        summed = torch.autograd.functional.jacobian(lambda x: one_step(x, uu, p).sum(0), s, create_graph=True)
+        summed: Tensor = torch.autograd.functional.jacobian(
+            lambda x: one_step(x, uu, p).sum(0), s, create_graph=True
+        )
         jac = summed.permute(1, 0, 2)
     return jac.reshape(*lead, n, n)

@@ -117,7 +117,8 @@ def component_errors(mean: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """
     dist = torch.linalg.vector_norm(mean - target[:, None], dim=-1)  # (N, M, H)
     m = mask[:, None].to(dist.dtype)
-    return (dist * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+    errors: Tensor = (dist * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+    return errors
 
 
 def ewta_loss(mean: Tensor, target: Tensor, mask: Tensor, k: int) -> Tensor:

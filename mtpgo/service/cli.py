@@ -27,7 +27,7 @@ if _serving() and "torch" not in sys.modules:
     os.environ.update({k: v for k, v in _SERVE_ENV.items() if k not in os.environ})
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``serve`` subcommand."""
     parser = subparsers.add_parser(
         "serve",

@@ -110,7 +110,8 @@ def export_rollout(model: MTPGO, path: Path) -> None:
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     start = time.perf_counter()
     with _fast_trace_export(), torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # shape asserts and masks, by design
+        # shape asserts and masks, by design (TracerWarning is public but not in torch.jit.__all__)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # type: ignore[attr-defined]
         warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter, chosen on purpose
         warnings.filterwarnings("ignore", "Exporting aten::index operator with indices of type Byte")  # 1-D
         torch.onnx.export(

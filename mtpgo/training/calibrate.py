@@ -138,7 +138,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``mtpgo calibrate``."""
     from mtpgo.training.standard import cache_dir
     from mtpgo.training.store import DEFAULT_STORE

@@ -214,7 +214,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     return reproduce(options)
 
 
-def _add_train(sub: argparse._SubParsersAction) -> None:
+def _add_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from mtpgo.models.config import ModelConfig
     from mtpgo.training.args import add_fields
     from mtpgo.training.config import TrainConfig
@@ -258,7 +258,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_train)
 
 
-def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+def _add_evaluate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from mtpgo.training.standard import cache_dir
 
     p = sub.add_parser("evaluate", help="test metrics and inference time of a checkpoint or a baseline")
@@ -291,7 +291,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_evaluate)
 
 
-def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+def _add_reproduce(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from mtpgo.paths import DEFAULT_STORE
     from mtpgo.training.standard import DEFAULT_ROOT
 
@@ -345,7 +345,7 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_reproduce)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``train``, ``evaluate`` and ``reproduce`` (once, however often it is called)."""
     if "train" in subparsers.choices:
         return

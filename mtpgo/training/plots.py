@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -156,11 +157,12 @@ def _example(entries: dict[str, dict[str, Any]], store: Path, root: Path, path: 
 def write_figures(entries: dict[str, dict[str, Any]], store: Path, root: Path, img: Path) -> list[str]:
     """Draw every figure that the store allows; returns the file names written."""
     out = []
-    for name, draw in (
+    figures: tuple[tuple[str, Callable[[Path], bool]], ...] = (
         ("training_progress.png", lambda p: _progress(entries, p)),
         ("inference_time.png", lambda p: _inference(entries, p)),
         ("example_prediction.png", lambda p: _example(entries, Path(store), Path(root), p)),
-    ):
+    )
+    for name, draw in figures:
         try:
             if draw(img / name):
                 out.append(name)

@@ -60,7 +60,7 @@ def run_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``mtpgo plot`` to the top-level ``subparsers``."""
     p = subparsers.add_parser(
         "plot",

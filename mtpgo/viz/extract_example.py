@@ -158,7 +158,10 @@ def example_from_recording(
         if not chosen:
             raise ValueError(f"no scene with frame={frame} track={track} among the {len(scenes)} scenes")
     else:  # the busiest compact scene with full histories, with a manoeuvring target, the earliest
-        extent = lambda s: float(s.x[:, -1, :2].abs().max())  # noqa: E731 (scene frame: target at 0)
+
+        def extent(s: Any) -> float:
+            return float(s.x[:, -1, :2].abs().max())  # scene frame: target at 0
+
         chosen = [
             s
             for s in scenes

@@ -215,7 +215,10 @@ def _title(prediction: Mapping[str, Any] | None, view: SceneView) -> str:
     if not view.has_ground_truth:
         return head
     m = scene_metrics(view, prediction)
-    fmt = lambda v: "n/a" if v is None else f"{v:.2f} m"  # noqa: E731
+
+    def fmt(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.2f} m"
+
     return f"{head}\nADE {fmt(m['ade'])}, FDE {fmt(m['fde'])} (mean over {m['agents']} agents)"
 
 

@@ -91,7 +91,7 @@ def run_synth(args: argparse.Namespace) -> int:
     return 0
 
 
-def register_synth(data_sub: argparse._SubParsersAction) -> None:
+def register_synth(data_sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``synth`` subcommand to the ``mtpgo data`` subparsers ``data_sub``."""
     p = data_sub.add_parser(
         "synth",

@@ -84,7 +84,8 @@ def highway_image(geo: HighwayGeometry) -> Image.Image:
 def _points(shape: str, h: float, mpp: float) -> np.ndarray:
     """(n, 2) pixel coordinates of a SUMO shape string ``"x,y x,y ..."`` (world metres)."""
     xy = np.array([[float(c) for c in pair.split(",")] for pair in shape.split()], dtype=float)
-    return np.c_[(xy[:, 0] + h) / mpp, (h - xy[:, 1]) / mpp]
+    points: np.ndarray = np.c_[(xy[:, 0] + h) / mpp, (h - xy[:, 1]) / mpp]
+    return points
 
 
 def _strip(points: np.ndarray, half_width: float) -> list[tuple[float, float]]:

@@ -30,7 +30,8 @@ _LANES = 256
 
 
 def _keys(group: np.ndarray, s: np.ndarray) -> np.ndarray:
-    return group.astype(np.float64) * _SPAN + (s + _OFFSET)
+    keys: np.ndarray = group.astype(np.float64) * _SPAN + (s + _OFFSET)
+    return keys
 
 
 def neighbours(

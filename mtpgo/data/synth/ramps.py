@@ -106,7 +106,8 @@ def _bezier(p0: np.ndarray, p3: np.ndarray) -> np.ndarray:
     h = 0.5 * (p3[0] - p0[0])
     p1, p2 = p0 + np.array([h, 0.0]), p3 - np.array([h, 0.0])
     t = np.linspace(0.0, 1.0, _CURVE_POINTS)[:, None]
-    return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+    curve: np.ndarray = (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+    return curve
 
 
 def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:

@@ -52,7 +52,8 @@ class ScalarMLP(nn.Module):
         h = z
         for layer in self.hidden:
             h = F.elu(layer(h))
-        return self.out(h).squeeze(-1)
+        out: Tensor = self.out(h)
+        return out.squeeze(-1)
 
     def value_and_grad(self, z: Tensor, wrt: int) -> tuple[Tensor, Tensor]:
         """Value (...,) and gradient (..., wrt) with respect to the first ``wrt`` inputs of ``z`` (..., d)."""

@@ -56,11 +56,13 @@ class AgentPrediction(BaseModel):
 
     def weights(self) -> NDArray[np.float64]:
         """Mixture weights, shape ``(M,)``."""
-        return numpy().asarray([c.weight for c in self.components], dtype=float)
+        weights: NDArray[np.float64] = numpy().asarray([c.weight for c in self.components], dtype=float)
+        return weights
 
     def means(self) -> NDArray[np.float64]:
         """Mean positions [m] in the client's frame, shape ``(M, 25, 2)``."""
-        return numpy().asarray([c.means for c in self.components], dtype=float)
+        means: NDArray[np.float64] = numpy().asarray([c.means for c in self.components], dtype=float)
+        return means
 
     def covariances(self) -> NDArray[np.float64]:
         """Position covariances [m^2] in the client's frame, shape ``(M, 25, 2, 2)``.
@@ -71,7 +73,8 @@ class AgentPrediction(BaseModel):
         covs = [c.covariances for c in self.components]
         if any(c is None for c in covs):
             raise ValueError(f"agent {self.id!r}: the response carries no covariances (covariances=False)")
-        return numpy().asarray(covs, dtype=float)
+        out: NDArray[np.float64] = numpy().asarray(covs, dtype=float)
+        return out
 
 
 class ScenePrediction(BaseModel):
