@@ -117,7 +117,8 @@ def component_errors(mean: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """
     dist = torch.linalg.vector_norm(mean - target[:, None], dim=-1)  # (N, M, H)
     m = mask[:, None].to(dist.dtype)
-    return (dist * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+    errors: Tensor = (dist * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+    return errors
 
 
 def ewta_loss(mean: Tensor, target: Tensor, mask: Tensor, k: int) -> Tensor:
@@ -128,7 +129,9 @@ def ewta_loss(mean: Tensor, target: Tensor, mask: Tensor, k: int) -> Tensor:
     schedule lowers ``k`` from ``M`` to 1 so that components spread out over the modes.
 
     Args:
-        mean: (N, M, H, 2); target: (N, H, 2); mask: (N, H) bool.
+        mean: (N, M, H, 2) component means.
+        target: (N, H, 2) ground-truth positions.
+        mask: (N, H) bool.
         k: number of winners, ``1 <= k <= M``.
 
     Returns:

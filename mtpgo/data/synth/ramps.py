@@ -36,8 +36,10 @@ _STOP_CLEARANCE: float = 10.0
 
 @dataclass(frozen=True)
 class AuxLane:
-    """An auxiliary lane of one road: from ``start`` to ``end`` (``s``, metres), fed by an on-ramp
-    and/or leading to an off-ramp."""
+    """An auxiliary lane of one road.
+
+    From ``start`` to ``end`` (``s``, metres), fed by an on-ramp and/or leading to an off-ramp.
+    """
 
     start: float
     end: float
@@ -104,7 +106,8 @@ def _bezier(p0: np.ndarray, p3: np.ndarray) -> np.ndarray:
     h = 0.5 * (p3[0] - p0[0])
     p1, p2 = p0 + np.array([h, 0.0]), p3 - np.array([h, 0.0])
     t = np.linspace(0.0, 1.0, _CURVE_POINTS)[:, None]
-    return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+    curve: np.ndarray = (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+    return curve
 
 
 def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
@@ -197,8 +200,10 @@ def road_plan(scn: HighwayScenario, road: int) -> RoadPlan:
 
 
 def stop_edge(scn: HighwayScenario, road: int, position: float) -> tuple[str, float, int]:
-    """The recorded edge of road ``road`` at ``position`` (``s``): ``(edge id, position on it, lanes
-    added on its right)``; the last is 1 on an auxiliary lane's edge, whose main lanes shift by one.
+    """The recorded edge of road ``road`` at ``position`` (``s``).
+
+    Returns ``(edge id, position on it, lanes added on its right)``; the last is 1 on an auxiliary
+    lane's edge, whose main lanes shift by one.
 
     Raises:
         ValueError: ``position`` is not inside the recorded section.

@@ -1,5 +1,7 @@
-"""Baselines without learning: constant velocity and acceleration (paper section VII), and the
-classical constant turn rate and velocity (CTRV) and constant turn rate and acceleration (CTRA) models.
+"""Baselines without learning.
+
+Constant velocity and acceleration (paper section VII), and the classical constant turn rate and
+velocity (CTRV) and constant turn rate and acceleration (CTRA) models.
 
 All four ignore their inputs; the predictor rolls them out with zero input and a constant process-noise
 covariance fitted on the training split (:func:`mtpgo.training.evaluate.fit_baseline_noise`).
@@ -11,6 +13,7 @@ from typing import ClassVar
 
 import torch
 from torch import Tensor
+from typing_extensions import override
 
 from mtpgo.models.motion._tensor import safe_hypot, stack_matrix, wrap_angle
 from mtpgo.models.motion.base import MotionModel
@@ -21,10 +24,10 @@ __all__ = ["ConstantAcceleration", "ConstantTurnRate", "ConstantVelocity", "Turn
 
 
 class ConstantVelocity(DoubleIntegrator):
-    """CV: the 2XI model with zero input; the inputs are ignored and bounded to 0.
+    r"""CV: the 2XI model with zero input; the inputs are ignored and bounded to 0.
 
     .. math::
-        \\dot x = v_x, \\quad \\dot y = v_y, \\quad \\dot v_x = 0, \\quad \\dot v_y = 0
+        \dot x = v_x, \quad \dot y = v_y, \quad \dot v_x = 0, \quad \dot v_y = 0
 
     Process noise (if a caller gives one) enters ``vx, vy``: a white-noise-acceleration model.
     """
@@ -35,20 +38,22 @@ class ConstantVelocity(DoubleIntegrator):
     offset_kinematics = None
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """None: the inputs are ignored."""
         return None
 
+    @override
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)
 
 
 class ConstantAcceleration(TripleIntegrator):
-    """CA: the 3XI model with zero input; the inputs are ignored and bounded to 0.
+    r"""CA: the 3XI model with zero input; the inputs are ignored and bounded to 0.
 
     .. math::
-        \\dot x = v_x, \\ \\dot y = v_y, \\ \\dot v_x = a_x, \\ \\dot v_y = a_y, \\
-        \\dot a_x = 0, \\ \\dot a_y = 0
+        \dot x = v_x, \ \dot y = v_y, \ \dot v_x = a_x, \ \dot v_y = a_y, \
+        \dot a_x = 0, \ \dot a_y = 0
 
     Process noise (if a caller gives one) enters ``ax, ay``: a white-noise-jerk model.
     """
@@ -58,25 +63,27 @@ class ConstantAcceleration(TripleIntegrator):
     default_bounds = (0.0, 0.0)
 
     @classmethod
+    @override
     def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
         """None: the inputs are ignored."""
         return None
 
+    @override
     def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
         return torch.zeros_like(u)
 
 
 class TurnRateAcceleration(MotionModel):
-    """CTRA: constant turn rate and constant acceleration along the heading.
+    r"""CTRA: constant turn rate and constant acceleration along the heading.
 
     .. math::
-        \\dot x = v\\cos\\psi, \\ \\dot y = v\\sin\\psi, \\ \\dot\\psi = \\omega, \\ \\dot v = a, \\
-        \\dot a = 0, \\ \\dot\\omega = 0
+        \dot x = v\cos\psi, \ \dot y = v\sin\psi, \ \dot\psi = \omega, \ \dot v = a, \
+        \dot a = 0, \ \dot\omega = 0
 
     States ``x, y`` [m], ``psi`` [rad], ``v`` [m/s], ``a`` [m/s^2], ``omega`` [rad/s]. At t0 the
     heading is the data's ``psi``, the speed that of the velocity, ``a`` the acceleration along the
-    heading and :math:`\\omega = a_{lat} v / (v^2 + \\varepsilon^2)` from the acceleration across it
-    (:math:`a_{lat}/v`, kept finite near standstill; ``speed_floor`` :math:`\\varepsilon` = 1 m/s as in
+    heading and :math:`\omega = a_{lat} v / (v^2 + \varepsilon^2)` from the acceleration across it
+    (:math:`a_{lat}/v`, kept finite near standstill; ``speed_floor`` :math:`\varepsilon` = 1 m/s as in
     CL). Process noise enters ``omega`` (yaw acceleration [rad/s^2], ``sigma1``) and ``a`` (jerk
     [m/s^3], ``sigma2``). The inputs are ignored.
     """
@@ -91,9 +98,11 @@ class TurnRateAcceleration(MotionModel):
     speed_floor: ClassVar[float] = 1.0
     accelerates: ClassVar[bool] = True
 
+    @override
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         return self.derivative_and_jacobian(state, u, static)[0]
 
+    @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
         psi, v, omega = state[..., 2], state[..., 3], state[..., -1]
         cos, sin = torch.cos(psi), torch.sin(psi)
@@ -113,6 +122,7 @@ class TurnRateAcceleration(MotionModel):
         rows += [[z] * self.num_states] * (self.num_states - len(rows))
         return torch.stack(torch.broadcast_tensors(*f), dim=-1), stack_matrix(rows)
 
+    @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:
         """``[x, y, psi, v, (a,) omega]`` from the t0 kinematics (see the class docstring)."""
         psi = kin[..., 6]
@@ -123,6 +133,7 @@ class TurnRateAcceleration(MotionModel):
         middle = [ax * cos + ay * sin] if self.accelerates else []
         return torch.stack([kin[..., 0], kin[..., 1], psi, speed, *middle, omega], dim=-1)
 
+    @override
     def kinematics(self, state: Tensor, static: Tensor) -> Tensor:
         """Velocity along the heading; acceleration ``a`` along it plus ``v omega`` across it."""
         x, y, psi, v, omega = state[..., 0], state[..., 1], state[..., 2], state[..., 3], state[..., -1]
@@ -134,11 +145,11 @@ class TurnRateAcceleration(MotionModel):
 
 
 class ConstantTurnRate(TurnRateAcceleration):
-    """CTRV: constant turn rate and constant speed, CTRA without the acceleration state.
+    r"""CTRV: constant turn rate and constant speed, CTRA without the acceleration state.
 
     .. math::
-        \\dot x = v\\cos\\psi, \\ \\dot y = v\\sin\\psi, \\ \\dot\\psi = \\omega, \\ \\dot v = 0, \\
-        \\dot\\omega = 0
+        \dot x = v\cos\psi, \ \dot y = v\sin\psi, \ \dot\psi = \omega, \ \dot v = 0, \
+        \dot\omega = 0
 
     Process noise enters ``omega`` (yaw acceleration [rad/s^2], ``sigma1``) and ``v`` (acceleration
     [m/s^2], ``sigma2``).
