@@ -26,7 +26,6 @@ import torch
 from torch_geometric.data import Batch
 
 from mtpgo.models.build import build_model
-from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.losses import nll_loss
 from mtpgo.models.motion import JACOBIANS
 from mtpgo.models.predictor import MTPGO
@@ -98,7 +97,7 @@ def _propagate_time(model: MTPGO, batch: Batch) -> tuple[float, float]:
 
 
 def bench_model(
-    name: str, batch_size: int, agents: int, reps: int, train_reps: int, gnn: str = "dense"
+    name: str, batch_size: int, agents: int, reps: int, train_reps: int
 ) -> dict[str, dict[str, float]]:
     """Measure one ``<motion>-<solver>`` model in both Jacobian modes; seconds and shares per mode."""
     motion, solver = name.split("-", 1)
@@ -108,9 +107,7 @@ def bench_model(
     out: dict[str, dict[str, float]] = {}
     for jac in JACOBIANS:
         torch.manual_seed(0)
-        model = build_model(
-            {"dataset": "round", "motion": motion, "solver": solver, "jacobian": jac, "gnn": gnn}
-        ).eval()
+        model = build_model({"dataset": "round", "motion": motion, "solver": solver, "jacobian": jac}).eval()
         ekf_1, total_1 = _propagate_time(model, one)
         ekf_b, total_b = _propagate_time(model, many)
         row = {
@@ -160,19 +157,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--agents", type=int, default=9, help="agents per scene (default 9)")
     parser.add_argument("--reps", type=int, default=8, help="timed batch-1 rollouts (batch-N: reps / 4)")
     parser.add_argument("--train-reps", type=int, default=2, help="timed training steps (after one warm-up)")
-    parser.add_argument(
-        "--gnn", choices=GNN_BACKENDS, default="dense", help="GAT+ implementation (default dense, as trained)"
-    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} thread, {args.agents} agents/scene, "
-        f"{HISTORY_STEPS['round']} + 25 steps, hidden 64, M = 8, GAT+ {args.gnn}; median process CPU times"
+        f"{HISTORY_STEPS['round']} + 25 steps, hidden 64, M = 8, GAT+ dense; median process CPU times"
     )
     start = _clock()
     results = {
-        name: bench_model(name, args.batch, args.agents, args.reps, args.train_reps, args.gnn)
-        for name in args.models
+        name: bench_model(name, args.batch, args.agents, args.reps, args.train_reps) for name in args.models
     }
     _print_table(results, args.batch)
     print(f"\n(benchmark took {_clock() - start:.0f} s of CPU time)")

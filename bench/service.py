@@ -41,7 +41,7 @@ from mtpgo_client import Client, PredictRequest, RoundaboutRoad, SceneInput, sce
 from mtpgo.models.build import build_model, save_checkpoint
 from mtpgo.models.config import ModelConfig
 
-MODEL = ModelConfig(dataset="round", motion="2xi", solver="rk4", gnn="dense")  # as the shipped store
+MODEL = ModelConfig(dataset="round", motion="2xi", solver="rk4")  # as the shipped store
 CONCURRENCY = (1, 16, 64)
 AGENTS = 9
 CENTRE = (81.0, -47.0)

@@ -37,7 +37,6 @@ from mtpgo.data.cache import load_split
 from mtpgo.models.build import build_model
 from mtpgo.models.compiled import COMPILE_ENV, compile_enabled
 from mtpgo.models.config import ModelConfig
-from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.losses import training_loss
 from mtpgo.training.bounds import input_bounds
 from mtpgo.training.config import TrainConfig
@@ -82,15 +81,12 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--val-scenes", type=int, default=256)
     parser.add_argument("--data", type=Path, default=cache_dir())
-    parser.add_argument(
-        "--gnn", choices=GNN_BACKENDS, default="dense", help="GAT+ implementation (as trained)"
-    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     train = load_split(args.data, "round", "train")
     val = Subset(load_split(args.data, "round", "val"), range(args.val_scenes))
     compiled = "compiled kernels" if compile_enabled() else f"eager ({COMPILE_ENV}=0)"
-    print(f"rounD standard set: {len(train)} training scenes; GAT+ {args.gnn}, {compiled}; "
+    print(f"rounD standard set: {len(train)} training scenes; GAT+ dense, {compiled}; "
           f"CPU s, 1 thread, median of {args.reps}")  # fmt: skip
     print(
         f"{'model':<12}{'batch':>6}{'step closed':>13}{'scenes/s':>10}{'step autodiff':>15}{'ratio':>8}"
@@ -103,7 +99,6 @@ def main() -> None:
             motion=motion,
             solver=solver,
             input_bounds=input_bounds(train, motion),
-            gnn=args.gnn,
         )
         cfg = TrainConfig(model=config)
         model = build_model(config)

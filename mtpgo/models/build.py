@@ -126,8 +126,9 @@ def save_checkpoint(
 def with_legacy_defaults(config: Mapping[str, Any]) -> dict[str, Any]:
     """A stored config with the fields added since it was written set to what they meant then.
 
-    ``gnn`` (added later) was PyG's layer, ``scale_inputs`` and ``input_offset`` were off and the
-    neural ODEs' fields output raw units (``node_output_scale`` 1); a config written now names all four.
+    ``gnn`` (added later) was PyG's layer (a record only: it runs as ``"dense"`` does, the same
+    weights), ``scale_inputs`` and ``input_offset`` were off and the neural ODEs' fields output raw
+    units (``node_output_scale`` 1); a config written now names all four.
     """
     legacy = {
         "gnn": "pyg",

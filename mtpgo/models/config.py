@@ -12,7 +12,6 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Final
 
 from mtpgo.datasets import DATASET_SPECS, LiveMapping
-from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import JACOBIANS, MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DT, FEATURE_DIM, HORIZON_STEPS, dataset_spec, default_context
@@ -29,6 +28,8 @@ DEFAULT_FEATURE_SCALE: Final[LiveMapping[str, tuple[float, ...]]] = LiveMapping(
 )
 
 _SolverOption = float | int | str | bool
+# the values ``gnn`` may hold: the GAT+ implementation a config was written for (one model either way)
+_GNN_VALUES: Final = ("dense", "pyg")
 # a removed field that configs written while it existed name; only its "frame" value is readable
 _REMOVED_ORIGIN: Final = "node_origin"
 
@@ -65,11 +66,12 @@ class ModelConfig:
         feature_scale: divisors of the ``FEATURE_DIM`` node features; ``None`` takes
             :data:`DEFAULT_FEATURE_SCALE` of the road context.
         solver_options: keyword options of :func:`mtpgo.models.solvers.get_solver` (e.g. ``rtol``).
-        gnn: how the GAT+ layers run, one of :data:`mtpgo.models.dense.GNN_BACKENDS`: ``"dense"``
-            (over padded scenes, no scatter; every shipped checkpoint) or ``"pyg"`` (PyG's GATv2Conv
-            over an edge list). Both have the same parameters and state_dict and give the same
-            predictions, so a checkpoint runs with either (checkpoints written before the field existed
-            read as ``"pyg"``, :func:`mtpgo.models.build.with_legacy_defaults`).
+        gnn: a stored config's record of the GAT+ implementation it was trained with, ``"dense"`` or
+            ``"pyg"`` (PyG's GATv2Conv, an implementation since removed; checkpoints written before
+            the field existed read as ``"pyg"``, :func:`mtpgo.models.build.with_legacy_defaults`). It
+            selects nothing: both name the same layer with the same parameters and state_dict, and
+            every model runs the one dense implementation (:class:`mtpgo.models.network.GATPlus`).
+            Kept so that stored configs read; new configs write ``"dense"``.
         scale_inputs: the decoder's input units are in multiples of the bounds: u = HardTanh_b(b * z)
             for the network output z, so every motion model starts from the same output scale (1XI's
             inputs are velocities of ~10 m/s, ST's steering angles of ~0.1 rad): the same function
@@ -124,7 +126,7 @@ class ModelConfig:
         _check_choice("motion model", self.motion, list(MOTION_MODELS))
         _check_choice("solver", self.solver, SOLVERS)
         _check_choice("jacobian", self.jacobian, JACOBIANS)
-        _check_choice("gnn", self.gnn, GNN_BACKENDS)
+        _check_choice("gnn", self.gnn, _GNN_VALUES)
         for name in ("hidden", "gnn_layers", "heads", "components", "horizon"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:

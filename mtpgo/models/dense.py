@@ -1,9 +1,9 @@
-r"""Dense scene graphs: a node batch padded to (B, A) slots, for the scatter-free GAT+ path.
+r"""Dense scene graphs: a node batch padded to (B, A) slots, the graphs the GAT+ layers run on.
 
 Every scene of a batch is fully connected (no self loops), so its graph at one time step is a dense
 (A, A) mask over the scene's agents. :func:`dense_slots` pads the N nodes of B scenes into B rows of
 A = max_b n_b slots once per rollout; a :class:`DenseGraph` is such a padding plus an adjacency mask
-and the pairwise squared distances, the input of :meth:`mtpgo.models.network.GATPlus.forward_dense`.
+and the pairwise squared distances, the input of :meth:`mtpgo.models.network.GATPlus.forward`.
 Node-level tensors stay in the flat (N, ...) layout: a layer gathers them into slots with
 ``node`` and back with ``slot``.
 
@@ -15,7 +15,7 @@ tensor values: :func:`dense_slots` traces and exports to ONNX with dynamic node,
 from __future__ import annotations
 
 import functools
-from typing import Any, Final, NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -24,7 +24,6 @@ from torch import Tensor
 from mtpgo.models.compiled import Compiled, compile_enabled
 
 __all__ = [
-    "GNN_BACKENDS",
     "DenseGraph",
     "DenseSlots",
     "dense_mask",
@@ -32,10 +31,6 @@ __all__ = [
     "dense_sq_dist",
     "gatv2_scores",
 ]
-
-# How the GAT+ layers run: PyG's GATv2Conv over an edge list (``scene_edges``), or the same layer
-# written densely over padded scenes (the same parameters, state_dict keys and results).
-GNN_BACKENDS: Final[tuple[str, ...]] = ("pyg", "dense")
 
 
 class DenseSlots(NamedTuple):

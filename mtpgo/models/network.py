@@ -1,14 +1,15 @@
-r"""Graph layers of MTP-GO: the GAT+ layer, the graph-GRU cell and the scene graphs they run on.
+r"""Graph layers of MTP-GO: the GAT+ layer and the graph-GRU cell, over dense padded scene graphs.
 
 Graphs: at each time step the agents present in a scene are fully connected (no self loops), and
-edges never cross scenes. :func:`scene_edges` builds every within-scene pair of a PyG batch once
-(vectorised over the ``batch`` vector); a time step's graph is the subset whose two ends are present
-(:func:`present_edges`). The edge attribute is the squared distance between the two agents; each GAT+
-layer turns it into the weight :math:`w = \exp(-d^2 / b^2)` with its own learnable bandwidth ``b``.
+edges never cross scenes. A layer runs on a :class:`~mtpgo.models.dense.DenseGraph`: the scenes' agents
+padded into slots, an adjacency mask of the present agents and their pairwise squared distances, so
+attention is a masked softmax over the slots (no scatter/gather over an edge list). The edge attribute is
+the squared distance between the two agents; each GAT+ layer turns it into the weight
+:math:`w = \exp(-d^2 / b^2)` with its own learnable bandwidth ``b``.
 
-Every layer also runs on dense padded scenes (the ``*_dense`` methods, over a
-:class:`~mtpgo.models.dense.DenseGraph`): the same parameters and the same function, without PyG's
-scatter/gather over an edge list.
+The GAT+ attention is PyG's ``GATv2Conv`` (no self loops, edge dimension 1, heads averaged, no bias)
+written densely, with its parameter names and shapes: checkpoints store them as PyG's layer does, and
+the tests check the layer against ``GATv2Conv`` on the same weights (``tests/_pyg_reference.py``).
 """
 
 from __future__ import annotations
@@ -16,59 +17,57 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from typing import cast
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torch_geometric.nn import GATv2Conv
 
 from mtpgo.models.compiled import Compiled
 from mtpgo.models.dense import DenseGraph, gatv2_scores
 
 __all__ = [
     "GNN",
+    "NEGATIVE_SLOPE",
     "GATPlus",
+    "GATv2Weights",
     "GraphGRUCell",
-    "edge_sq_dist",
-    "present_edges",
-    "scene_edges",
     "temporal_attention",
 ]
 
+NEGATIVE_SLOPE = 0.2  # of the GATv2 attention's LeakyReLU (GATv2Conv's default)
 
-def scene_edges(batch: Tensor) -> Tensor:
-    """Every ordered pair of distinct nodes in the same scene.
 
-    Vectorised (no loop over scenes); ``batch`` need not be sorted.
+def _glorot(weight: Tensor) -> None:
+    r"""PyG's ``glorot`` initialisation: uniform in :math:`\pm\sqrt{6 / (n_{-2} + n_{-1})}`."""
+    bound = math.sqrt(6.0 / (weight.size(-2) + weight.size(-1)))
+    with torch.no_grad():
+        weight.uniform_(-bound, bound)
 
-    Args:
-        batch: (N,) int64 scene index of every node.
 
-    Returns:
-        (2, E) int64 edge index, ``E = sum_b n_b (n_b - 1)``, row 0 the source, row 1 the target.
+class GATv2Weights(nn.Module):
+    r"""The parameters of a GATv2 attention, named and shaped as PyG's ``GATv2Conv`` (``bias=False``,
+    ``edge_dim=1``) names them, and initialised the same way (the same draws from the random generator).
+
+    Attributes:
+        att: (1, heads, out_channels) attention vectors :math:`a`.
+        lin_l, lin_r: source-side :math:`\Theta_l` and target-side :math:`\Theta_r` maps, in_channels
+            -> heads * out_channels, no bias.
+        lin_edge: :math:`\Theta_e` of the 1-d edge weight, 1 -> heads * out_channels, no bias.
     """
-    n = batch.shape[0]
-    order = torch.argsort(batch, stable=True)
-    sb = batch[order]  # scene index in sorted order
-    counts = torch.bincount(sb)  # (B,)
-    start = torch.cumsum(counts, 0) - counts  # first sorted position of every scene
-    size = counts[sb]  # (N,) size of each node's scene
-    src = torch.repeat_interleave(torch.arange(n, device=batch.device), size)  # (sum n_b^2,)
-    first = torch.repeat_interleave(torch.cumsum(size, 0) - size, size)
-    dst = start[sb[src]] + torch.arange(src.shape[0], device=batch.device) - first
-    keep = src != dst
-    return torch.stack([order[src[keep]], order[dst[keep]]])
 
+    def __init__(self, in_channels: int, out_channels: int, heads: int = 1) -> None:
+        super().__init__()
+        self.heads, self.out_channels = heads, out_channels
+        self.lin_l = nn.Linear(in_channels, heads * out_channels, bias=False)
+        self.lin_r = nn.Linear(in_channels, heads * out_channels, bias=False)
+        self.att = nn.Parameter(torch.empty(1, heads, out_channels))
+        self.lin_edge = nn.Linear(1, heads * out_channels, bias=False)
+        self.reset_parameters()
 
-def present_edges(edge_index: Tensor, present: Tensor) -> Tensor:
-    """(E,) or (E, T) bool: both ends of an edge present (``present`` is (N,) or (N, T) bool)."""
-    return present[edge_index[0]] & present[edge_index[1]]
-
-
-def edge_sq_dist(edge_index: Tensor, pos: Tensor) -> Tensor:
-    """Squared distance between the ends of every edge; ``pos`` (N, ..., 2) gives (E, ...)."""
-    return (pos[edge_index[0]] - pos[edge_index[1]]).pow(2).sum(-1)
+    def reset_parameters(self) -> None:
+        """Glorot weights (PyG's order: ``lin_l``, ``lin_r``, ``lin_edge``, ``att``)."""
+        for weight in (self.lin_l.weight, self.lin_r.weight, self.lin_edge.weight, self.att):
+            _glorot(weight)
 
 
 class GATPlus(nn.Module):
@@ -89,16 +88,14 @@ class GATPlus(nn.Module):
         bandwidth: initial bandwidth ``b`` [m].
 
     Shapes:
-        x (N, in_channels), edge_index (2, E), sq_dist (E,) -> (N, out_channels).
+        x (K, in_channels), graph over the K rows -> (K, out_channels).
     """
 
     def __init__(self, in_channels: int, out_channels: int, heads: int = 1, bandwidth: float = 20.0) -> None:
         super().__init__()
         self.in_channels, self.out_channels, self.heads = in_channels, out_channels, heads
         self.initial_bandwidth = bandwidth
-        self.gat = GATv2Conv(
-            in_channels, out_channels, heads=heads, concat=False, add_self_loops=False, edge_dim=1, bias=False
-        )
+        self.gat = GATv2Weights(in_channels, out_channels, heads)
         self.lin = nn.Linear(in_channels, out_channels, bias=False)
         self.log_bandwidth = nn.Parameter(torch.empty(()))
         self.reset_parameters()
@@ -115,22 +112,15 @@ class GATPlus(nn.Module):
         """Current bandwidth [m] (positive)."""
         return self.log_bandwidth.exp()
 
-    def forward(self, x: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
-        weight = torch.exp(-sq_dist * torch.exp(-2.0 * self.log_bandwidth))  # (E,)
-        out: Tensor = self.lin(x) + self.gat(x, edge_index, weight[:, None])
-        return out
-
-    def forward_dense(self, x: Tensor, graph: DenseGraph) -> Tensor:
-        r"""The same layer over dense padded graphs (no scatter): equal to :meth:`forward` on the edges
-        of ``graph.mask``.
+    def forward(self, x: Tensor, graph: DenseGraph) -> Tensor:
+        r"""The layer over dense padded graphs: every edge of ``graph.mask``, no scatter.
 
         With :math:`x^l = \Theta_l x`, :math:`x^r = \Theta_r x` gathered into (S, A, heads, C) slots,
         :math:`e_{sij} = x^l_{sj} + x^r_{si} + \Theta_e w_{sij}` and :math:`s_{sij} = a^\top
         \operatorname{LeakyReLU}(e_{sij})`, the attention is PyG's masked softmax over the neighbours j
         of i, :math:`\alpha_{sij} = e^{s_{sij} - m_{si}} / (\sum_{j'} e^{s_{sij'} - m_{si}} + 10^{-16})`
         (``m`` the detached maximum over the neighbours; a node without neighbours gets zero
-        attention, as in PyG), followed by GATv2Conv's attention dropout and head mean (or concat)
-        and bias.
+        attention, as in PyG), followed by the head mean.
 
         Args:
             x: (K, in_channels) node features (flat rows).
@@ -141,23 +131,16 @@ class GATPlus(nn.Module):
         """
         gat = self.gat
         heads, out_ch = gat.heads, gat.out_channels
-        s, a = graph.node.shape
-        x_l = gat.lin_l(x)  # (K, heads * C)
-        x_r = x_l if gat.share_weights else gat.lin_r(x)
-        x_l = x_l.view(-1, heads, out_ch)[graph.node]  # (S, A, heads, C): gathered into the slots
-        x_r = x_r.view(-1, heads, out_ch)[graph.node]
+        x_l = gat.lin_l(x).view(-1, heads, out_ch)[graph.node]  # (S, A, heads, C): gathered into the slots
+        x_r = gat.lin_r(x).view(-1, heads, out_ch)[graph.node]
         weight = torch.exp(-graph.sq_dist * torch.exp(-2.0 * self.log_bandwidth))  # (S, A, A)
         w_edge, att = gat.lin_edge.weight.view(heads, out_ch), gat.att.view(heads, out_ch)
-        score = gatv2_scores(x_l, x_r, weight, w_edge, att, gat.negative_slope)  # (S, A, A, heads)
+        score = gatv2_scores(x_l, x_r, weight, w_edge, att, NEGATIVE_SLOPE)  # (S, A, A, heads)
         mask = graph.mask[..., None]
         top = score.detach().masked_fill(~mask, torch.finfo(score.dtype).min).amax(2, keepdim=True)
         expo = torch.exp((score - top).masked_fill(~mask, -math.inf))
         alpha = expo / (expo.sum(2, keepdim=True) + 1e-16)
-        alpha = F.dropout(alpha, p=gat.dropout, training=gat.training)
-        agg = alpha.permute(0, 3, 1, 2) @ x_l.permute(0, 2, 1, 3)  # (S, heads, A, C)
-        agg = agg.transpose(1, 2).reshape(s, a, heads * out_ch) if gat.concat else agg.mean(1)
-        if gat.bias is not None:
-            agg = agg + gat.bias
+        agg = (alpha.permute(0, 3, 1, 2) @ x_l.permute(0, 2, 1, 3)).mean(1)  # (S, A, C): heads averaged
         out: Tensor = self.lin(x) + agg.flatten(0, 1)[graph.slot]
         return out
 
@@ -169,7 +152,7 @@ class GNN(nn.Module):
     """A stack of GAT+ layers with ELU in between (``layers`` of them; widths in -> hidden -> out).
 
     Shapes:
-        x (N, in_channels), edge_index (2, E), sq_dist (E,) -> (N, out_channels).
+        x (K, in_channels), graph over the K rows -> (K, out_channels).
     """
 
     def __init__(
@@ -187,19 +170,11 @@ class GNN(nn.Module):
             GATPlus(a, b, heads=heads, bandwidth=bandwidth) for a, b in itertools.pairwise(widths)
         )
 
-    def forward(self, x: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
+    def forward(self, x: Tensor, graph: DenseGraph) -> Tensor:
         for i, layer in enumerate(self.layers):
             if i:
                 x = F.elu(x)
-            x = layer(x, edge_index, sq_dist)
-        return x
-
-    def forward_dense(self, x: Tensor, graph: DenseGraph) -> Tensor:
-        """:meth:`forward` over dense padded graphs (:meth:`GATPlus.forward_dense`)."""
-        for i, layer in enumerate(self.layers):
-            if i:
-                x = F.elu(x)
-            x = cast(GATPlus, layer).forward_dense(x, graph)
+            x = layer(x, graph)
         return x
 
 
@@ -223,7 +198,7 @@ class GraphGRUCell(nn.Module):
         layers, heads, bandwidth: of both GNNs (see :class:`GNN`).
 
     Shapes:
-        f (N, input_size), h (N, hidden), edge_index (2, E), sq_dist (E,) -> (N, hidden).
+        f (N, input_size), h (N, hidden), graph over the N rows -> (N, hidden).
     """
 
     def __init__(
@@ -235,30 +210,17 @@ class GraphGRUCell(nn.Module):
         self.gnn_h = GNN(hidden, 3 * hidden, hidden, layers, heads, bandwidth)
         self.bias = nn.Parameter(torch.zeros(3 * hidden))
 
-    def input_gates(self, f: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
-        """``GNN_x(f) + b``, shape (N, 3 * hidden)."""
-        out: Tensor = self.gnn_x(f, edge_index, sq_dist) + self.bias
+    def input_gates(self, f: Tensor, graph: DenseGraph) -> Tensor:
+        """``GNN_x(f) + b``, shape (K, 3 * hidden) (``graph`` may stack several steps' rows)."""
+        out: Tensor = self.gnn_x(f, graph) + self.bias
         return out
 
-    def step(self, gx: Tensor, h: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
+    def step(self, gx: Tensor, h: Tensor, graph: DenseGraph) -> Tensor:
         """Finish the update from precomputed input gates ``gx`` (N, 3 * hidden)."""
-        return _gru_update(gx, self.gnn_h(h, edge_index, sq_dist), h)
+        return _gru_update(gx, self.gnn_h(h, graph), h)
 
-    def forward(self, f: Tensor, h: Tensor, edge_index: Tensor, sq_dist: Tensor) -> Tensor:
-        return self.step(self.input_gates(f, edge_index, sq_dist), h, edge_index, sq_dist)
-
-    def input_gates_dense(self, f: Tensor, graph: DenseGraph) -> Tensor:
-        """:meth:`input_gates` over dense padded graphs."""
-        out: Tensor = self.gnn_x.forward_dense(f, graph) + self.bias
-        return out
-
-    def step_dense(self, gx: Tensor, h: Tensor, graph: DenseGraph) -> Tensor:
-        """:meth:`step` over dense padded graphs."""
-        return _gru_update(gx, self.gnn_h.forward_dense(h, graph), h)
-
-    def forward_dense(self, f: Tensor, h: Tensor, graph: DenseGraph) -> Tensor:
-        """:meth:`forward` over dense padded graphs."""
-        return self.step_dense(self.input_gates_dense(f, graph), h, graph)
+    def forward(self, f: Tensor, h: Tensor, graph: DenseGraph) -> Tensor:
+        return self.step(self.input_gates(f, graph), h, graph)
 
 
 def _gru_update(gx: Tensor, gh: Tensor, h: Tensor) -> Tensor:

@@ -37,7 +37,7 @@ from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.ekf import process_noise
 from mtpgo.models.motion import motion_model_class
-from mtpgo.models.network import GraphGRUCell, edge_sq_dist, present_edges, scene_edges, temporal_attention
+from mtpgo.models.network import GraphGRUCell, temporal_attention
 from mtpgo.models.solvers import get_solver
 from mtpgo.scene import FEATURE_DIM, KINEMATICS
 
@@ -68,8 +68,8 @@ class Encoder(nn.Module):
     """Graph-GRU over the history; returns every hidden state and the mixture weights.
 
     Shapes:
-        x (N, T, F) scaled features, hist_mask (N, T), pos (N, T, 2) positions [m], edge_index (2, E)
-        (all within-scene pairs) -> enc (N, T, hidden), pi (N, M).
+        x (N, T, F) scaled features, hist_mask (N, T), pos (N, T, 2) positions [m], slots (the scenes'
+        padding, :func:`~mtpgo.models.dense.dense_slots`) -> enc (N, T, hidden), pi (N, M).
     """
 
     def __init__(self, config: ModelConfig) -> None:
@@ -79,33 +79,15 @@ class Encoder(nn.Module):
         self.h0 = nn.Parameter(torch.empty(hid).uniform_(-1e-2, 1e-2))
         self.mixture = nn.Linear(hid, config.components)
 
-    def forward(self, x: Tensor, hist_mask: Tensor, pos: Tensor, edge_index: Tensor) -> tuple[Tensor, Tensor]:
-        n, t = hist_mask.shape
-        live = present_edges(edge_index, hist_mask)  # (E, T)
-        sq = edge_sq_dist(edge_index, pos)  # (E, T)
-        # The input GNN does not depend on h: run it once on the T graphs stacked (node t * N + i).
-        offset = torch.arange(t, device=x.device) * n
-        stacked = torch.stack(
-            [(edge_index[0, :, None] + offset)[live], (edge_index[1, :, None] + offset)[live]]
-        )
-        gx = self.cell.input_gates(x.transpose(0, 1).reshape(t * n, -1), stacked, sq[live]).view(t, n, -1)
-        return self._recur(
-            gx, hist_mask, lambda i, g, h: self.cell.step(g, h, edge_index[:, live[:, i]], sq[live[:, i], i])
-        )
-
-    def forward_dense(
-        self, x: Tensor, hist_mask: Tensor, pos: Tensor, slots: DenseSlots
-    ) -> tuple[Tensor, Tensor]:
-        """:meth:`forward` on dense padded scene graphs (:func:`~mtpgo.models.dense.dense_slots`)."""
+    def forward(self, x: Tensor, hist_mask: Tensor, pos: Tensor, slots: DenseSlots) -> tuple[Tensor, Tensor]:
         n, t = hist_mask.shape
         mask, sq = dense_mask(slots, hist_mask), dense_sq_dist(slots, pos)  # (T, B, A, A)
         graph = DenseGraph(slots.node, slots.slot, mask[0], sq[0])
+        # The input GNN does not depend on h: run it once on the T graphs stacked (row t * N + i).
         flat = x.transpose(0, 1).reshape(t * n, -1)
-        gx = self.cell.input_gates_dense(flat, graph.stacked(t, n, mask, sq)).view(t, n, -1)
+        gx = self.cell.input_gates(flat, graph.stacked(t, n, mask, sq)).view(t, n, -1)
         return self._recur(
-            gx,
-            hist_mask,
-            lambda i, g, h: self.cell.step_dense(g, h, graph._replace(mask=mask[i], sq_dist=sq[i])),
+            gx, hist_mask, lambda i, g, h: self.cell.step(g, h, graph._replace(mask=mask[i], sq_dist=sq[i]))
         )
 
     def _recur(
@@ -126,7 +108,8 @@ class Decoder(nn.Module):
 
     Shapes (:meth:`step`):
         kin (N, M, 7) scaled previous kinematics, h (N, hidden), enc (N, T, hidden), keys (N, T, hidden)
-        (:meth:`keys`), hist_mask (N, T), edge_index (2, E), sq_dist (E,) -> h (N, hidden),
+        (:meth:`keys`), hist_mask (N, T), graph (the scenes' graph of the agents present at t0) ->
+        h (N, hidden),
         u (N, M, 2) unclamped, sigma (N, M, 2), rho (N, M).
     """
 
@@ -150,23 +133,9 @@ class Decoder(nn.Module):
         return out
 
     def step(
-        self,
-        kin: Tensor,
-        h: Tensor,
-        enc: Tensor,
-        keys: Tensor,
-        hist_mask: Tensor,
-        edge_index: Tensor,
-        sq_dist: Tensor,
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        h = self.cell(self._cell_input(kin, h, enc, keys, hist_mask), h, edge_index, sq_dist)
-        return self._outputs(h)
-
-    def step_dense(
         self, kin: Tensor, h: Tensor, enc: Tensor, keys: Tensor, hist_mask: Tensor, graph: DenseGraph
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """:meth:`step` on a dense padded scene graph."""
-        h = self.cell.forward_dense(self._cell_input(kin, h, enc, keys, hist_mask), h, graph)
+        h = self.cell(self._cell_input(kin, h, enc, keys, hist_mask), h, graph)
         return self._outputs(h)
 
     def _cell_input(self, kin: Tensor, h: Tensor, enc: Tensor, keys: Tensor, hist_mask: Tensor) -> Tensor:
@@ -258,7 +227,6 @@ class MTPGO(nn.Module):
         batch: Tensor,
         length: Tensor,
         width: Tensor,
-        edge_index: Tensor | None = None,
         y: Tensor | None = None,
         fut_mask: Tensor | None = None,
         teacher_forcing: float = 0.0,
@@ -270,8 +238,6 @@ class MTPGO(nn.Module):
             hist_mask: (N, T) bool; ``hist_mask[:, -1]`` all True.
             batch: (N,) int64 scene index.
             length, width: (N,) vehicle size [m].
-            edge_index: (2, E) all within-scene pairs (:func:`~mtpgo.models.network.scene_edges` of
-                ``batch``); computed here when ``None``.
             y, fut_mask: (N, H, 7) / (N, H) ground truth, only for teacher forcing.
             teacher_forcing: probability of feeding ``y`` to the decoder (``y`` required if > 0).
 
@@ -312,27 +278,14 @@ class MTPGO(nn.Module):
                 state, cov, _ = advance(state, cov, u, q)
         else:
             scale = self.feature_scale.to(x.dtype)
-            step: Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor, Tensor, Tensor]]
-            if cfg.gnn == "dense":
-                slots = dense_slots(batch)
-                enc, pi = self.encoder.forward_dense(x / scale, hist_mask, x[..., :2], slots)
-                keys, dec = self.decoder.keys(enc), self.decoder
-                graph = DenseGraph(
-                    slots.node, slots.slot, dense_mask(slots, hist_mask[:, -1]), x.new_empty(0)
-                )
+            slots = dense_slots(batch)
+            enc, pi = self.encoder(x / scale, hist_mask, x[..., :2], slots)
+            keys, dec = self.decoder.keys(enc), self.decoder
+            graph = DenseGraph(slots.node, slots.slot, dense_mask(slots, hist_mask[:, -1]), x.new_empty(0))
 
-                def step(kin: Tensor, h: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-                    g = graph._replace(sq_dist=dense_sq_dist(slots, pos))
-                    return dec.step_dense(kin, h, enc, keys, hist_mask, g)
-            else:
-                if edge_index is None:
-                    edge_index = scene_edges(batch)
-                enc, pi = self.encoder(x / scale, hist_mask, x[..., :2], edge_index)
-                keys, dec = self.decoder.keys(enc), self.decoder
-                dec_edges = edge_index[:, present_edges(edge_index, hist_mask[:, -1])]
-
-                def step(kin: Tensor, h: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-                    return dec.step(kin, h, enc, keys, hist_mask, dec_edges, edge_sq_dist(dec_edges, pos))
+            def step(kin: Tensor, h: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+                g = graph._replace(sq_dist=dense_sq_dist(slots, pos))
+                return dec.step(kin, h, enc, keys, hist_mask, g)
 
             h = enc[:, -1]
             offset = motion.input_offset(kin0) if cfg.input_offset else None  # (N, 2) or None

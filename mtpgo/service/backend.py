@@ -17,16 +17,15 @@ import torch
 from numpy.typing import NDArray
 
 from mtpgo.models.calibration import Calibration, apply_calibration
-from mtpgo.models.network import scene_edges
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
 __all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "calibrate_output", "collate", "split"]
 
-ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width", "edge_index")
+ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width")
 ROLLOUT_OUTPUTS: tuple[str, ...] = ("pi", "mean", "cov")
 
 
-def collate(scenes: Sequence[PreparedScene], edges: bool = True) -> dict[str, torch.Tensor]:
+def collate(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
     """One graph batch of ``scenes`` as the rollout's named inputs (:data:`ROLLOUT_INPUTS`).
 
     The node tensors are concatenated directly (what PyG's ``Batch.from_data_list`` does for them, at a
@@ -34,25 +33,21 @@ def collate(scenes: Sequence[PreparedScene], edges: bool = True) -> dict[str, to
 
     Args:
         scenes: the prepared scenes.
-        edges: also build ``edge_index`` (only the PyG GAT+ path reads it).
 
     Returns:
         ``x`` (N, T, 9) float32, ``hist_mask`` (N, T) bool, ``batch`` (N,) int64, ``length``/``width``
-        (N,) float32 and, with ``edges``, ``edge_index`` (2, E) int64 (every within-scene pair).
+        (N,) float32.
     """
     data = [s.data for s in scenes]
     counts = torch.tensor([d.x.shape[0] for d in data])
     batch = torch.repeat_interleave(torch.arange(len(data)), counts)
-    out = {
+    return {
         "x": torch.cat([d.x for d in data]),
         "hist_mask": torch.cat([d.hist_mask for d in data]),
         "batch": batch,
         "length": torch.cat([d.length for d in data]),
         "width": torch.cat([d.width for d in data]),
     }
-    if edges:
-        out["edge_index"] = scene_edges(batch)
-    return out
 
 
 def split(

@@ -3,7 +3,8 @@
 Only fixed-step explicit solvers with closed-form Jacobians export (:func:`exportable`); torchdiffeq's
 adaptive/multistep solvers are never exported (their TorchScript trace bakes one step sequence in and is
 silently wrong). The export traces the tensor-only rollout with the TorchScript exporter (``dynamo=False``,
-opset 18) with dynamic node and edge counts; the whole 25-step rollout is unrolled in the graph.
+opset 18) with a dynamic node count (the scene and agent counts follow from ``batch``); the whole 25-step
+rollout is unrolled in the graph.
 
 Export is the slow part of loading a model, so graphs are cached by checkpoint hash plus a fingerprint
 of the code that defines the graph (the sources of :mod:`mtpgo.models`, this module, and the torch
@@ -30,7 +31,6 @@ import torch
 from torch import Tensor, nn
 
 import mtpgo.models as models_package
-from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURE_DIM
 from mtpgo.service.backend import ROLLOUT_INPUTS, ROLLOUT_OUTPUTS, collate, split
@@ -65,9 +65,9 @@ class _Rollout(nn.Module):
         self.model = model
 
     def forward(
-        self, x: Tensor, hist_mask: Tensor, batch: Tensor, length: Tensor, width: Tensor, edge_index: Tensor
+        self, x: Tensor, hist_mask: Tensor, batch: Tensor, length: Tensor, width: Tensor
     ) -> tuple[Tensor, Tensor, Tensor]:
-        pred = self.model.rollout(x, hist_mask, batch, length, width, edge_index=edge_index)
+        pred = self.model.rollout(x, hist_mask, batch, length, width)
         return pred.pi, pred.mean, pred.cov
 
 
@@ -80,7 +80,7 @@ def _sample_inputs(model: MTPGO) -> tuple[Tensor, ...]:
     hist_mask = torch.ones(n, steps, dtype=torch.bool)
     length = 4.0 + torch.rand(n, generator=gen)
     width = 1.8 + 0.2 * torch.rand(n, generator=gen)
-    return x, hist_mask, batch, length, width, scene_edges(batch)
+    return x, hist_mask, batch, length, width
 
 
 @contextlib.contextmanager
@@ -97,7 +97,7 @@ def _fast_trace_export() -> Iterator[None]:
 def export_rollout(model: MTPGO, path: Path) -> None:
     """Export ``model``'s rollout to an ONNX file (written atomically).
 
-    Inputs :data:`~mtpgo.service.backend.ROLLOUT_INPUTS` (dynamic ``nodes`` and ``edges``), outputs
+    Inputs :data:`~mtpgo.service.backend.ROLLOUT_INPUTS` (dynamic ``nodes``), outputs
     ``pi`` (N, M), ``mean`` (N, M, H, 2), ``cov`` (N, M, H, 2, 2).
 
     Raises:
@@ -106,7 +106,7 @@ def export_rollout(model: MTPGO, path: Path) -> None:
     if not exportable(model):
         raise ValueError(f"{model.config.model_id} does not export (solver or Jacobian not exportable)")
     nodes = {0: "nodes"}
-    axes = {name: nodes for name in (*ROLLOUT_INPUTS[:5], *ROLLOUT_OUTPUTS)} | {"edge_index": {1: "edges"}}
+    axes = {name: nodes for name in (*ROLLOUT_INPUTS, *ROLLOUT_OUTPUTS)}
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     start = time.perf_counter()
     with _fast_trace_export(), torch.no_grad(), warnings.catch_warnings():
@@ -189,7 +189,7 @@ class OnnxRunner:
 
     def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
         """Run one graph batch."""
-        inputs = collate(scenes, edges="edge_index" in self.input_names)
+        inputs = collate(scenes)
         feed = {name: np.ascontiguousarray(inputs[name].numpy()) for name in self.input_names}
         pi, mean, cov = self.session.run(list(ROLLOUT_OUTPUTS), feed)
         return split(scenes, pi, mean, cov)

@@ -30,7 +30,7 @@ class TorchRunner:
 
     def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
         """Run one graph batch."""
-        inputs = collate(scenes, edges=False)  # the rollout builds edges if its GAT+ path needs them
+        inputs = collate(scenes)
         with torch.no_grad():  # not inference_mode: torch.func Jacobians (jacobian="autodiff") need autograd
             pred = self.model.rollout(
                 inputs["x"], inputs["hist_mask"], inputs["batch"], inputs["length"], inputs["width"]

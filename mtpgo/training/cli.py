@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS
@@ -28,7 +27,7 @@ __all__ = ["register"]
 log = logging.getLogger(__name__)
 
 # the ModelConfig fields `mtpgo train` sets; the others keep their defaults (the bounds: from the data)
-_MODEL_FLAGS = ("dataset", "motion", "solver", "hidden", "components", "gnn", "scale_inputs", "input_offset")
+_MODEL_FLAGS = ("dataset", "motion", "solver", "hidden", "components", "scale_inputs", "input_offset")
 
 
 def _train_flags() -> list[str]:
@@ -231,12 +230,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "dataset": DATASETS,
         "motion": list(LEARNED_MOTION_MODELS),
         "solver": SOLVERS,
-        "gnn": GNN_BACKENDS,
     }
     model_helps = {
         "dataset": "training data set (required without --config)",
         "motion": "learned motion model (required without --config)",
-        "gnn": "GAT+ implementation (same model, dense is faster; default dense)",
         "scale_inputs": "network outputs in units of the input bounds (default on)",
         "input_offset": "inputs relative to those the t0 state implies (default on)",
     }

@@ -70,7 +70,6 @@ class ReproduceOptions:
     epoch_scenes: int = 1024
     val_scenes: int = 256
     max_steps: int | None = None  # for tests: cap each training run
-    gnn: str = "dense"  # GAT+ implementation of the trainings (same model either way)
     input_offset: bool = True  # ModelConfig.input_offset of the trainings
     epochs: int = 100  # epochs of epoch_scenes scenes each training plans at most (the budget may cut it)
     corpus: Path | None = None  # score each entry on this corpus's unseen and out-of-range test sets
@@ -169,7 +168,6 @@ def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Pa
         dataset=entry.dataset,
         motion=entry.motion,
         solver=entry.solver,
-        gnn=opts.gnn,
         input_offset=opts.input_offset,
     )
     return TrainConfig(

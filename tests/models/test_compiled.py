@@ -83,7 +83,7 @@ def _outputs(
 ) -> list[torch.Tensor]:
     monkeypatch.setenv(COMPILE_ENV, compile_on)
     torch.manual_seed(0)
-    model = build_model({"motion": motion, "solver": "rk4", "gnn": "dense"}).to(dtype)
+    model = build_model({"motion": motion, "solver": "rk4"}).to(dtype)
     # 8 scenes: every compiled kernel is above its eager-size threshold
     batch = random_batch(3, agents=(8, 9, 10, 7, 9, 8, 10, 9), history=model.config.num_history)
     for key in ("x", "y", "length", "width"):

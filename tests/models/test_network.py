@@ -1,4 +1,4 @@
-"""GAT+ layer, graph-GRU cell and scene graphs against hand-written references."""
+"""GAT+ layer, graph-GRU cell and the reference's edge-list scene graphs against hand-written references."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ import itertools
 import pytest
 import torch
 import torch.nn.functional as F
+from _pyg_reference import dense_edges, edge_sq_dist, present_edges, scene_edges, scene_graph
 
-from mtpgo.models.network import GATPlus, GraphGRUCell, edge_sq_dist, present_edges, scene_edges
+from mtpgo.models.dense import DenseGraph, dense_mask, dense_slots
+from mtpgo.models.network import GATPlus, GraphGRUCell
 
 torch.set_num_threads(1)
 
@@ -36,6 +38,13 @@ def test_present_edges_and_distances() -> None:
     sq = edge_sq_dist(ei, pos)
     for e, (i, j) in enumerate(ei.t().tolist()):
         assert sq[e].item() == pytest.approx(float(((pos[i] - pos[j]) ** 2).sum()))
+
+
+def _complete(batch: torch.Tensor, sq_dist: torch.Tensor | None = None) -> DenseGraph:
+    """Every scene fully connected; ``sq_dist`` (S, A, A) any squared distances (default: zero)."""
+    slots = dense_slots(batch)
+    mask = dense_mask(slots, torch.ones_like(batch, dtype=torch.bool))
+    return DenseGraph(slots.node, slots.slot, mask, torch.zeros(mask.shape) if sq_dist is None else sq_dist)
 
 
 def _gat_plus_reference(layer: GATPlus, x: torch.Tensor, ei: torch.Tensor, sq: torch.Tensor) -> torch.Tensor:
@@ -67,9 +76,9 @@ def test_gat_plus_matches_reference(heads: int) -> None:
     torch.manual_seed(0)
     layer = GATPlus(5, 4, heads=heads, bandwidth=20.0)
     x = torch.randn(6, 5)
-    ei = scene_edges(torch.tensor([0, 0, 0, 1, 1, 2]))  # node 5 is alone
-    sq = torch.rand(ei.shape[1]) * 900.0
-    out = layer(x, ei, sq)
+    graph = _complete(torch.tensor([0, 0, 0, 1, 1, 2]), torch.rand(3, 3, 3) * 900.0)  # node 5 is alone
+    ei, sq = dense_edges(graph)
+    out = layer(x, graph)
     torch.testing.assert_close(out, _gat_plus_reference(layer, x, ei, sq), rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(out[5], layer.lin(x[5]))  # no neighbours: centre map only
 
@@ -82,8 +91,9 @@ def test_bandwidth_is_positive_learnable_and_initialised() -> None:
     assert layer.bandwidth.item() > 0
     layer.reset_parameters()
     x = torch.randn(3, 3)
-    ei = scene_edges(torch.zeros(3, dtype=torch.long))
-    layer(x, ei, torch.tensor([10.0, 400.0, 10.0, 90.0, 400.0, 90.0])).sum().backward()
+    pos = torch.tensor([[0.0, 0.0], [3.0, 1.0], [20.0, 0.0]])
+    graph = scene_graph(torch.zeros(3, dtype=torch.long), torch.ones(3, dtype=torch.bool), pos)
+    layer(x, graph).sum().backward()
     assert layer.log_bandwidth.grad is not None and layer.log_bandwidth.grad.abs() > 0
 
 
@@ -93,22 +103,19 @@ def test_graph_gru_cell_follows_the_gru_equations() -> None:
     with torch.no_grad():
         cell.bias.uniform_(-0.5, 0.5)
     x, h = torch.randn(5, 3), torch.randn(5, 4)
-    ei = scene_edges(torch.tensor([0, 0, 1, 1, 1]))
-    sq = torch.rand(ei.shape[1]) * 100.0
-    gx = cell.gnn_x(x, ei, sq)
-    gh = cell.gnn_h(h, ei, sq)
+    graph = _complete(torch.tensor([0, 0, 1, 1, 1]), torch.rand(2, 3, 3) * 100.0)
+    gx = cell.gnn_x(x, graph)
+    gh = cell.gnn_h(h, graph)
     b = cell.bias
     r = torch.sigmoid(gx[:, :4] + gh[:, :4] + b[:4])
     z = torch.sigmoid(gx[:, 4:8] + gh[:, 4:8] + b[4:8])
     cand = torch.tanh(gx[:, 8:] + r * gh[:, 8:] + b[8:])
-    torch.testing.assert_close(cell(x, h, ei, sq), (1 - z) * cand + z * h)
+    torch.testing.assert_close(cell(x, h, graph), (1 - z) * cand + z * h)
 
 
 def test_gnn_stack_depth() -> None:
     cell = GraphGRUCell(3, 4, layers=3, heads=2)
     assert len(cell.gnn_x.layers) == 3
     assert [(g.in_channels, g.out_channels) for g in cell.gnn_x.layers] == [(3, 4), (4, 4), (4, 12)]
-    out = cell(
-        torch.randn(4, 3), torch.zeros(4, 4), scene_edges(torch.zeros(4, dtype=torch.long)), torch.ones(12)
-    )
+    out = cell(torch.randn(4, 3), torch.zeros(4, 4), _complete(torch.zeros(4, dtype=torch.long)))
     assert out.shape == (4, 4) and torch.isfinite(out).all()

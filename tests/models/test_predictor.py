@@ -14,7 +14,6 @@ from torch import Tensor
 from mtpgo.models.build import build_model
 from mtpgo.models.losses import kinematics_loss, nll_loss
 from mtpgo.models.motion import MOTION_MODELS
-from mtpgo.models.network import scene_edges
 from mtpgo.models.predictor import MTPGO, Prediction
 from mtpgo.models.random_scenes import random_batch
 from mtpgo.models.solvers import SOLVERS, TABLEAUS
@@ -253,18 +252,6 @@ def test_closed_form_and_autodiff_jacobians_give_the_same_prediction(motion: str
     with torch.no_grad():
         for a, b in zip(closed(batch), auto(batch), strict=True):
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
-
-
-def test_explicit_edge_index_matches_forward() -> None:
-    model = _tiny("node2").eval()
-    batch = random_batch(9)
-    with torch.no_grad():
-        a = model(batch)
-        b = model.rollout(
-            batch.x, batch.hist_mask, batch.batch, batch.length, batch.width, scene_edges(batch.batch)
-        )
-    for ta, tb in zip(a, b, strict=True):
-        assert torch.equal(ta, tb)
 
 
 def test_full_size_model() -> None:

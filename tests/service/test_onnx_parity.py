@@ -31,7 +31,7 @@ DIAGONAL = [(m, EXPORTABLE[i % len(EXPORTABLE)]) for i, m in enumerate(MOTIONS)]
 STEPS = 3
 
 
-def _config(motion: str, solver: str, dataset: str, gnn: str = "pyg") -> ModelConfig:
+def _config(motion: str, solver: str, dataset: str) -> ModelConfig:
     return ModelConfig(
         dataset=dataset,
         motion=motion,
@@ -40,7 +40,6 @@ def _config(motion: str, solver: str, dataset: str, gnn: str = "pyg") -> ModelCo
         components=2,
         history_steps=STEPS,
         horizon=3,
-        gnn=gnn,
     )
 
 
@@ -53,10 +52,10 @@ def _scenes(dataset: str) -> list[PreparedScene]:
     return [prepare_scene(scene, 0, dataset, STEPS), prepare_scene(alone, 1, dataset, STEPS)]
 
 
-def _check_parity(motion: str, solver: str, tmp_path: Path, gnn: str = "pyg") -> None:
+def _check_parity(motion: str, solver: str, tmp_path: Path) -> None:
     dataset = "round" if MOTIONS.index(motion) % 2 else "highd"
     torch.manual_seed(0)
-    model = build_model(_config(motion, solver, dataset, gnn)).eval()
+    model = build_model(_config(motion, solver, dataset)).eval()
     assert exportable(model)
     path = tmp_path / f"{motion}-{solver}.onnx"
     export_rollout(model, path)
@@ -78,12 +77,6 @@ def _check_parity(motion: str, solver: str, tmp_path: Path, gnn: str = "pyg") ->
 @pytest.mark.parametrize(("motion", "solver"), DIAGONAL, ids=[f"{m}-{s}" for m, s in DIAGONAL])
 def test_onnx_matches_torch(motion: str, solver: str, tmp_path: Path) -> None:
     _check_parity(motion, solver, tmp_path)
-
-
-@pytest.mark.parametrize(("motion", "solver"), [("2xi", "heun"), ("st", "rk4")])
-def test_onnx_matches_torch_dense_gnn(motion: str, solver: str, tmp_path: Path) -> None:
-    """Trained checkpoints use the dense GAT+ path (``gnn="dense"``): its graph exports too."""
-    _check_parity(motion, solver, tmp_path, gnn="dense")
 
 
 @pytest.mark.slow
