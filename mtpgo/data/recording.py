@@ -1,5 +1,8 @@
-"""Recordings in the world frame (metres, y up), and the reader base class every file-format family
-subclasses (:mod:`mtpgo.data.readers` holds the families and the registry of readers)."""
+"""Recordings in the world frame (metres, y up), and the reader base class.
+
+Every file-format family subclasses :class:`RecordingReader` (:mod:`mtpgo.data.readers` holds the
+families and the registry of readers).
+"""
 
 from __future__ import annotations
 
@@ -76,6 +79,7 @@ class RecordingFiles:
 
     @property
     def csvs(self) -> tuple[Path, Path, Path]:
+        """The three CSV files: tracks, tracks meta and recording meta."""
         return self.tracks, self.tracks_meta, self.recording_meta
 
 
@@ -123,7 +127,7 @@ class RecordingReader(ABC):
     def __init__(self, spec: DatasetSpec) -> None:
         self.spec = spec
 
-    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:
+    def directions(self, files: RecordingFiles, meta: pd.DataFrame) -> NDArray[np.int64]:  # noqa: ARG002 (hook)
         """Driving direction of each tracksMeta row (0: one road for the whole recording)."""
         return np.zeros(len(meta), dtype=np.int64)
 

@@ -47,7 +47,9 @@ def compile_enabled() -> bool:
 
 
 def _tracing() -> bool:
-    return bool(torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
+    # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
+    tracing = torch.jit.is_tracing()  # type: ignore[attr-defined, no-untyped-call]
+    return bool(tracing or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
 
 
 class Compiled(Generic[P, R]):
@@ -68,6 +70,7 @@ class Compiled(Generic[P, R]):
         self._lock = threading.Lock()
 
     def __call__(self, *args: P.args, **kwargs: P.kwargs) -> R:
+        """``fn(*args, **kwargs)``: compiled, or eager where compiling cannot apply or failed."""
         first = args[0] if args else None
         small = isinstance(first, torch.Tensor) and first.numel() < self.min_numel
         if small or self._failed or not compile_enabled() or _tracing():

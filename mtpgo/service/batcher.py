@@ -87,7 +87,7 @@ def _post(item: WorkItem[Any, Any], result: Any = None, error: BaseException | N
         log.debug("event loop of a work item on %s is closed; result dropped", item)
 
 
-def _no_guard(deadline: float) -> AbstractContextManager[None]:
+def _no_guard(_deadline: float) -> AbstractContextManager[None]:
     return contextlib.nullcontext()
 
 
@@ -219,8 +219,11 @@ class Batcher(Generic[In, Out]):
             return batch
 
     def _drop_gone(self) -> None:
-        """Before queued items count toward a batch: forget those whose client has gone, answer those
-        past their deadline (504)."""
+        """Drop queued items that will not be batched.
+
+        Before queued items count toward a batch: forget those whose client has gone, answer those past
+        their deadline (504).
+        """
         now = time.perf_counter()
         if any(item.future.cancelled() or now > item.deadline for item in self._items):
             self._items = deque(self._live(list(self._items)))

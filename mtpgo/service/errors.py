@@ -144,8 +144,10 @@ class NonFinitePrediction(InferenceFailed):
 
 
 class SolverGaveUp(ServiceError):
-    """The model's adaptive solver went past its evaluation budget on these scenes (422): their
-    histories are too erratic to integrate (the inference thread goes on with other work)."""
+    """The model's adaptive solver went past its evaluation budget on these scenes (422).
+
+    Their histories are too erratic to integrate (the inference thread goes on with other work).
+    """
 
     status = 422
     code = "solver_gave_up"
@@ -214,14 +216,14 @@ async def _on_service_error(request: Request, exc: Exception) -> JSONResponse:
     return exc.response()
 
 
-async def _on_validation_error(request: Request, exc: Exception) -> JSONResponse:
+async def _on_validation_error(_request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
     details = validation_details(exc.errors())
     summary = "; ".join(f"{d.path}: {d.message}" for d in details[:3])
     return InvalidInput(f"invalid request: {summary}", details).response()
 
 
-async def _on_http_error(request: Request, exc: Exception) -> JSONResponse:
+async def _on_http_error(_request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     codes = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "payload_too_large"}
     body = ErrorResponse(code=codes.get(exc.status_code, "http_error"), message=str(exc.detail))

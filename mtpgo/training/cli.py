@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mtpgo.models.dense import GNN_BACKENDS
 from mtpgo.models.motion import BASELINE_MOTION_MODELS, LEARNED_MOTION_MODELS
 from mtpgo.models.solvers import SOLVERS
 from mtpgo.scene import DATASETS
@@ -28,7 +27,7 @@ __all__ = ["register"]
 log = logging.getLogger(__name__)
 
 # the ModelConfig fields `mtpgo train` sets; the others keep their defaults (the bounds: from the data)
-_MODEL_FLAGS = ("dataset", "motion", "solver", "hidden", "components", "gnn", "scale_inputs", "input_offset")
+_MODEL_FLAGS = ("dataset", "motion", "solver", "hidden", "components", "scale_inputs", "input_offset")
 
 
 def _train_flags() -> list[str]:
@@ -39,8 +38,9 @@ def _train_flags() -> list[str]:
 
 
 def _train_config(args: argparse.Namespace) -> Any:
-    """The TrainConfig of ``mtpgo train``'s flags: ``--config``'s file with the given flags over it,
-    or the flags over the dataclass defaults.
+    """The TrainConfig of ``mtpgo train``'s flags.
+
+    ``--config``'s file with the given flags over it, or the flags over the dataclass defaults.
 
     Raises:
         ValueError: a bad ``--config`` file or flag value, or neither ``--config`` nor
@@ -213,7 +213,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     return reproduce(options)
 
 
-def _add_train(sub: argparse._SubParsersAction) -> None:
+def _add_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from mtpgo.models.config import ModelConfig
     from mtpgo.training.args import add_fields
     from mtpgo.training.config import TrainConfig
@@ -231,12 +231,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "dataset": DATASETS,
         "motion": list(LEARNED_MOTION_MODELS),
         "solver": SOLVERS,
-        "gnn": GNN_BACKENDS,
     }
     model_helps = {
         "dataset": "training data set (required without --config)",
         "motion": "learned motion model (required without --config)",
-        "gnn": "GAT+ implementation (same model, dense is faster; default dense)",
         "scale_inputs": "network outputs in units of the input bounds (default on)",
         "input_offset": "inputs relative to those the t0 state implies (default on)",
     }
@@ -257,7 +255,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_train)
 
 
-def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+def _add_evaluate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from mtpgo.training.standard import cache_dir
 
     p = sub.add_parser("evaluate", help="test metrics and inference time of a checkpoint or a baseline")
@@ -290,7 +288,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_evaluate)
 
 
-def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+def _add_reproduce(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from mtpgo.paths import DEFAULT_STORE
     from mtpgo.training.standard import DEFAULT_ROOT
 
@@ -344,7 +342,7 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_reproduce)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``train``, ``evaluate`` and ``reproduce`` (once, however often it is called)."""
     if "train" in subparsers.choices:
         return

@@ -70,7 +70,6 @@ class ReproduceOptions:
     epoch_scenes: int = 1024
     val_scenes: int = 256
     max_steps: int | None = None  # for tests: cap each training run
-    gnn: str = "dense"  # GAT+ implementation of the trainings (same model either way)
     input_offset: bool = True  # ModelConfig.input_offset of the trainings
     epochs: int = 100  # epochs of epoch_scenes scenes each training plans at most (the budget may cut it)
     corpus: Path | None = None  # score each entry on this corpus's unseen and out-of-range test sets
@@ -146,8 +145,11 @@ def _add_baseline(entry: GridEntry, opts: ReproduceOptions, data: _Data) -> None
 
 
 def _take_init(entry: GridEntry, opts: ReproduceOptions, run: Path) -> None:
-    """Copy the store's checkpoint of ``entry`` to ``RUN/init.pt`` and what it was trained on to
-    ``RUN/init.json`` (a resumed run keeps the init it has: the store may hold its result by now)."""
+    """Copy the store's checkpoint of ``entry`` to ``RUN/init.pt``, its training facts to ``init.json``.
+
+    What it was trained on goes to ``RUN/init.json``; a resumed run keeps the init it has (the store
+    may hold its result by now).
+    """
     if opts.resume and (run / "init.pt").is_file():
         return
     for name in ("init.pt", "init.json"):
@@ -169,7 +171,6 @@ def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Pa
         dataset=entry.dataset,
         motion=entry.motion,
         solver=entry.solver,
-        gnn=opts.gnn,
         input_offset=opts.input_offset,
     )
     return TrainConfig(

@@ -41,7 +41,7 @@ def test_gap_table_uses_the_heldout_set_or_the_entrys_own_test_split() -> None:
     assert "| round/ct-rk4 | corpus, fine-tuned | 1.00 | 1.20 / 3.60 / 0.50 | 1.20 | — / — / — |" in lines
 
 
-def _scored(motion: str, unseen: float, ood: float, mr: float = 0.5) -> dict[str, Any]:
+def _scored(_motion: str, unseen: float, ood: float, mr: float = 0.5) -> dict[str, Any]:
     return {
         "dataset": "round",
         "metrics": {"ade": unseen},
