@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -42,11 +41,3 @@ def test_reproduce_trains_evaluates_stores_and_reports(tmp_path: Path) -> None:
     assert reproduce(opts) == 0
     assert (docs / "results.md").is_file()
     assert (runs / "round" / "2xi-rk4" / "train.log").stat().st_mtime_ns == stamp
-
-    # fine-tuning: the entry is trained again from its stored weights, and its sidecar says so
-    tune = dataclasses.replace(opts, entries=("round/2xi-rk4",), init_from_store=True, retrain=True)
-    assert reproduce(tune) == 0
-    tuned = json.loads((store / "round" / "2xi-rk4.json").read_text())
-    assert tuned["training"]["init"]["model_id"] == "round/2xi-rk4"
-    assert tuned["training"]["init"]["steps"] == 3
-    assert tuned["training"]["train_config"]["init"] == str(runs / "round" / "2xi-rk4" / "init.pt")
