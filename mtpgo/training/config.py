@@ -56,7 +56,8 @@ class TrainConfig:
         threads: torch intra-op threads (``None``: leave torch's default).
         tensorboard: also log to TensorBoard under ``out/tb`` (needs the ``tensorboard`` package).
         init: a checkpoint whose weights start the training (fine-tuning; ``None``: fresh weights). It
-            must hold the same network (data set, motion model and sizes); its input bounds are kept
+            must be of the same data set and motion model; its network sizes and what the weights mean
+            (:data:`mtpgo.training.trainer.INHERITED_FIELDS`) replace ``model``'s, its input bounds too
             unless ``model.input_bounds`` is given, and its calibration is refitted after training.
     """
 
