@@ -208,6 +208,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         corpus=None if args.corpus is None else Path(args.corpus),
         train_corpus=args.train_corpus,
         init_from_store=args.init_from_store,
+        init_lr=args.init_lr,
         retrain=args.retrain,
     )
     return reproduce(options)
@@ -327,6 +328,9 @@ def _add_reproduce(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         "--init-from-store",
         action="store_true",
         help="start each learned entry from its checkpoint in --store (fine-tuning; the sidecar says so)",
+    )
+    p.add_argument(
+        "--init-lr", type=float, default=3e-4, help="learning rate of the --init-from-store trainings"
     )
     p.add_argument(
         "--retrain", action="store_true", help="train the selected entries even when the store has them"

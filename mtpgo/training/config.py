@@ -58,7 +58,8 @@ class TrainConfig:
         init: a checkpoint whose weights start the training (fine-tuning; ``None``: fresh weights). It
             must be of the same data set and motion model; its network sizes and what the weights mean
             (:data:`mtpgo.training.trainer.INHERITED_FIELDS`) replace ``model``'s, its input bounds too
-            unless ``model.input_bounds`` is given, and its calibration is refitted after training.
+            unless ``model.input_bounds`` is given, and its calibration is refitted after training. The
+            loss schedule then skips the EWTA and teacher-forcing phases (:meth:`schedule`).
     """
 
     model: ModelConfig
@@ -112,8 +113,18 @@ class TrainConfig:
 
         EWTA for the first eighth (at least one epoch when there are three or more), EWTA blended into
         the NLL until a quarter, NLL (+ speed/yaw) afterwards; teacher forcing decays over the first
-        quarter.
+        quarter. Fine-tuning (:attr:`init`) trains on the NLL (+ speed/yaw) from the first epoch, without
+        teacher forcing: restarting EWTA would undo the trained mixture's weights and spreads.
         """
+        if self.init is not None:
+            return LossSchedule(
+                epochs=epochs,
+                components=self.model.components,
+                ewta_epochs=0,
+                blend_epochs=0,
+                teacher_forcing_epochs=0,
+                kinematics_weight=self.kinematics_weight,
+            )
         ewta = max(1, epochs // 8) if epochs >= 3 else 0
         blend = max(ewta + 1, epochs // 4) if epochs >= 3 else 0
         return LossSchedule(

@@ -75,6 +75,7 @@ class ReproduceOptions:
     corpus: Path | None = None  # score each entry on this corpus's unseen and out-of-range test sets
     train_corpus: bool = False  # train on the corpus's training sites; test on its unseen sites
     init_from_store: bool = False  # start each learned entry from its checkpoint in the store
+    init_lr: float = 3e-4  # learning rate of a training that starts from the store's checkpoint
     retrain: bool = False  # train the selected entries even when the store has them
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -125,9 +126,9 @@ def _known(data: _Data, result: dict[str, Any]) -> dict[str, dict[str, Any]]:
     }
 
 
-def _recipe(opts: ReproduceOptions) -> dict[str, Any]:
-    keys = ("budget_minutes", "epochs", "batch_size", "lr", "epoch_scenes", "val_scenes")
-    return {k: getattr(opts, k) for k in keys}
+def _recipe(opts: ReproduceOptions, fine_tuned: bool) -> dict[str, Any]:
+    keys = ("budget_minutes", "epochs", "batch_size", "epoch_scenes", "val_scenes")
+    return {k: getattr(opts, k) for k in keys} | {"lr": opts.init_lr if fine_tuned else opts.lr}
 
 
 def _add_baseline(entry: GridEntry, opts: ReproduceOptions, data: _Data) -> None:
@@ -181,7 +182,7 @@ def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Pa
         max_minutes=opts.budget_minutes,
         epochs=opts.epochs,
         batch_size=opts.batch_size,
-        lr=opts.lr,
+        lr=opts.init_lr if (run / "init.pt").is_file() else opts.lr,
         val_scenes=opts.val_scenes,
         epoch_scenes=opts.epoch_scenes,
         max_steps=opts.max_steps,
@@ -231,7 +232,7 @@ def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) ->
     training = {k: summary[k] for k in ("epochs", "planned_epochs", "steps", "seconds", "best_epoch",
                                         "best_val_ade", "finished", "stopped", "world_size")}  # fmt: skip
     training |= {
-        "recipe": _recipe(opts),
+        "recipe": _recipe(opts, (run / "init.pt").is_file()),
         "train_config": summary["train_config"],
         "data": data.facts.get(entry.dataset),
     }

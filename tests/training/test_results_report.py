@@ -191,19 +191,21 @@ def test_reproduce_starts_a_fine_tuning_from_the_stored_checkpoint(tmp_path: Pat
     from mtpgo.training.reproduce import ReproduceOptions, _take_init, _train_command
     from mtpgo.training.store import write_entry
 
-    args = build_parser(["reproduce"]).parse_args(["reproduce", "--init-from-store", "--retrain"])
-    assert args.init_from_store and args.retrain
+    args = build_parser(["reproduce"]).parse_args(
+        ["reproduce", "--init-from-store", "--retrain", "--init-lr", "2e-4"]
+    )
+    assert args.init_from_store and args.retrain and args.init_lr == 2e-4
     store, run = tmp_path / "store", tmp_path / "run"
     entry = next(e for e in grid() if e.id == "round/2xi-rk4")
     opts = ReproduceOptions(store=store, init_from_store=True)
     run.mkdir()
     _take_init(entry, opts, run)  # nothing in the store: a fresh start
-    assert _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", run)).init is None
+    fresh = _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", run))
+    assert fresh.init is None and fresh.lr == opts.lr
     model = build_model({"motion": "2xi", "hidden": 8, "components": 2})
     write_entry(store, model, {"training": {"seconds": 60.0, "steps": 7, "data": {"source": "corpus"}}})
     _take_init(entry, opts, run)
     assert (run / "init.pt").is_file()
     assert json.loads((run / "init.json").read_text())["steps"] == 7
-    assert _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", run)).init == str(
-        run / "init.pt"
-    )
+    tuned = _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", run))
+    assert tuned.init == str(run / "init.pt") and tuned.lr == opts.init_lr != opts.lr

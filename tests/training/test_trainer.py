@@ -76,6 +76,17 @@ def test_the_plan_is_refitted_to_the_budget_after_every_epoch(tiny_config: Train
     assert cfg.fit_plan(7, []) == 7
 
 
+def test_fine_tuning_trains_on_the_nll_from_the_first_epoch(tiny_config: TrainConfig) -> None:
+    fresh = tiny_config.schedule(40)
+    assert fresh.at(0).ewta_k == tiny_config.model.components and fresh.at(0).nll_weight == 0.0
+    tuned = dataclasses.replace(tiny_config, teacher_forcing=0.5, init="init.pt").schedule(40)
+    for epoch in (0, 5, 39):
+        weights = tuned.at(epoch)
+        assert weights.ewta_k is None and weights.ewta_weight == 0.0 and weights.nll_weight == 1.0
+        assert weights.teacher_forcing == 0.0
+    assert weights.kinematics_weight == tiny_config.kinematics_weight
+
+
 def test_train_config_round_trips_and_reads_the_flat_stored_form(tiny_config: TrainConfig) -> None:
     data = json.loads(json.dumps(tiny_config.to_dict()))
     assert data["model"]["hidden"] == 8 and "hidden" not in data
