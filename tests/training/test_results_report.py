@@ -160,7 +160,8 @@ def test_reproduce_passes_its_epoch_cap_to_its_trainings(tmp_path: Path) -> None
     train = _parsed_train_config(_train_command(entry, opts, tmp_path / "cache", tmp_path / "run"))
     assert (train.epochs, train.max_minutes, train.threads) == (240, 90.0, 1)
     assert train.out == str(tmp_path / "run") and train.data == str(tmp_path / "cache")
-    assert _recipe(opts)["epochs"] == 240
+    assert _recipe(opts, fine_tuned=False)["epochs"] == 240
+    assert (_recipe(opts, False)["lr"], _recipe(opts, True)["lr"]) == (opts.lr, opts.init_lr)
     plain = _train_command(entry, ReproduceOptions(resume=True), tmp_path, tmp_path / "plain")
     assert plain[-1] == "--resume" and _parsed_train_config(plain).epochs == 100
 
