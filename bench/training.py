@@ -10,7 +10,10 @@ Run ``python -m bench.training`` (``--help`` for options). On one thread, in the
    training throughput in scenes per second;
 2. the time of one epoch over the whole standard training split at that batch size,
    extrapolated from the measured step time (steps per epoch x step time), plus the validation pass
-   over ``--val-scenes`` scenes, measured.
+   over ``--val-scenes`` scenes, measured;
+3. the data path: how long the loader takes to assemble one batch of shuffled scenes with the
+   project's collate (:meth:`SceneDataset.__getitems__` + :func:`mtpgo.collate.collate_batch`)
+   and with PyG's ``Batch.from_data_list`` over one ``Data`` per scene (the baseline), and their ratio.
 
 Times are process CPU time (on this shared 2-core machine wall-clock medians swing 3x between identical
 runs; one thread, so CPU time is close to wall time on an idle core), medians over ``--reps`` steps after
@@ -33,7 +36,9 @@ import torch
 from torch.utils.data import Subset
 from torch_geometric.data import Batch
 
+from mtpgo.collate import collate_batch
 from mtpgo.data.cache import load_split
+from mtpgo.data.dataset import SceneDataset
 from mtpgo.models.build import build_model
 from mtpgo.models.compiled import COMPILE_ENV, compile_enabled
 from mtpgo.models.config import ModelConfig
@@ -71,6 +76,17 @@ def _step_fn(config: ModelConfig, batch: Batch, train_cfg: TrainConfig) -> Calla
     return step
 
 
+def _batch_assembly(train: SceneDataset, sizes: list[int], reps: int) -> None:
+    """Print the time to assemble a batch of shuffled scenes, ours against PyG's, at each size."""
+    print(f"{'batch':>6}{'collate [ms]':>14}{'PyG [ms]':>10}{'ratio':>8}")
+    gen = torch.Generator().manual_seed(0)
+    for size in sizes:
+        order = torch.randperm(len(train), generator=gen)[:size].tolist()
+        ours = _median(lambda o=order: collate_batch(train.__getitems__(o)), max(reps, 20))  # type: ignore[misc]
+        pyg = _median(lambda o=order: Batch.from_data_list([train[i] for i in o]), max(reps, 20))  # type: ignore[misc]
+        print(f"{size:>6}{ours * 1e3:>14.2f}{pyg * 1e3:>10.2f}{pyg / ours:>8.1f}")
+
+
 def main() -> None:
     """Parse arguments, run, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -85,6 +101,7 @@ def main() -> None:
     torch.set_num_threads(1)
     train = load_split(args.data, "round", "train")
     val = Subset(load_split(args.data, "round", "val"), range(args.val_scenes))
+    _batch_assembly(train, [int(b) for b in args.batches.split(",")], args.reps)
     compiled = "compiled kernels" if compile_enabled() else f"eager ({COMPILE_ENV}=0)"
     print(f"rounD standard set: {len(train)} training scenes; GAT+ dense, {compiled}; "
           f"CPU s, 1 thread, median of {args.reps}")  # fmt: skip
@@ -106,7 +123,7 @@ def main() -> None:
         evaluate_model(model, val)
         val_s = time.process_time() - start
         for size in (int(b) for b in args.batches.split(",")):
-            batch = Batch.from_data_list([train[i] for i in range(size)])
+            batch = collate_batch([train[i] for i in range(size)])
             steps = math.ceil(len(train) / size)
             times = {}
             for jac in ("closed", "autodiff"):

@@ -40,8 +40,8 @@ Conventions:
   roundabouts the frame is only translated (y up, x east).
 - ``psi`` is the yaw angle in radians, counter-clockwise from +x of the scene frame, wrapped to
   (-pi, pi]. ``theta`` likewise, about the roundabout centre.
-- Batching many scenes is plain PyG: ``torch_geometric.loader.DataLoader`` / ``Batch.from_data_list``
-  give ``batch`` (N,) scene index per node and ``num_graphs``; node tensors are concatenated.
+- Many scenes batch into one graph by :func:`mtpgo.collate.collate_batch` (a PyG ``Batch``): node
+  tensors concatenated, ``batch`` (N,) the scene index per node, ``ptr`` and ``num_graphs``.
 """
 
 from __future__ import annotations

@@ -158,3 +158,16 @@ def running_cli_server(
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def wait_loaded(client: Any, models: int = 1, timeout_s: float = 30.0) -> None:
+    """Until a ``TestClient``'s store has loaded ``models`` models (it loads them in the background).
+
+    Polls ``/health/ready``, which is not ready while a road type has no model.
+    """
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if client.get("/health/ready").json()["models"] == models:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"models not loaded: {client.get('/health/ready').text}")

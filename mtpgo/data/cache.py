@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from mtpgo.data.dataset import SceneDataset, collate_scenes, concat_collated
+from mtpgo.data.dataset import SceneDataset, collate_scenes
 from mtpgo.data.preprocess import PreprocessConfig, recording_scenes
 from mtpgo.data.readers import LOCATIONS_FILE, RecordingFiles, find_recordings, read_recording, reader_for
 from mtpgo.scene import dataset_spec, default_context
@@ -169,7 +169,7 @@ def prepare(
     (out / MANIFEST).unlink(missing_ok=True)  # an interrupted rebuild must not look current
     samples = {}
     for name, ids in splits.items():
-        tensors: dict[str, Tensor] = concat_collated([by_id[i]["collated"] for i in ids], config.dataset)
+        tensors: dict[str, Tensor] = collate_scenes([by_id[i]["collated"] for i in ids], config.dataset)
         tmp = out / f".{name}.pt.tmp"
         torch.save(tensors, tmp)
         tmp.replace(out / f"{name}.pt")

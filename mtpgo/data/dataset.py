@@ -1,10 +1,8 @@
-"""Scenes stored as collated tensors, a ``Dataset`` of :class:`Data` over them, and the PyG loader.
+"""Scenes stored as collated tensors (:mod:`mtpgo.collate`), a ``Dataset`` over them, and its loader.
 
-Collated layout (what a cache file holds, a plain ``dict[str, Tensor]`` that loads with
-``torch.load(weights_only=True)``): every node attribute of :mod:`mtpgo.scene` concatenated over the
-scenes (first dimension ``N``, the total number of agents), every graph attribute concatenated (first
-dimension ``S``, the number of scenes), and ``ptr`` (S + 1,) int64: scene ``i`` owns nodes
-``ptr[i]:ptr[i + 1]``.
+A cache file holds the collated layout of a split as a plain ``dict[str, Tensor]`` that loads with
+``torch.load(weights_only=True)``; :func:`make_loader` batches its scenes with
+:func:`mtpgo.collate.collate_batch`, the collate that also builds the caches and the service's batches.
 """
 
 from __future__ import annotations
@@ -14,35 +12,13 @@ from typing import Any
 
 import torch
 from torch import Tensor
-from torch.utils.data import Dataset
-from torch_geometric.data import Data
-from torch_geometric.loader import DataLoader
+from torch.utils.data import DataLoader, Dataset
+from torch_geometric.data import Batch, Data
 
+from mtpgo.collate import GRAPH_KEYS, NODE_KEYS, ScenePart, collate, collate_batch
 from mtpgo.scene import FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS, KINEMATICS
 
-__all__ = [
-    "GRAPH_KEYS",
-    "NODE_KEYS",
-    "SceneDataset",
-    "collate_scenes",
-    "concat_collated",
-    "empty_collated",
-    "make_loader",
-    "spread",
-]
-
-NODE_KEYS: tuple[str, ...] = (
-    "x",
-    "hist_mask",
-    "y",
-    "fut_mask",
-    "is_target",
-    "length",
-    "width",
-    "agent_class",
-    "track_id",
-)
-GRAPH_KEYS: tuple[str, ...] = ("origin", "flip", "recording_id", "frame")
+__all__ = ["SceneDataset", "collate_scenes", "empty_collated", "make_loader", "spread"]
 
 
 def empty_collated(dataset: str) -> dict[str, Tensor]:
@@ -68,32 +44,18 @@ def empty_collated(dataset: str) -> dict[str, Tensor]:
     return {key: torch.zeros(shape, dtype=dtype) for key, (shape, dtype) in shapes.items()}
 
 
-def collate_scenes(scenes: Sequence[Data], dataset: str) -> dict[str, Tensor]:
-    """Concatenate the scenes of ``dataset`` into the collated layout."""
-    if not scenes:
-        return empty_collated(dataset)
-    out = {key: torch.cat([s[key] for s in scenes]) for key in NODE_KEYS + GRAPH_KEYS}
-    sizes = torch.tensor([s.num_nodes for s in scenes], dtype=torch.int64)
-    out["ptr"] = torch.cat([torch.zeros(1, dtype=torch.int64), sizes.cumsum(0)])
-    return out
-
-
-def concat_collated(parts: Sequence[Mapping[str, Tensor]], dataset: str) -> dict[str, Tensor]:
-    """Concatenate collated dicts of ``dataset`` (e.g. one per recording) into one."""
-    parts = [p for p in parts if len(p["ptr"]) > 1]
-    if not parts:
-        return empty_collated(dataset)
-    out = {key: torch.cat([p[key] for p in parts]) for key in NODE_KEYS + GRAPH_KEYS}
-    ptrs, offset = [torch.zeros(1, dtype=torch.int64)], 0
-    for p in parts:
-        ptrs.append(p["ptr"][1:] + offset)
-        offset += int(p["ptr"][-1])
-    out["ptr"] = torch.cat(ptrs)
-    return out
+def collate_scenes(parts: Sequence[ScenePart], dataset: str) -> dict[str, Tensor]:
+    """:func:`collate` of all attributes, where zero scenes of ``dataset`` are the empty layout."""
+    parts = [p for p in parts if "ptr" not in p or len(p["ptr"]) > 1]
+    return collate(parts) if parts else empty_collated(dataset)
 
 
 class SceneDataset(Dataset[Data]):
     """A map-style dataset of scenes over collated tensors; items are :class:`Data` views (no copies).
+
+    A loader fetches a batch's scenes with :meth:`__getitems__`, as one collated run that
+    :func:`~mtpgo.collate.collate_batch` turns into the batch (PyG's own ``DataLoader`` does not read
+    it: use :func:`make_loader`).
 
     Args:
         tensors: the collated layout (see the module docstring).
@@ -134,6 +96,25 @@ class SceneDataset(Dataset[Data]):
         attrs |= {k: self.tensors[k][index : index + 1] for k in GRAPH_KEYS}
         return Data(**attrs)
 
+    def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Tensor]]:
+        """The scenes ``indices`` as one collated run (what :class:`DataLoader` fetches a batch with).
+
+        One gather per attribute over the scenes' node slices, instead of a :class:`Data` per scene.
+        """
+        n = len(self)
+        idx = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
+        if len(idx) and not bool(((idx >= -n) & (idx < n)).all()):
+            raise IndexError(f"scenes {indices} out of range for {n} scenes")
+        idx = idx % max(n, 1)
+        lo = self.ptr[idx]
+        sizes = self.ptr[idx + 1] - lo
+        ends = sizes.cumsum(0)
+        total = int(ends[-1]) if len(ends) else 0
+        nodes = torch.arange(total) + torch.repeat_interleave(lo - (ends - sizes), sizes)
+        run = {k: self.tensors[k][nodes] for k in NODE_KEYS} | {k: self.tensors[k][idx] for k in GRAPH_KEYS}
+        run["ptr"] = torch.cat([torch.zeros(1, dtype=torch.int64), ends])
+        return [run]
+
     @property
     def num_agents(self) -> int:
         """Total number of agents over all scenes."""
@@ -154,20 +135,22 @@ def spread(total: int, n: int) -> list[int]:
 
 
 def make_loader(
-    dataset: Dataset[Data],
+    dataset: Dataset[Any],
     batch_size: int = 128,
     shuffle: bool = False,
     seed: int | None = None,
     **kwargs: Any,
-) -> DataLoader:
-    """A ``torch_geometric.loader.DataLoader`` batching scenes into one graph batch.
+) -> DataLoader[Batch]:
+    """A loader batching scenes into one graph batch each (:func:`collate_batch`).
 
     Args:
-        dataset: scenes.
+        dataset: scenes (a :class:`SceneDataset`, a ``Subset`` of one, or any dataset of :class:`Data`).
         batch_size: scenes per batch (paper: 128).
         shuffle: reshuffle every epoch.
         seed: seed of the shuffling generator (reproducible order); ``None`` uses torch's global RNG.
-        **kwargs: passed to the loader (``num_workers``, ``drop_last``, ...).
+        **kwargs: passed to the loader (``sampler``, ``num_workers``, ``drop_last``, ...).
     """
     generator = None if seed is None else torch.Generator().manual_seed(seed)
-    return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, generator=generator, **kwargs)
+    return DataLoader(
+        dataset, batch_size, shuffle=shuffle, generator=generator, collate_fn=collate_batch, **kwargs
+    )

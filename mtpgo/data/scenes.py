@@ -253,6 +253,7 @@ def build_scene(
     recording_id: int = 0,
     frame: int = 0,
     context: str | None = None,
+    history_steps: int | None = None,
 ) -> tuple[Data, SceneFrame]:
     """Build the :mod:`mtpgo.scene` layout of one scene.
 
@@ -267,6 +268,8 @@ def build_scene(
         frame: frame of t0 in the 25 Hz recording, stored as the graph-level ``frame``.
         context: road context (:data:`mtpgo.scene.ROAD_CONTEXTS`); ``None`` takes the data set's
             paper context. ``ring`` needs the roundabout's ring radii.
+        history_steps: history steps ``T`` of the model that reads the scene (the last ``T`` of each
+            agent's states); ``None`` takes the data set's (``DatasetSpec.history_steps``).
 
     Returns:
         ``(data, scene_frame)``: the scene (node attributes ``x`` (n, T, 9), ``hist_mask`` (n, T),
@@ -284,7 +287,10 @@ def build_scene(
         raise ValueError("a scene needs at least one agent")
     if not 0 <= target < len(agents):
         raise ValueError(f"target index {target} out of range for {len(agents)} agents")
-    steps, horizon, n = dataset_spec(dataset).history_steps, HORIZON_STEPS, len(agents)
+    steps = dataset_spec(dataset).history_steps if history_steps is None else history_steps
+    if steps < 1:
+        raise ValueError(f"history_steps must be positive, got {steps}")
+    horizon, n = HORIZON_STEPS, len(agents)
 
     hist, hist_mask = _gather([a.states for a in agents], [a.present for a in agents], steps, "states", True)
     absent = np.flatnonzero(~hist_mask[:, -1])

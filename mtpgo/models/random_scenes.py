@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 from torch_geometric.data import Batch, Data
 
+from mtpgo.collate import collate_batch
 from mtpgo.scene import DT, FEATURE_DIM, HORIZON_STEPS
 
 __all__ = ["random_batch", "random_scene"]
@@ -89,4 +90,4 @@ def random_batch(
         horizon: future steps ``H``.
     """
     gen = torch.Generator().manual_seed(seed)
-    return Batch.from_data_list([random_scene(gen, a, history, horizon) for a in agents])
+    return collate_batch([random_scene(gen, a, history, horizon) for a in agents])

@@ -1,7 +1,7 @@
 """What the execution backends share: a runner maps prepared scenes to one :class:`SceneOutput` each.
 
 Both runners feed the model's tensor-only rollout (:meth:`mtpgo.models.predictor.MTPGO.rollout`) with
-the same collated graph batch (:func:`collate`): the torch runner (:mod:`mtpgo.service.torch_backend`)
+the same graph batch (:func:`rollout_inputs`): the torch runner (:mod:`mtpgo.service.torch_backend`)
 calls it directly, the ONNX runner (:mod:`mtpgo.service.onnx_backend`) runs its exported graph.
 :func:`split` cuts the batch outputs back into scenes. Both return the raw mixture; :func:`calibrate_output`
 applies a model's post-hoc calibration to one scene's output afterwards (per request, since a batch
@@ -16,20 +16,20 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from mtpgo.collate import collate, scene_index
 from mtpgo.models.calibration import Calibration, apply_calibration
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
-__all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "calibrate_output", "collate", "split"]
+__all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "calibrate_output", "rollout_inputs", "split"]
 
 ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width")
 ROLLOUT_OUTPUTS: tuple[str, ...] = ("pi", "mean", "cov")
 
 
-def collate(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
+def rollout_inputs(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
     """One graph batch of ``scenes`` as the rollout's named inputs (:data:`ROLLOUT_INPUTS`).
 
-    The node tensors are concatenated directly (what PyG's ``Batch.from_data_list`` does for them, at a
-    fraction of its cost per request).
+    The project's one :func:`mtpgo.collate.collate` over the node attributes the rollout reads.
 
     Args:
         scenes: the prepared scenes.
@@ -38,16 +38,9 @@ def collate(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
         ``x`` (N, T, 9) float32, ``hist_mask`` (N, T) bool, ``batch`` (N,) int64, ``length``/``width``
         (N,) float32.
     """
-    data = [s.data for s in scenes]
-    counts = torch.tensor([d.x.shape[0] for d in data])
-    batch = torch.repeat_interleave(torch.arange(len(data)), counts)
-    return {
-        "x": torch.cat([d.x for d in data]),
-        "hist_mask": torch.cat([d.hist_mask for d in data]),
-        "batch": batch,
-        "length": torch.cat([d.length for d in data]),
-        "width": torch.cat([d.width for d in data]),
-    }
+    nodes = [key for key in ROLLOUT_INPUTS if key != "batch"]
+    collated = collate([s.data for s in scenes], nodes)
+    return {key: scene_index(collated["ptr"]) if key == "batch" else collated[key] for key in ROLLOUT_INPUTS}
 
 
 def split(

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 import mtpgo.models as models_package
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURE_DIM
-from mtpgo.service.backend import ROLLOUT_INPUTS, ROLLOUT_OUTPUTS, collate, split
+from mtpgo.service.backend import ROLLOUT_INPUTS, ROLLOUT_OUTPUTS, rollout_inputs, split
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
 __all__ = [
@@ -190,7 +190,7 @@ class OnnxRunner:
 
     def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
         """Run one graph batch."""
-        inputs = collate(scenes)
+        inputs = rollout_inputs(scenes)
         feed = {name: np.ascontiguousarray(inputs[name].numpy()) for name in self.input_names}
         pi, mean, cov = self.session.run(list(ROLLOUT_OUTPUTS), feed)
         return split(scenes, pi, mean, cov)

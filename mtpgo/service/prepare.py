@@ -151,9 +151,7 @@ def prepare_scene(
     road, estimated = road.completed(
         road.check_context(context), np.concatenate([h.states[h.present] for h in histories])
     )
-    data, frame = build_scene(histories, road, dataset, target, context=context)
-    if data.x.shape[1] != steps:  # a model reading fewer steps than the data layout: keep the last ones
-        data.x, data.hist_mask = data.x[:, -steps:], data.hist_mask[:, -steps:]
+    data, frame = build_scene(histories, road, dataset, target, context=context, history_steps=steps)
     return PreparedScene(data, frame, y_sign, t0, ids, scene.id, estimated)
 
 

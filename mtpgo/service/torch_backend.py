@@ -7,7 +7,7 @@ from typing import ClassVar, Literal
 import torch
 
 from mtpgo.models.predictor import MTPGO
-from mtpgo.service.backend import collate, split
+from mtpgo.service.backend import rollout_inputs, split
 from mtpgo.service.prepare import PreparedScene, SceneOutput
 
 __all__ = ["TorchRunner"]
@@ -30,7 +30,7 @@ class TorchRunner:
 
     def __call__(self, scenes: list[PreparedScene]) -> list[SceneOutput]:
         """Run one graph batch."""
-        inputs = collate(scenes)
+        inputs = rollout_inputs(scenes)
         with torch.no_grad():  # not inference_mode: torch.func Jacobians (jacobian="autodiff") need autograd
             pred = self.model.rollout(
                 inputs["x"], inputs["hist_mask"], inputs["batch"], inputs["length"], inputs["width"]

@@ -26,8 +26,8 @@ import pandas as pd
 import torch
 from matplotlib.patches import Ellipse
 from PIL import Image
-from torch_geometric.data import Batch
 
+from mtpgo.collate import collate_batch
 from mtpgo.models.build import load_checkpoint
 from mtpgo.training.paper import TABLE3_MOTIONS, TABLE3_SOLVERS
 from mtpgo.training.store import entry_context
@@ -129,7 +129,7 @@ def _example(entries: dict[str, dict[str, Any]], store: Path, root: Path, path: 
     fut = scene.y[t, :, :2].numpy() + origin
     ax.plot(*hist.T, color="white", lw=2, label="history")
     ax.plot(*fut.T, color="black", lw=2, label="ground truth")
-    batch = Batch.from_data_list([scene])
+    batch = collate_batch([scene])
     for mid, colour in zip(models, [plt.get_cmap("tab10")(i) for i in range(10)], strict=False):
         model, _ = load_checkpoint(store / f"{mid}.pt")
         with torch.inference_mode():

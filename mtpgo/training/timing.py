@@ -16,8 +16,9 @@ from typing import Any
 
 import torch
 from torch.utils.data import Dataset
-from torch_geometric.data import Batch, Data
+from torch_geometric.data import Data
 
+from mtpgo.collate import collate_batch
 from mtpgo.models.predictor import MTPGO
 
 __all__ = ["inference_times", "summarize_times"]
@@ -67,7 +68,7 @@ def inference_times(
     """
     model.eval()
     n = min(scenes, len(dataset))  # type: ignore[arg-type]
-    batches = [Batch.from_data_list([dataset[i]]) for i in range(n)]
+    batches = [collate_batch([dataset[i]]) for i in range(n)]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

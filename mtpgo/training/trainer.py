@@ -32,11 +32,10 @@ from typing import Any
 import torch
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DistributedSampler, Subset
-from torch_geometric.loader import DataLoader
 from tqdm import tqdm
 
 from mtpgo.data.cache import load_manifest, load_split
-from mtpgo.data.dataset import spread
+from mtpgo.data.dataset import make_loader, spread
 from mtpgo.models.build import build_model, load_checkpoint, save_checkpoint, with_legacy_defaults
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.losses import training_loss
@@ -239,7 +238,7 @@ def train_epoch(session: Session) -> EpochResult:
     if cfg.epoch_scenes is not None:
         epoch_indices = epoch_indices[: max(1, cfg.epoch_scenes // world.size)]
     indices = epoch_indices[progress.step_in_epoch * cfg.batch_size :]
-    loader = DataLoader(session.train_ds, batch_size=cfg.batch_size, sampler=indices, num_workers=cfg.workers)
+    loader = make_loader(session.train_ds, cfg.batch_size, sampler=indices, num_workers=cfg.workers)
     result = EpochResult(epoch, planned, lr, weights, {}, 0, len(epoch_indices))
     session.net.train()
     desc = f"{session.model.config.model_id} epoch {epoch + 1}/{planned}"

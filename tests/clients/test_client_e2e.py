@@ -28,9 +28,9 @@ from mtpgo_client import (
     UnprocessableEntityError,
     scene_from_arrays,
 )
-from torch_geometric.data import Batch
 
 from mtpgo import data as lib
+from mtpgo.collate import collate_batch
 from mtpgo.models.build import load_checkpoint
 from mtpgo.scene import DT, HISTORY_STEPS
 
@@ -118,7 +118,7 @@ def library_prediction(path: Path, scene: SceneInput, states: np.ndarray) -> tup
     ]
     data, frame = lib.build_scene(agents, road, model.config.dataset)
     with torch.no_grad():
-        out = model(Batch.from_data_list([data]))
+        out = model(collate_batch([data]))
     return out.pi.double().numpy(), frame.to_world(out.mean.double().numpy())
 
 

@@ -9,7 +9,6 @@ only the ``centre`` road context. Registering it (temporarily, with ``monkeypatc
 from __future__ import annotations
 
 import dataclasses
-import time
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -18,10 +17,11 @@ import pandas as pd
 import pytest
 import torch
 from _data_recordings import circling_round, write_round
+from _store import wait_loaded
 from fastapi.testclient import TestClient
 from numpy.typing import NDArray
-from torch_geometric.data import Batch
 
+from mtpgo.collate import collate_batch
 from mtpgo.data.cache import load_split, prepare
 from mtpgo.data.features import Road, RoundaboutRoad
 from mtpgo.data.preprocess import NEIGHBOUR_RADIUS, PreprocessConfig
@@ -104,15 +104,6 @@ def _write_recordings(raw: Path) -> None:
         df.to_csv(tracks, index=False)
 
 
-def _wait_loaded(client: TestClient) -> None:
-    """Until the store has loaded (not ready: the store has no highway model)."""
-    for _ in range(600):  # the store loads in the background
-        if client.get("/health/ready").json()["models"] == 1:
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"model not loaded: {client.get('/health/ready').text}")
-
-
 @pytest.mark.usefixtures("fake_dataset")
 def test_the_views_read_the_registry() -> None:
     assert NAME in DATASETS and HISTORY_STEPS[NAME] == STEPS and NEIGHBOUR_RADIUS[NAME] == 40.0
@@ -174,7 +165,7 @@ def test_a_registered_dataset_prepares_trains_stores_and_serves(tmp_path: Path) 
     scene_json = dict(EXAMPLE_REQUEST["scenes"][0]) | {"model": f"{NAME}/2xi-rk4"}
     settings = Settings(model_store=store, cache_dir=tmp_path / "onnx", backend="torch")
     with TestClient(create_app(settings)) as client:
-        _wait_loaded(client)
+        wait_loaded(client)
         (info,) = client.get("/models").json()["models"]
         assert (info["id"], info["dataset"], info["road"]) == (f"{NAME}/2xi-rk4", NAME, "roundabout")
         assert (info["history_steps"], info["road_context"]) == (STEPS, "centre")
@@ -187,7 +178,7 @@ def test_a_registered_dataset_prepares_trains_stores_and_serves(tmp_path: Path) 
     prepared = prepare_scene(SceneInput.model_validate(scene_json), 0, NAME, STEPS, "centre")
     assert prepared.data.x.shape[1] == STEPS
     with torch.no_grad():
-        direct = model.predict(Batch.from_data_list([prepared.data]))
+        direct = model.predict(collate_batch([prepared.data]))
     best = direct.pi.argmax(-1)
     want = prepared.frame.to_world(direct.mean[torch.arange(len(best)), best].double().numpy())
     got = np.array([agent["components"][0]["means"] for agent in served["agents"]])

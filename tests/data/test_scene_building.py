@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from torch_geometric.data import Batch
 
+from mtpgo.collate import collate_batch
 from mtpgo.data.features import HighwayRoad, RoundaboutRoad, lane_deviation
 from mtpgo.data.scenes import AgentHistory, SceneFrame, build_scene, class_index
 from mtpgo.scene import AGENT_CLASSES, DATASETS, DT, FEATURE_DIM, HISTORY_STEPS, HORIZON_STEPS
@@ -125,6 +125,24 @@ def test_longer_history_keeps_the_last_rows() -> None:
     assert data.x[0, 0, 0].item() == pytest.approx(-30.0 * 9 * DT, rel=1e-5)
 
 
+@pytest.mark.parametrize("dataset", DATASETS)
+def test_a_model_reading_fewer_steps_gets_the_last_rows_of_the_full_scene(dataset: str) -> None:
+    steps = HISTORY_STEPS[dataset]
+    agents = [moving(100.0, -23.75, 30.0, 0.0, steps, 7), moving(80.0, -27.25, 25.0, 1.0, 3, 9)]
+    full, _ = build_scene(agents, ROAD[dataset], dataset)
+    short, _ = build_scene(agents, ROAD[dataset], dataset, history_steps=4)
+    assert short.x.shape[1] == 4 and torch.equal(short.x, full.x[:, -4:])
+    assert torch.equal(short.hist_mask, full.hist_mask[:, -4:]) and short.hist_mask[1].tolist() == [
+        False,
+        True,
+        True,
+        True,
+    ]
+    assert torch.equal(short.y, full.y)
+    with pytest.raises(ValueError, match="history_steps must be positive"):
+        build_scene(agents, ROAD[dataset], dataset, history_steps=0)
+
+
 def test_scene_frame_round_trips_numpy_and_torch() -> None:
     frame = SceneFrame(origin=(100.0, -10.0), flip=True)
     world = np.array([[90.0, -12.0], [130.0, -5.0]])
@@ -143,7 +161,7 @@ def test_scene_frame_round_trips_numpy_and_torch() -> None:
 def test_scene_frame_from_batch_maps_predictions_back() -> None:
     a, fa = build_scene([moving(100.0, -9.75, -30.0, 0.0, 10, 1)], UPPER, "highd")
     b, fb = build_scene([moving(50.0, -23.75, 30.0, 0.0, 10, 2)], LOWER, "highd")
-    batch = Batch.from_data_list([a, b])
+    batch = collate_batch([a, b])
     assert SceneFrame.from_data(batch, 0) == fa and SceneFrame.from_data(batch, 1) == fb
     future_world = fa.to_world(batch.y[0, :, :2].double())
     expected_x = 100.0 - 30.0 * DT * np.arange(1, HORIZON_STEPS + 1)

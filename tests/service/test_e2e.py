@@ -26,8 +26,8 @@ import torch
 from _service_fakes import BAD_CHECKPOINTS, STORE_MODELS, checkpoint_name
 from hypothesis import HealthCheck, given, settings
 from test_fuzz import requests
-from torch_geometric.data import Batch
 
+from mtpgo.collate import collate_batch
 from mtpgo.data import AgentHistory, HighwayRoad, RoundaboutRoad, build_scene
 from mtpgo.models.build import load_checkpoint
 from mtpgo.scene import DT, HISTORY_STEPS
@@ -145,7 +145,7 @@ def _direct(store: Path, model_id: str, road: HighwayRoad | RoundaboutRoad) -> n
     ]
     data, frame = build_scene(histories, road, dataset)
     with torch.no_grad():
-        pred = model(Batch.from_data_list([data]))
+        pred = model(collate_batch([data]))
     order = torch.argsort(pred.pi, dim=1, descending=True, stable=True)
     mean = torch.take_along_dim(pred.mean, order[:, :, None, None], dim=1)
     return frame.to_world(mean.double().numpy())

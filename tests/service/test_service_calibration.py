@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 from fastapi.testclient import TestClient
-from torch_geometric.data import Batch
 
+from mtpgo.collate import collate_batch
 from mtpgo.models.build import build_model, load_checkpoint, save_checkpoint
 from mtpgo.models.calibration import CALIBRATION_METHOD, Calibration
 from mtpgo.models.config import ModelConfig
@@ -57,7 +57,7 @@ def test_backends_apply_the_library_calibration(calibrated_store: Path, tmp_path
     served = calibrate_output(raw, CALIBRATION)
     model, _ = load_checkpoint(calibrated_store / "round" / "2xi-rk4.pt")
     with torch.no_grad():
-        want = model.predict(Batch.from_data_list([scene.data]))
+        want = model.predict(collate_batch([scene.data]))
     np.testing.assert_allclose(served.pi, want.pi.numpy(), atol=1e-5)
     np.testing.assert_allclose(served.mean, want.mean.numpy(), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(served.cov, want.cov.numpy(), rtol=1e-3, atol=1e-5)

@@ -1,8 +1,8 @@
-"""A new motion model is one class plus one registry row: a test-only model trains, bounds and predicts.
+"""A new motion model is one class plus one registry row: a test-only model trains, bounds and is served.
 
 The class below declares its facts, equations and implied inputs; registering it in ``MOTION_MODELS``
 (temporarily, with ``monkeypatch``) is all it takes for the CLI's choices, the input bounds, training,
-the checkpoint and prediction to know it.
+the checkpoint, prediction, the store and ``POST /predict`` to know it.
 """
 
 from __future__ import annotations
@@ -10,18 +10,28 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
+from _store import wait_loaded
+from fastapi.testclient import TestClient
 from torch import Tensor
 from typing_extensions import override
 
+from mtpgo.collate import collate_batch
 from mtpgo.data.cache import load_split
 from mtpgo.data.dataset import make_loader
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, MOTION_MODELS, MotionModel
 from mtpgo.models.motion.implied import AX, AY, VX, VY, Implied, always
+from mtpgo.service.app import create_app
+from mtpgo.service.prepare import prepare_scene
+from mtpgo.service.schemas import SceneInput
+from mtpgo.service.settings import Settings
+from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 from mtpgo.training.bounds import input_bounds
 from mtpgo.training.config import TrainConfig
+from mtpgo.training.store import write_entry
 from mtpgo.training.trainer import train
 
 NAME = "2xd"
@@ -68,8 +78,8 @@ class DragIntegrator(MotionModel):
         return torch.cat([state, state.new_zeros((*state.shape[:-1], 2)), psi], dim=-1)
 
 
-def test_a_registered_model_trains_bounds_and_predicts(
-    tiny_config: TrainConfig, monkeypatch: pytest.MonkeyPatch
+def test_a_registered_model_trains_bounds_predicts_and_is_served(
+    tiny_config: TrainConfig, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     monkeypatch.setitem(MOTION_MODELS, NAME, DragIntegrator)
     assert LEARNED_MOTION_MODELS[NAME] is DragIntegrator  # the views read the table
@@ -101,3 +111,26 @@ def test_a_registered_model_trains_bounds_and_predicts(
     assert pred.mean.shape == (n, m, h, 2) and pred.cov.shape == (n, m, h, 2, 2)
     assert bool(torch.isfinite(pred.mean).all() and torch.isfinite(pred.cov).all())
     torch.testing.assert_close(pred.pi.sum(-1), torch.ones(n))
+
+    # the store and the service: served like any shipped entry, the same means as the library's
+    model_id = f"round/{NAME}-rk4"
+    store = tmp_path / "store"
+    pt, _ = write_entry(store, model, {"metrics": {"ade": 1.0}, "training": {"data": "test"}})
+    assert pt == store / "round" / f"{NAME}-rk4.pt"
+    scene_json = dict(EXAMPLE_REQUEST["scenes"][0]) | {"model": model_id}
+    settings = Settings(model_store=store, cache_dir=tmp_path / "onnx", backend="torch")
+    with TestClient(create_app(settings)) as client:
+        wait_loaded(client)
+        (info,) = client.get("/models").json()["models"]
+        assert (info["id"], info["motion"]) == (model_id, NAME)
+        answer = client.post("/predict", json={"scenes": [scene_json], "options": {"decimals": 9}})
+    assert answer.status_code == 200, answer.text
+    (served,) = answer.json()["scenes"]
+    steps = model.config.num_history
+    prepared = prepare_scene(SceneInput.model_validate(scene_json), 0, "round", steps, info["road_context"])
+    with torch.no_grad():
+        direct = model.predict(collate_batch([prepared.data]))
+    best = direct.pi.argmax(-1)
+    want = prepared.frame.to_world(direct.mean[torch.arange(len(best)), best].double().numpy())
+    got = np.array([agent["components"][0]["means"] for agent in served["agents"]])
+    np.testing.assert_allclose(got, want, atol=1e-3, rtol=0)

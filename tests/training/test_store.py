@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 import torch
 from torch.utils.data import Subset
-from torch_geometric.data import Batch
 
 from mtpgo.cli import main
+from mtpgo.collate import collate_batch
 from mtpgo.data.cache import load_split, prepare
 from mtpgo.data.dataset import spread
 from mtpgo.data.preprocess import PreprocessConfig
@@ -71,7 +71,7 @@ def test_baseline_noise_fit_minimises_the_training_anll(tiny_cache: Path, motion
     config = ModelConfig(dataset="round", motion=motion)
     sigma, record = fit_baseline_noise(config, train_ds, scenes=32)
     picked = Subset(train_ds, spread(len(train_ds), 32))  # the scenes the fit uses
-    batch = Batch.from_data_list([picked[i] for i in range(32)])
+    batch = collate_batch([picked[i] for i in range(32)])
     double = _as_double(batch)
 
     def anll(s: tuple[float, float]) -> float:
