@@ -126,9 +126,11 @@ class Settings(BaseSettings):
     backlog: int = Field(default=512, ge=1, description="Listen backlog: connections waiting for accept.")
 
     def default_model(self, road: str) -> str | None:
-        """The configured default model id for a road type (``highway`` or ``roundabout``)."""
-        if road == "highway":
-            return self.default_highway_model
-        if road == "roundabout":
-            return self.default_roundabout_model
-        raise ValueError(f"unknown road type {road!r}; valid: highway, roundabout")
+        """The configured default model id for a road type: the field ``default_<road>_model``."""
+        name = f"default_{road}_model"
+        if name not in type(self).model_fields:
+            fields = [f for f in type(self).model_fields if f.startswith("default_") and f.endswith("_model")]
+            roads = [f.removeprefix("default_").removesuffix("_model") for f in fields]
+            raise ValueError(f"unknown road type {road!r}; valid: {', '.join(roads)}")
+        value: str | None = getattr(self, name)
+        return value

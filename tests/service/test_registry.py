@@ -77,3 +77,24 @@ def test_a_model_tested_on_unseen_sites_beats_one_tested_on_its_own_sites() -> N
     worse = _model("round/st-rk4", 1.5, "onnx", tested_on="unseen sites")
     assert _defaults(own, unseen, worse)["roundabout"] == "round/2xi-rk4"
     assert _defaults(own)["roundabout"] == "round/2xi-heun"  # none tested elsewhere: as before
+
+
+def test_every_road_type_of_the_registry_has_its_wire_schema_setting_and_warm_up_scene() -> None:
+    """What a new road type needs besides its road class: each missing piece fails here by name."""
+    from typing import get_args
+
+    from mtpgo.datasets import DATASET_SPECS
+    from mtpgo.service.schemas import ROAD_TYPES, RoadContext, RoadType
+    from mtpgo.service.store import WARMUP_SCENES
+
+    roads = {spec.road.wire_type for spec in DATASET_SPECS.values()}
+    assert set(ROAD_TYPES) == set(get_args(RoadType)) == roads
+    wire = {get_args(cls.model_fields["type"].annotation)[0] for cls in get_args(get_args(RoadContext)[0])}
+    assert wire == roads  # one wire road schema per road type
+    settings = Settings(default_highway_model="highd/uc-rk4")
+    assert settings.default_model("highway") == "highd/uc-rk4"
+    for road in roads:
+        assert f"default_{road}_model" in Settings.model_fields, road
+        assert WARMUP_SCENES[road].road.type == road
+    with pytest.raises(ValueError, match="unknown road type 'crossing'; valid: highway, roundabout"):
+        settings.default_model("crossing")
