@@ -4,6 +4,7 @@ a hang or a wrong 200."""
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 from typing import Any
 
@@ -162,18 +163,26 @@ def test_queue_full_answers_are_counted(make_service: Any, roundabout_body: dict
     import asyncio
 
     service = make_service(queue_size=1)
-    slow = copy.deepcopy(roundabout_body)
-    slow["scenes"][0]["id"] = "sleep:0.5"
+    runner = service.runners["round/2xi-rk4"]
+    held = copy.deepcopy(roundabout_body)
+    held["scenes"][0]["id"] = "hold"
 
     async def burst() -> list[int]:
-        first = asyncio.ensure_future(service.arequest("POST", "/predict", json=slow))
-        await asyncio.sleep(0.1)
-        rest = [service.arequest("POST", "/predict", json=roundabout_body) for _ in range(4)]
+        first = asyncio.ensure_future(service.arequest("POST", "/predict", json=held))
+        assert await asyncio.to_thread(runner.started.wait, 5.0), "the held request never ran"
+        rest = [
+            asyncio.ensure_future(service.arequest("POST", "/predict", json=roundabout_body))
+            for _ in range(4)
+        ]
+        # the queue holds one of them; the other three are refused at once, while the first is held
+        for refused in itertools.islice(asyncio.as_completed(rest, timeout=10.0), 3):
+            assert (await refused).status_code == 503
+        runner.release.set()
         return [r.status_code for r in [await first, *await asyncio.gather(*rest)]]
 
     codes = asyncio.run(burst())
     full = codes.count(503)
-    assert full >= 2
+    assert full == 3 and codes[0] == 200 and codes.count(200) == 2
     assert f'mtpgo_errors_total{{code="queue_full"}} {float(full)}' in service.get("/metrics").text
 
 

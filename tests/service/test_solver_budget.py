@@ -61,13 +61,26 @@ class Scripted:
         self.calls: list[list[int]] = []
         self.gate = threading.Event()
         self.gate.set()
+        self.entered = threading.Event()  # set when a batch reaches the runner
 
     def __call__(self, scenes: list[int]) -> list[int]:
+        self.entered.set()
         self.gate.wait(5)
         self.calls.append(list(scenes))
         if 666 in scenes:
             raise SolverBudgetExceeded("adaptive solver needed more than 5 function evaluations")
         return [10 * s for s in scenes]
+
+
+async def _held(run: Scripted) -> None:
+    """Wait until the runner thread holds its first batch at the gate."""
+    assert await asyncio.to_thread(run.entered.wait, 5.0), "the first batch never reached the runner"
+
+
+async def _queued(batcher: Batcher[int, int], depth: int) -> None:
+    """Let the submitted tasks run up to their first await (where they have queued), then check it."""
+    await asyncio.sleep(0)  # one loop turn, not a delay: every ready task steps once
+    assert batcher.depth == depth
 
 
 def _batcher(run: Scripted, max_agents: int = 10) -> Batcher[int, int]:
@@ -91,10 +104,10 @@ def test_solver_giving_up_fails_only_its_item_and_the_thread_goes_on() -> None:
     async def main() -> list[object]:
         run.gate.clear()
         first = asyncio.ensure_future(batcher.submit([0], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)
+        await _held(run)
         deadline = time.perf_counter() + 10
         rest = [asyncio.ensure_future(batcher.submit([s], 1, deadline)) for s in (1, 666, 2)]
-        await asyncio.sleep(0.05)
+        await _queued(batcher, 3)
         run.gate.set()
         out = await asyncio.gather(first, *rest, return_exceptions=True)
         later = await batcher.submit([3], 1, time.perf_counter() + 10)
@@ -141,9 +154,8 @@ def test_deadline_is_checked_between_chunks() -> None:
     try:
         with pytest.raises(DeadlineExceeded):
             asyncio.run(batcher.submit(list(range(10)), 40, time.perf_counter() + 0.45))
-        time.sleep(0.5)
     finally:
-        batcher.stop()
+        batcher.stop()  # joins the thread: the chunk that was running has ended
     assert len(slow.calls) <= 3 < 10  # stopped at the deadline, not after all ten chunks
     assert not run.calls
 
@@ -156,13 +168,14 @@ def test_cancelled_items_are_dropped_before_batching() -> None:
     async def main() -> None:
         run.gate.clear()
         first = asyncio.ensure_future(batcher.submit([0], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)
+        await _held(run)
         gone = [asyncio.ensure_future(batcher.submit([k], 1, time.perf_counter() + 10)) for k in (1, 2, 3)]
         kept = asyncio.ensure_future(batcher.submit([4], 1, time.perf_counter() + 10))
-        await asyncio.sleep(0.05)
+        await _queued(batcher, 4)
         for task in gone:
             task.cancel()
-        await asyncio.sleep(0.01)
+        cancelled = await asyncio.gather(*gone, return_exceptions=True)  # the cancellations have landed
+        assert all(isinstance(c, asyncio.CancelledError) for c in cancelled)
         run.gate.set()
         await first
         assert (await kept).outputs == [40]
