@@ -24,10 +24,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import uvicorn
 from fastapi import FastAPI
 
+from mtpgo.collate import collate_batch
 from mtpgo.models.build import build_model, save_checkpoint
 from mtpgo.models.config import ModelConfig
 
@@ -171,3 +173,16 @@ def wait_loaded(client: Any, models: int = 1, timeout_s: float = 30.0) -> None:
             return
         time.sleep(0.05)
     raise AssertionError(f"models not loaded: {client.get('/health/ready').text}")
+
+
+def assert_served_means_are_the_models(served: Mapping[str, Any], model: Any, prepared: Any) -> None:
+    """The top component's means of one served scene are ``model``'s on ``prepared``, in the world frame.
+
+    ``prepared`` is the request's scene through :func:`mtpgo.service.prepare.prepare_scene`.
+    """
+    with torch.no_grad():
+        direct = model.predict(collate_batch([prepared.data]))
+    best = direct.pi.argmax(-1)
+    want = prepared.frame.to_world(direct.mean[torch.arange(len(best)), best].double().numpy())
+    got = np.array([agent["components"][0]["means"] for agent in served["agents"]])
+    np.testing.assert_allclose(got, want, atol=1e-3, rtol=0)

@@ -24,6 +24,7 @@ __all__ = ["ROLLOUT_INPUTS", "ROLLOUT_OUTPUTS", "calibrate_output", "rollout_inp
 
 ROLLOUT_INPUTS: tuple[str, ...] = ("x", "hist_mask", "batch", "length", "width")
 ROLLOUT_OUTPUTS: tuple[str, ...] = ("pi", "mean", "cov")
+_NODE_INPUTS = tuple(key for key in ROLLOUT_INPUTS if key != "batch")  # the scenes' own attributes
 
 
 def rollout_inputs(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
@@ -38,8 +39,7 @@ def rollout_inputs(scenes: Sequence[PreparedScene]) -> dict[str, torch.Tensor]:
         ``x`` (N, T, 9) float32, ``hist_mask`` (N, T) bool, ``batch`` (N,) int64, ``length``/``width``
         (N,) float32.
     """
-    nodes = [key for key in ROLLOUT_INPUTS if key != "batch"]
-    collated = collate([s.data for s in scenes], nodes)
+    collated = collate([s.data for s in scenes], _NODE_INPUTS)
     return {key: scene_index(collated["ptr"]) if key == "batch" else collated[key] for key in ROLLOUT_INPUTS}
 
 

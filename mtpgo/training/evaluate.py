@@ -46,7 +46,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-EVAL_BATCH_SIZE = 512  # per-operator overhead bounds the forward: 512 scenes take ~0.57x the time of 4 x 128
+EVAL_BATCH_SIZE = 512  # the forward is bound by per-operator overhead, which larger batches amortise
 
 
 @torch.no_grad()

@@ -127,6 +127,7 @@ def _known(data: _Data, result: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 def _recipe(opts: ReproduceOptions, fine_tuned: bool) -> dict[str, Any]:
+    """The run's training recipe; a fine-tuning (a run with ``init.pt``) trains at ``init_lr``."""
     keys = ("budget_minutes", "epochs", "batch_size", "epoch_scenes", "val_scenes")
     return {k: getattr(opts, k) for k in keys} | {"lr": opts.init_lr if fine_tuned else opts.lr}
 
@@ -182,7 +183,7 @@ def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Pa
         max_minutes=opts.budget_minutes,
         epochs=opts.epochs,
         batch_size=opts.batch_size,
-        lr=opts.init_lr if (run / "init.pt").is_file() else opts.lr,
+        lr=_recipe(opts, (run / "init.pt").is_file())["lr"],
         val_scenes=opts.val_scenes,
         epoch_scenes=opts.epoch_scenes,
         max_steps=opts.max_steps,

@@ -17,11 +17,10 @@ import pandas as pd
 import pytest
 import torch
 from _data_recordings import circling_round, write_round
-from _store import wait_loaded
+from _store import assert_served_means_are_the_models, wait_loaded
 from fastapi.testclient import TestClient
 from numpy.typing import NDArray
 
-from mtpgo.collate import collate_batch
 from mtpgo.data.cache import load_split, prepare
 from mtpgo.data.features import Road, RoundaboutRoad
 from mtpgo.data.preprocess import NEIGHBOUR_RADIUS, PreprocessConfig
@@ -177,9 +176,4 @@ def test_a_registered_dataset_prepares_trains_stores_and_serves(tmp_path: Path) 
     # the same scene through the library: the served means are the model's, mapped back to the world
     prepared = prepare_scene(SceneInput.model_validate(scene_json), 0, NAME, STEPS, "centre")
     assert prepared.data.x.shape[1] == STEPS
-    with torch.no_grad():
-        direct = model.predict(collate_batch([prepared.data]))
-    best = direct.pi.argmax(-1)
-    want = prepared.frame.to_world(direct.mean[torch.arange(len(best)), best].double().numpy())
-    got = np.array([agent["components"][0]["means"] for agent in served["agents"]])
-    np.testing.assert_allclose(got, want, atol=1e-3, rtol=0)
+    assert_served_means_are_the_models(served, model, prepared)

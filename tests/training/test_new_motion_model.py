@@ -10,15 +10,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
-from _store import wait_loaded
+from _store import assert_served_means_are_the_models, wait_loaded
 from fastapi.testclient import TestClient
 from torch import Tensor
 from typing_extensions import override
 
-from mtpgo.collate import collate_batch
 from mtpgo.data.cache import load_split
 from mtpgo.data.dataset import make_loader
 from mtpgo.models.build import load_checkpoint
@@ -128,9 +126,4 @@ def test_a_registered_model_trains_bounds_predicts_and_is_served(
     (served,) = answer.json()["scenes"]
     steps = model.config.num_history
     prepared = prepare_scene(SceneInput.model_validate(scene_json), 0, "round", steps, info["road_context"])
-    with torch.no_grad():
-        direct = model.predict(collate_batch([prepared.data]))
-    best = direct.pi.argmax(-1)
-    want = prepared.frame.to_world(direct.mean[torch.arange(len(best)), best].double().numpy())
-    got = np.array([agent["components"][0]["means"] for agent in served["agents"]])
-    np.testing.assert_allclose(got, want, atol=1e-3, rtol=0)
+    assert_served_means_are_the_models(served, model, prepared)
