@@ -40,7 +40,7 @@ def evaluate_test_sets(
     model: MTPGO,
     corpus: Path,
     heldout: bool = False,
-    batch_size: int = 128,
+    batch_size: int | None = None,
     known: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """The metrics of ``model`` on the test split of every corpus test set that is built.
@@ -50,7 +50,7 @@ def evaluate_test_sets(
         corpus: the corpus folder of ``mtpgo data corpus``.
         heldout: also score the ``heldout`` set; only meaningful for a model trained on the corpus's
             ``train`` set (its sites are those).
-        batch_size: scenes per forward pass.
+        batch_size: scenes per forward pass (``EVAL_BATCH_SIZE`` when not given).
         known: blocks of sets the caller has scored already (taken as they are).
 
     Returns:
@@ -61,7 +61,7 @@ def evaluate_test_sets(
     """
     from mtpgo.data.cache import load_split
     from mtpgo.data.corpus import corpus_cache
-    from mtpgo.training.evaluate import evaluate_model
+    from mtpgo.training.evaluate import EVAL_BATCH_SIZE, evaluate_model
 
     dataset = model.config.dataset
     out: dict[str, dict[str, Any]] = {}
@@ -73,7 +73,7 @@ def evaluate_test_sets(
             out[name] = known[name]
             continue
         data = load_split(cache, dataset, "test", model.config.reads_context)
-        metrics = evaluate_model(model, data, batch_size)
+        metrics = evaluate_model(model, data, batch_size or EVAL_BATCH_SIZE)
         out[name] = {"metrics": metrics["all"], "metrics_target": metrics["target"], "scenes": len(data)}
     if not out:
         raise ValueError(f"{corpus}: no corpus test set of {dataset} is built; run `mtpgo data corpus`")
