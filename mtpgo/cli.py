@@ -12,6 +12,8 @@ import logging
 import sys
 from collections.abc import Sequence
 
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
 # subcommand name -> module with `register(subparsers: argparse._SubParsersAction[...]) -> None`
 SUBCOMMANDS: dict[str, str] = {
     "data": "mtpgo.data.cli",
@@ -49,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        format=LOG_FORMAT,
     )
     return int(args.func(args) or 0)
 

@@ -3,7 +3,8 @@
 The grid is :func:`mtpgo.training.paper.grid`, in priority order. Entries already in the store are
 skipped, so the store grows across sessions. Each learned entry is one ``mtpgo train`` subprocess
 (one thread) with the per-model wall-clock budget, run ``jobs`` at a time; when it ends, its best
-checkpoint is evaluated on the test split and written to the store, and ``docs/results.md`` and its
+checkpoint is evaluated on the test split in a child process that keeps the training's slot (so
+``jobs`` evaluations run side by side, too) and written to the store, and ``docs/results.md`` and its
 figures are regenerated.
 
 With ``train_corpus`` (``--train-corpus``) every entry trains on the corpus's training sites instead
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import multiprocessing
 import os
 import shutil
 import subprocess
@@ -28,7 +30,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 
@@ -271,7 +273,7 @@ def reproduce(opts: ReproduceOptions) -> int:
     queue = [e for e in todo if e.learned]
     if baselines or not queue:  # else written after each training (it evaluates checkpoints: ~1 min)
         write_report(opts.store, opts.docs, opts.data_root)
-    running: list[tuple[GridEntry, subprocess.Popen[bytes], Path]] = []
+    running: list[tuple[GridEntry, _Job, Path, bool]] = []  # (entry, process, run, evaluating)
     failed = 0
     while queue or running:
         while queue and len(running) < max(1, opts.jobs):
@@ -288,15 +290,59 @@ def reproduce(opts: ReproduceOptions) -> int:
                     _train_command(entry, opts, data.train, run), stdout=logf, stderr=subprocess.STDOUT
                 )
             log.info("training %s (pid %d, budget %.1f min)", entry.id, proc.pid, opts.budget_minutes)
-            running.append((entry, proc, run))
+            running.append((entry, _Popen(proc), run, False))
         time.sleep(2.0)
         for item in list(running):
-            entry, proc, run = item
-            if proc.poll() is None:
+            entry, job, run, evaluating = item
+            code = job.poll()
+            if code is None:
                 continue
             running.remove(item)
-            if proc.returncode != 0 or not _finish(entry, opts, data, run):
+            if not evaluating and code == 0:  # the evaluation takes over the training's slot
+                running.append((entry, _evaluation(entry, opts, data, run), run, True))
+                continue
+            if code != 0:
                 failed += 1
-                log.error("%s failed (exit %s)", entry.id, proc.returncode)
+                log.error(
+                    "%s failed (%s exit %s)", entry.id, "evaluation" if evaluating else "training", code
+                )
             write_report(opts.store, opts.docs, opts.data_root)
     return 1 if failed else 0
+
+
+class _Job(Protocol):
+    def poll(self) -> int | None: ...
+
+
+@dataclass(frozen=True)
+class _Popen:
+    proc: subprocess.Popen[bytes]
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+
+@dataclass(frozen=True)
+class _Process:
+    proc: multiprocessing.process.BaseProcess
+
+    def poll(self) -> int | None:
+        return None if self.proc.is_alive() else self.proc.exitcode
+
+
+def _evaluation(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) -> _Process:
+    """Start :func:`_finish` of ``entry`` in a fresh (spawned) process, which logs as this one does."""
+    level = logging.getLogger().getEffectiveLevel()
+    proc = multiprocessing.get_context("spawn").Process(
+        target=_finish_child, args=(entry, opts, data, run, level), name=f"evaluate {entry.id}"
+    )
+    proc.start()
+    log.info("evaluating %s (pid %s)", entry.id, proc.pid)
+    return _Process(proc)
+
+
+def _finish_child(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path, level: int) -> None:
+    from mtpgo.cli import LOG_FORMAT
+
+    logging.basicConfig(level=level, format=LOG_FORMAT)
+    sys.exit(0 if _finish(entry, opts, data, run) else 1)

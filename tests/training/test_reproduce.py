@@ -14,7 +14,8 @@ from mtpgo.training.reproduce import ReproduceOptions, reproduce
 def test_reproduce_trains_evaluates_stores_and_reports(tmp_path: Path) -> None:
     store, runs, docs = tmp_path / "store", tmp_path / "runs", tmp_path / "docs"
     opts = ReproduceOptions(
-        entries=("round/cv-rk4", "round/2xi-rk4"),
+        entries=("round/cv-rk4", "round/2xi-rk4", "round/st-rk4"),
+        jobs=2,  # both trainings, then both evaluations (child processes), side by side
         store=store,
         data_root=tmp_path / "standard",
         runs=runs,
@@ -31,8 +32,9 @@ def test_reproduce_trains_evaluates_stores_and_reports(tmp_path: Path) -> None:
     assert learned["training"]["train_config"]["model"]["input_offset"] is False
     assert learned["metrics"]["ade"] > 0 and learned["inference"]["scenes"] == 3
     assert (store / "round" / "cv-rk4.json").is_file() and (store / "round" / "2xi-rk4.pt").is_file()
+    assert json.loads((store / "round" / "st-rk4.json").read_text())["training"]["steps"] == 3
     report = (docs / "results.md").read_text()
-    assert "round/2xi-rk4" in report and "where the error lies" in report
+    assert "round/2xi-rk4" in report and "round/st-rk4" in report and "where the error lies" in report
     assert (tmp_path / "standard" / "standard.json").is_file()
 
     # a second run finds both in the store: it trains nothing and rewrites the report
