@@ -22,7 +22,15 @@ from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import _as_double, baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.paper import BASELINES
 from mtpgo.training.standard import DEFAULT_ROOT, cache_dir, ensure_standard
-from mtpgo.training.store import DEFAULT_STORE, entry_paths, read_entries, read_entry, store_size, write_entry
+from mtpgo.training.store import (
+    DEFAULT_STORE,
+    entry_paths,
+    read_entries,
+    read_entry,
+    store_size,
+    trained_on_corpus,
+    write_entry,
+)
 from mtpgo.training.trainer import train
 
 
@@ -110,12 +118,15 @@ def test_baseline_on_a_cache_without_training_scenes(
 def test_a_shipped_entry_reproduces_its_metadata(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``mtpgo evaluate`` on one shipped checkpoint gives the test metrics of its metadata.
 
-    Without the standard data of ``mtpgo reproduce`` (a clean clone, CI) the test generates that
-    entry's data set under ``tmp_path`` from the same seeds.
+    The entry is the first one tested on the standard data (a corpus entry's test split is the
+    corpus's unseen sites, which take longer to build than this test may). Without the standard data
+    of ``mtpgo reproduce`` (a clean clone, CI) the test generates that entry's data set under
+    ``tmp_path`` from the same seeds.
     """
     entries = read_entries(DEFAULT_STORE)
-    assert entries, f"no shipped entries in {DEFAULT_STORE}"
-    model_id = sorted(entries)[0]
+    standard = sorted(k for k, e in entries.items() if not trained_on_corpus(e))
+    assert standard, f"no shipped entry of {DEFAULT_STORE} is tested on the standard data"
+    model_id = standard[0]
     dataset = entries[model_id]["dataset"]
     root = DEFAULT_ROOT
     if not (cache_dir(root) / dataset / "test.pt").is_file():
