@@ -20,6 +20,7 @@ from mtpgo.models.predictor import MTPGO
 
 __all__ = [
     "TEST_SETS",
+    "counted",
     "evaluate_test_sets",
     "generalisation_section",
     "generalisation_targets",
@@ -112,6 +113,11 @@ def score_store(store: Path, corpus: Path, model_ids: Sequence[str] = ()) -> lis
     return scored
 
 
+def counted(items: Sequence[object], noun: str, plural: str | None = None) -> str:
+    """``"1 model"``, ``"3 models"`` (``plural``: the plural when it is not ``noun + "s"``)."""
+    return f"{len(items)} {noun if len(items) == 1 else plural or noun + 's'}"
+
+
 def _ade(block: dict[str, Any] | None) -> float:
     return math.nan if block is None else float(block["metrics"]["ade"])
 
@@ -147,7 +153,8 @@ def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
             )
             continue
         missing = sorted(m for m in learned if m not in scored)
-        tail = f" ({len(missing)} learned RK4 models not scored: {', '.join(missing)})" if missing else ""
+        unscored = f"{counted(missing, 'learned RK4 model')} not scored: {', '.join(missing)}"
+        tail = f" ({unscored})" if missing else ""
         checks = (("unseen", ("ctra",)), ("ood", ("cv", "ca")))
         for test_set, against in checks:
             bad = [

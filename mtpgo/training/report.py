@@ -20,7 +20,7 @@ from mtpgo.models.metrics import METRICS
 from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
 from mtpgo.scene import DATASETS, dataset_spec
 from mtpgo.training.calibration_report import calibration_figures, calibration_section
-from mtpgo.training.generalisation import generalisation_section
+from mtpgo.training.generalisation import counted, generalisation_section
 from mtpgo.training.paper import (
     BASELINES,
     PAPER_TABLE2,
@@ -102,7 +102,8 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
             lines.append(f"- {_name(ds)}: not checkable yet (baselines or learned models missing)")
             continue
         where = "unseen sites" if unseen else "held-out recordings of the training site"
-        left = f"; {len(other)} entries tested on the other kind of split left out" if other else ""
+        left = f"; {counted(other, 'entry', 'entries')} tested on the other kind of split left out"
+        left = left if other else ""
         bad = []
         for mid, e in sorted(learned.items()):
             for k in ("ade", "fde", "mr"):
@@ -110,9 +111,9 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
                 if not e["metrics"][k] < worst:
                     bad.append(f"{mid} {k.upper()} {e['metrics'][k]:.3f} ≥ {worst:.3f}")
         verdict = "met" if not bad else "NOT met: " + "; ".join(bad)
-        n = len(learned)
+        models = counted(list(learned), "learned model")
         lines.append(
-            f"- {_name(ds)}: all {n} learned models in the store beat CV and CA on ADE, FDE, MR "
+            f"- {_name(ds)}: all {models} in the store beat CV and CA on ADE, FDE, MR "
             f"(tested on {where}{left}): {verdict}"
         )
         best_id, best = min(learned.items(), key=lambda kv: kv[1]["metrics"]["ade"])

@@ -71,7 +71,7 @@ def test_targets_compare_only_entries_tested_on_the_same_kind_of_split() -> None
         store[mid] |= corpus
     store["round/2xi-rk4"]["metrics"] = store["round/2xi-rk4"]["metrics"] | {"ade": 2.0}
     lines = check_targets(store)
-    assert "all 1 learned models" in lines[1] and "(tested on unseen sites; 1 entries" in lines[1]
+    assert "all 1 learned model in" in lines[1] and "(tested on unseen sites; 1 entry tested" in lines[1]
     assert "best learned ADE 2.000 (round/2xi-rk4)" in lines[2]  # st (own site, ADE 1.5) left out
 
 
