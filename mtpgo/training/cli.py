@@ -109,7 +109,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     from mtpgo.models.build import load_checkpoint
     from mtpgo.models.config import ModelConfig
     from mtpgo.training.calibration_report import format_uncertainty
-    from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, format_metrics, full_evaluation
+    from mtpgo.training.evaluate import (
+        EVAL_BATCH_SIZE,
+        baseline_model,
+        fit_baseline_noise,
+        format_metrics,
+        full_evaluation,
+    )
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -134,7 +140,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         model = baseline_model(config, sigma)
     if args.corpus is not None:
         return _evaluate_corpus(model, args, fitted)
-    result = full_evaluation(model, Path(args.data), args.split, args.batch_size, args.timing_scenes)
+    batch = args.batch_size or EVAL_BATCH_SIZE
+    result = full_evaluation(model, Path(args.data), args.split, batch, args.timing_scenes)
     if fitted is not None:
         result["baseline_noise"] = {"sigma": list(model.config.baseline_noise), **fitted}
     rows = {f"{result['id']} (all)": result["metrics"], f"{result['id']} (targets)": result["metrics_target"]}
@@ -282,7 +289,9 @@ def _add_evaluate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="score the test sets of this corpus (mtpgo data corpus) instead of --data; --baseline "
         "fits its noise on the corpus's train set",
     )
-    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument(
+        "--batch-size", type=int, default=None, help="scenes per forward pass (default: EVAL_BATCH_SIZE, 512)"
+    )
     p.add_argument("--timing-scenes", type=int, default=100, help="scenes timed at batch 1 (0: skip)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--json", type=Path, default=None, help="also write the result as JSON here")

@@ -113,9 +113,9 @@ def score_store(store: Path, corpus: Path, model_ids: Sequence[str] = ()) -> lis
     return scored
 
 
-def counted(items: Sequence[object], noun: str, plural: str | None = None) -> str:
+def counted(n: int, noun: str, plural: str | None = None) -> str:
     """``"1 model"``, ``"3 models"`` (``plural``: the plural when it is not ``noun + "s"``)."""
-    return f"{len(items)} {noun if len(items) == 1 else plural or noun + 's'}"
+    return f"{n} {noun if n == 1 else plural or noun + 's'}"
 
 
 def _ade(block: dict[str, Any] | None) -> float:
@@ -153,7 +153,7 @@ def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
             )
             continue
         missing = sorted(m for m in learned if m not in scored)
-        unscored = f"{counted(missing, 'learned RK4 model')} not scored: {', '.join(missing)}"
+        unscored = f"{counted(len(missing), 'learned RK4 model')} not scored: {', '.join(missing)}"
         tail = f" ({unscored})" if missing else ""
         checks = (("unseen", ("ctra",)), ("ood", ("cv", "ca")))
         for test_set, against in checks:

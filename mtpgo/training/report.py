@@ -102,8 +102,11 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
             lines.append(f"- {_name(ds)}: not checkable yet (baselines or learned models missing)")
             continue
         where = "unseen sites" if unseen else "held-out recordings of the training site"
-        left = f"; {counted(other, 'entry', 'entries')} tested on the other kind of split left out"
-        left = left if other else ""
+        left = (
+            f"; {counted(len(other), 'entry', 'entries')} tested on the other kind of split left out"
+            if other
+            else ""
+        )
         bad = []
         for mid, e in sorted(learned.items()):
             for k in ("ade", "fde", "mr"):
@@ -111,7 +114,7 @@ def check_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
                 if not e["metrics"][k] < worst:
                     bad.append(f"{mid} {k.upper()} {e['metrics'][k]:.3f} ≥ {worst:.3f}")
         verdict = "met" if not bad else "NOT met: " + "; ".join(bad)
-        models = counted(list(learned), "learned model")
+        models = counted(len(learned), "learned model")
         lines.append(
             f"- {_name(ds)}: all {models} in the store beat CV and CA on ADE, FDE, MR "
             f"(tested on {where}{left}): {verdict}"

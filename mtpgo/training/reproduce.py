@@ -28,9 +28,10 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import torch
 
@@ -273,7 +274,8 @@ def reproduce(opts: ReproduceOptions) -> int:
     queue = [e for e in todo if e.learned]
     if baselines or not queue:  # else written after each training (it evaluates checkpoints: ~1 min)
         write_report(opts.store, opts.docs, opts.data_root)
-    running: list[tuple[GridEntry, _Job, Path, bool]] = []  # (entry, process, run, evaluating)
+    # (entry, the poll of its process: its exit code once it has ended, run, evaluating)
+    running: list[tuple[GridEntry, Callable[[], int | None], Path, bool]] = []
     failed = 0
     while queue or running:
         while queue and len(running) < max(1, opts.jobs):
@@ -290,11 +292,11 @@ def reproduce(opts: ReproduceOptions) -> int:
                     _train_command(entry, opts, data.train, run), stdout=logf, stderr=subprocess.STDOUT
                 )
             log.info("training %s (pid %d, budget %.1f min)", entry.id, proc.pid, opts.budget_minutes)
-            running.append((entry, _Popen(proc), run, False))
+            running.append((entry, proc.poll, run, False))
         time.sleep(2.0)
         for item in list(running):
-            entry, job, run, evaluating = item
-            code = job.poll()
+            entry, poll, run, evaluating = item
+            code = poll()
             if code is None:
                 continue
             running.remove(item)
@@ -310,35 +312,18 @@ def reproduce(opts: ReproduceOptions) -> int:
     return 1 if failed else 0
 
 
-class _Job(Protocol):
-    def poll(self) -> int | None: ...
+def _evaluation(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) -> Callable[[], int | None]:
+    """Start :func:`_finish` of ``entry`` in a fresh (spawned) process, which logs as this one does.
 
-
-@dataclass(frozen=True)
-class _Popen:
-    proc: subprocess.Popen[bytes]
-
-    def poll(self) -> int | None:
-        return self.proc.poll()
-
-
-@dataclass(frozen=True)
-class _Process:
-    proc: multiprocessing.process.BaseProcess
-
-    def poll(self) -> int | None:
-        return None if self.proc.is_alive() else self.proc.exitcode
-
-
-def _evaluation(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) -> _Process:
-    """Start :func:`_finish` of ``entry`` in a fresh (spawned) process, which logs as this one does."""
+    Returns its poll: ``None`` while it runs, then its exit code.
+    """
     level = logging.getLogger().getEffectiveLevel()
     proc = multiprocessing.get_context("spawn").Process(
         target=_finish_child, args=(entry, opts, data, run, level), name=f"evaluate {entry.id}"
     )
     proc.start()
     log.info("evaluating %s (pid %s)", entry.id, proc.pid)
-    return _Process(proc)
+    return lambda: proc.exitcode
 
 
 def _finish_child(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path, level: int) -> None:
