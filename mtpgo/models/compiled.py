@@ -21,8 +21,8 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from collections.abc import Callable
-from typing import Final, Generic, ParamSpec, TypeVar
+from collections.abc import Callable, Mapping
+from typing import Any, Final, Generic, ParamSpec, TypeVar
 
 import torch
 
@@ -60,11 +60,17 @@ class Compiled(Generic[P, R]):
             becomes a 0-d tensor input converted on every call).
         min_numel: calls whose first argument has fewer elements run eagerly: a compiled call costs
             tens of microseconds of guard checks, more than a few eager ops on one scene's tensors.
+        options: inductor options of the compilation (``torch.compile``'s ``options``).
     """
 
-    def __init__(self, fn: Callable[P, R], min_numel: int = 0) -> None:
+    def __init__(
+        self, fn: Callable[P, R], min_numel: int = 0, options: Mapping[str, str | int | bool] | None = None
+    ) -> None:
         self.fn = fn
         self.min_numel = min_numel
+        self.options: dict[str, str | int | bool | Callable[..., Any]] | None = (
+            dict(options) if options else None
+        )
         self._compiled: Callable[P, R] | None = None
         self._failed = False
         self._lock = threading.Lock()
@@ -77,7 +83,7 @@ class Compiled(Generic[P, R]):
             return self.fn(*args, **kwargs)
         with self._lock:
             if self._compiled is None:
-                self._compiled = torch.compile(self.fn, dynamic=True)
+                self._compiled = torch.compile(self.fn, dynamic=True, options=self.options)
         try:
             with torch._dynamo.config.patch(recompile_limit=_RECOMPILE_LIMIT):
                 return self._compiled(*args, **kwargs)

@@ -164,6 +164,8 @@ def gatv2_scores(
     """
     # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
     tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()  # type: ignore[attr-defined, no-untyped-call]
+    if torch.compiler.is_compiling():  # inside a compiled region: inductor fuses the formula
+        return _formula_scores(x_l, x_r, weight, w_edge, att, negative_slope)
     needs_grad = any(t.requires_grad for t in (x_l, x_r, weight, w_edge, att)) and torch.is_grad_enabled()
     if not tracing and compile_enabled():
         if needs_grad:

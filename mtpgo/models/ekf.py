@@ -92,6 +92,8 @@ def covariance_update(cov: Tensor, transition: Tensor, gain: Tensor, q: Tensor) 
     Compiled into a few fused loops where :mod:`mtpgo.models.compiled` applies (the products of tiny
     (S, S) matrices are otherwise dozens of batched calls per step).
     """
+    if torch.compiler.is_compiling():  # inside a compiled region
+        return _covariance_update(cov, transition, gain, q)
     # contiguous: the first step's covariance is an expanded identity, a layout of its own to compile
     return _compiled_update(cov.contiguous(), transition.contiguous(), gain, q.contiguous())
 

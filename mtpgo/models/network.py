@@ -269,4 +269,6 @@ def temporal_attention(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor
     Returns:
         (N, C) the attended values.
     """
+    if torch.compiler.is_compiling():  # inside a compiled region
+        return _attention(query, keys, values, mask, scale)
     return _attention_kernel(scale)(query, keys, values, mask)

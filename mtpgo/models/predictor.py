@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -34,6 +34,7 @@ from torch_geometric.data import Batch
 from typing_extensions import override
 
 from mtpgo.models.calibration import Calibration, apply_calibration
+from mtpgo.models.compiled import Compiled
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.ekf import process_noise
@@ -88,18 +89,23 @@ class Encoder(nn.Module):
         # The input GNN does not depend on h: run it once on the T graphs stacked (row t * N + i).
         flat = x.transpose(0, 1).reshape(t * n, -1)
         gx = self.cell.input_gates(flat, graph.stacked(t, n, mask, sq)).view(t, n, -1)
+        step = _encode_step if _whole_steps(n) else _encode
         return self._recur(
-            gx, hist_mask, lambda i, g, h: self.cell.step(g, h, graph._replace(mask=mask[i], sq_dist=sq[i]))
+            gx,
+            hist_mask,
+            lambda i, g, h: step(
+                self.cell, g, h, hist_mask[:, i], graph._replace(mask=mask[i], sq_dist=sq[i])
+            ),
         )
 
     def _recur(
         self, gx: Tensor, hist_mask: Tensor, step: Callable[[int, Tensor, Tensor], Tensor]
     ) -> tuple[Tensor, Tensor]:
-        """Run ``step(i, gx[i], h)`` over the history; absent agents keep their state."""
+        """Run ``h = step(i, gx[i], h)`` over the history (``step`` keeps the state of absent agents)."""
         h = self.h0.expand(hist_mask.shape[0], -1)
         states = []
         for i, g in enumerate(gx.unbind(0)):  # unbind: one gradient buffer, not one per step
-            h = torch.where(hist_mask[:, i, None], step(i, g, h), h)
+            h = step(i, g, h)
             states.append(h)
         pi = torch.softmax(self.mixture(F.elu(h)), dim=-1)
         return torch.stack(states, dim=1), pi
@@ -270,43 +276,36 @@ class MTPGO(nn.Module):
         state = motion.initial_state(kin0, static[:, 0])[:, None, :].expand(n, m, s)
         cov = (INITIAL_COVARIANCE * torch.eye(s, dtype=x.dtype, device=x.device)).expand(n, m, s, s)
         means, covs, kins = [], [], []
+        motion.prepare(self.solver, cfg.dt)
 
-        def advance(state: Tensor, cov: Tensor, u: Tensor, q: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-            state, cov = motion.propagate(state, cov, u, q, static, self.solver, cfg.dt, cfg.jacobian)
-            kin = motion.kinematics(state, static)
+        def keep(state: Tensor, cov: Tensor, kin: Tensor) -> None:
             means.append(motion.positions(state))
             covs.append(cov[..., :2, :2])
             kins.append(kin)
-            return state, cov, kin
 
         if self.encoder is None or self.decoder is None:  # baselines: fixed inputs and noise
             pi = x.new_ones(n, 1)
             u, q = x.new_zeros(n, 1, 2), self.baseline_q.expand(n, 1, 2, 2)
             for _ in range(cfg.horizon):
-                state, cov, _ = advance(state, cov, u, q)
+                state, cov = motion.propagate(state, cov, u, q, static, self.solver, cfg.dt, cfg.jacobian)
+                keep(state, cov, motion.kinematics(state, static))
         else:
-            scale = self.feature_scale.to(x.dtype)
             slots = dense_slots(batch)
-            enc, pi = self.encoder(x / scale, hist_mask, x[..., :2], slots)
-            keys, dec = self.decoder.keys(enc), self.decoder
+            enc, pi = self.encoder(x / self.feature_scale.to(x.dtype), hist_mask, x[..., :2], slots)
+            keys = self.decoder.keys(enc)
             graph = DenseGraph(slots.node, slots.slot, dense_mask(slots, hist_mask[:, -1]), x.new_empty(0))
-
-            def step(kin: Tensor, h: Tensor, pos: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-                g = graph._replace(sq_dist=dense_sq_dist(slots, pos))
-                return dec.step(kin, h, enc, keys, hist_mask, g)
-
             h = enc[:, -1]
             offset = motion.input_offset(kin0) if cfg.input_offset else None  # (N, 2) or None
             kin_in = kin0[:, None, :].expand(n, m, _NUM_KIN)
             weights = pi.detach()[:, :, None]
+            # adaptive solvers have data-dependent control flow, torch.func Jacobians do not compile
+            whole = _whole_steps(n) and self.solver.exportable and cfg.jacobian == "closed"
+            decode = _decode_step if whole else _decode
             for k in range(cfg.horizon):
-                pos = (weights * kin_in[..., :2]).sum(1)  # (N, 2) mixture-mean position
-                h, u, sigma, rho = step(kin_in / scale[:_NUM_KIN], h, pos)
-                if cfg.scale_inputs:
-                    u = u * motion.bounds.to(u.dtype)
-                if offset is not None:
-                    u = u + offset[:, None, :]
-                state, cov, kin = advance(state, cov, motion.clamp(u), process_noise(sigma, rho))
+                h, state, cov, kin = decode(
+                    self, kin_in, h, state, cov, weights, enc, keys, hist_mask, slots, graph, static, offset
+                )
+                keep(state, cov, kin)
                 kin_in = kin.detach()
                 if y is not None and fut_mask is not None and teacher_forcing > 0:
                     use = fut_mask[:, k] & (torch.rand(n, device=x.device) < teacher_forcing)
@@ -314,3 +313,58 @@ class MTPGO(nn.Module):
         return Prediction(
             pi=pi, mean=torch.stack(means, dim=2), cov=torch.stack(covs, dim=2), kin=torch.stack(kins, dim=2)
         )
+
+
+def _encode(cell: GraphGRUCell, gx: Tensor, h: Tensor, present: Tensor, graph: DenseGraph) -> Tensor:
+    """One encoder step; agents absent at it (``present`` false) keep their state."""
+    return torch.where(present[:, None], cell.step(gx, h, graph), h)
+
+
+def _decode(
+    model: MTPGO,
+    kin_in: Tensor,
+    h: Tensor,
+    state: Tensor,
+    cov: Tensor,
+    weights: Tensor,
+    enc: Tensor,
+    keys: Tensor,
+    hist_mask: Tensor,
+    slots: DenseSlots,
+    graph: DenseGraph,
+    static: Tensor,
+    offset: Tensor | None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """One decoder step and rollout step: ``(h, state, cov, kin)`` after it."""
+    cfg, motion, dec = model.config, model.motion, model.decoder
+    assert dec is not None
+    scale = model.feature_scale.to(kin_in.dtype)[:_NUM_KIN]
+    pos = (weights * kin_in[..., :2]).sum(1)  # (N, 2) mixture-mean position
+    g = graph._replace(sq_dist=dense_sq_dist(slots, pos))
+    h, u, sigma, rho = dec.step(kin_in / scale, h, enc, keys, hist_mask, g)
+    if cfg.scale_inputs:
+        u = u * motion.bounds.to(u.dtype)
+    if offset is not None:
+        u = u + offset[:, None, :]
+    state, cov = motion.propagate(
+        state, cov, motion.clamp(u), process_noise(sigma, rho), static, model.solver, cfg.dt, cfg.jacobian
+    )
+    return h, state, cov, motion.kinematics(state, static)
+
+
+# Without gradients (inference, evaluation), each step runs as one compiled graph (the GAT+ cell, the
+# heads, the solver step with its Jacobian and the EKF update): a few fused loops instead of hundreds
+# of small operations per step, and the C++ wrapper calls the generated kernels without a Python frame
+# each. Training and large batches keep the compiled kernels of the single operations: compiled whole,
+# a training step was no faster and took minutes more to compile, and a step of ~4600 agents was 7 %
+# slower (docs/speed.md).
+_STEP_OPTIONS: Final[dict[str, str | int | bool]] = {"cpp_wrapper": True}
+_encode_step = Compiled(_encode, options=_STEP_OPTIONS)
+_decode_step = Compiled(_decode, options=_STEP_OPTIONS)
+
+
+WHOLE_STEP_MAX_NODES: Final[int] = 2048  # one step faster compiled whole: 9 agents 2x, 1150 agents 1.2x
+
+
+def _whole_steps(nodes: int) -> bool:
+    return nodes <= WHOLE_STEP_MAX_NODES and not torch.is_grad_enabled()

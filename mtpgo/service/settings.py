@@ -46,9 +46,9 @@ class Settings(BaseSettings):
     )
     compile: bool = Field(
         default=False,
-        description="Compile the torch backend's hot kernels with `torch.compile` (the library's "
-        "`MTPGO_COMPILE` switch). Off by default: a model's first large batch would compile for seconds "
-        "to a minute, past request deadlines.",
+        description="Compile the torch backend's rollout steps with `torch.compile` (the library's "
+        "`MTPGO_COMPILE` switch). Off by default: each model compiles on its first requests, for seconds "
+        "to minutes, past request deadlines.",
     )
     max_batch_agents: int = Field(
         default=192,

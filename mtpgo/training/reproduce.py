@@ -218,6 +218,16 @@ def _claim(run: Path) -> bool:
     return True
 
 
+def _stored_since(store: Path, model_id: str, since: float) -> bool:
+    """Whether ``model_id`` entered the store after ``since`` (a ``time.time()``).
+
+    Another ``reproduce`` process finished it while this one ran (its claim ended with it): even with
+    ``--retrain`` it is not trained again.
+    """
+    _, sidecar = entry_paths(store, model_id)
+    return sidecar.is_file() and sidecar.stat().st_mtime > since
+
+
 def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) -> bool:
     summary_path, best = run / "train.json", run / "best.pt"
     if not (summary_path.is_file() and best.is_file()):
@@ -264,6 +274,7 @@ def reproduce(opts: ReproduceOptions) -> int:
     else:
         standard = ensure_standard(root=opts.data_root)
         data = _Data(cache_dir(opts.data_root), cache_dir(opts.data_root), standard, False)
+    started = time.time()
     todo = [e for e in grid(opts.only) if opts.retrain or not data.done(opts.store, e.id)]
     if opts.entries:
         todo = [e for e in todo if e.id in opts.entries]
@@ -282,7 +293,11 @@ def reproduce(opts: ReproduceOptions) -> int:
             entry = queue.pop(0)
             run = opts.runs / entry.dataset / f"{entry.motion}-{entry.solver}"
             run.mkdir(parents=True, exist_ok=True)
-            if (not opts.retrain and data.done(opts.store, entry.id)) or not _claim(run):
+            if (
+                (not opts.retrain and data.done(opts.store, entry.id))
+                or _stored_since(opts.store, entry.id, started)
+                or not _claim(run)
+            ):
                 log.info("%s: in the store or claimed by another reproduce process; skipped", entry.id)
                 continue
             if opts.init_from_store:

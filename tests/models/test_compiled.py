@@ -1,6 +1,6 @@
 """The compiled kernels (:mod:`mtpgo.models.compiled`): the hand-written GATv2 backward, the eager
 fallbacks, and (slow: inductor compiles for about a minute per kernel on a cold cache) compiled
-predictions and gradients against the eager ones."""
+predictions (each rollout step compiled whole) and gradients against the eager ones."""
 
 from __future__ import annotations
 
@@ -84,13 +84,16 @@ def _outputs(
     monkeypatch.setenv(COMPILE_ENV, compile_on)
     torch.manual_seed(0)
     model = build_model({"motion": motion, "solver": "rk4"}).to(dtype)
-    # 8 scenes: every compiled kernel is above its eager-size threshold
+    # 8 scenes: every compiled kernel is above its eager-size threshold; inference runs each rollout
+    # step compiled whole, and one scene is a compilation of its own (float32 only: each compiles for
+    # minutes on a cold cache)
     batch = random_batch(3, agents=(8, 9, 10, 7, 9, 8, 10, 9), history=model.config.num_history)
+    one = random_batch(4, agents=(9,), history=model.config.num_history)
     for key in ("x", "y", "length", "width"):
-        batch[key] = batch[key].to(dtype)
+        batch[key], one[key] = batch[key].to(dtype), one[key].to(dtype)
     model.eval()
     with torch.inference_mode():
-        infer = list(model(batch))
+        infer = [*model(batch), *(model(one) if dtype == torch.float32 else ())]
     model.train()
     pred = model(batch)
     weights = LossSchedule(epochs=40, components=model.config.components).at(epoch=20)
@@ -101,6 +104,7 @@ def _outputs(
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(2400)  # each model compiles its steps whole (float64, float32; 1 and 8 scenes)
 @pytest.mark.parametrize("motion", ["2xi", "st", "node2"])
 def test_compiled_model_matches_eager(motion: str, monkeypatch: pytest.MonkeyPatch) -> None:
     # float64: the same function (to rounding of a long rollout)
@@ -111,15 +115,16 @@ def test_compiled_model_matches_eager(motion: str, monkeypatch: pytest.MonkeyPat
         torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-9 * (1.0 + float(want.abs().max())))
     # float32: within the ONNX parity tolerances; gradients 10x looser than the dense-vs-PyG test's, as
     # fused and eager rounding put a few pre-activations on opposite sides of the LeakyReLU's kink
-    pi, mean, cov, kin, loss, *grads = zip(
+    pi, mean, cov, kin, pi_1, mean_1, cov_1, kin_1, loss, *grads = zip(
         _outputs(motion, "1", monkeypatch, torch.float32),
         _outputs(motion, "0", monkeypatch, torch.float32),
         strict=True,
     )
-    torch.testing.assert_close(*pi, rtol=0.0, atol=1e-5)
-    torch.testing.assert_close(*mean, rtol=1e-4, atol=1e-4)
-    torch.testing.assert_close(*cov, rtol=1e-3, atol=1e-5)
-    torch.testing.assert_close(*kin, rtol=1e-4, atol=1e-4)
+    for p, mu, sigma, k in ((pi, mean, cov, kin), (pi_1, mean_1, cov_1, kin_1)):
+        torch.testing.assert_close(*p, rtol=0.0, atol=1e-5)
+        torch.testing.assert_close(*mu, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(*sigma, rtol=1e-3, atol=1e-5)
+        torch.testing.assert_close(*k, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(*loss, rtol=1e-4, atol=1e-5)
     for got, want in grads:
         torch.testing.assert_close(got, want, rtol=1e-3, atol=1e-4 * (1.0 + float(want.abs().max())))

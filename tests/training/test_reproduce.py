@@ -7,7 +7,18 @@ from pathlib import Path
 
 import pytest
 
-from mtpgo.training.reproduce import ReproduceOptions, reproduce
+from mtpgo.training.reproduce import ReproduceOptions, _stored_since, reproduce
+
+
+def test_an_entry_stored_after_the_start_is_not_retrained(tmp_path: Path) -> None:
+    # another reproduce process finished it while this one ran: --retrain must not train it again
+    sidecar = tmp_path / "round" / "2xi-rk4.json"
+    sidecar.parent.mkdir()
+    sidecar.write_text("{}")
+    written = sidecar.stat().st_mtime
+    assert _stored_since(tmp_path, "round/2xi-rk4", since=written - 1.0)
+    assert not _stored_since(tmp_path, "round/2xi-rk4", since=written + 1.0)
+    assert not _stored_since(tmp_path, "round/st-rk4", since=0.0)
 
 
 @pytest.mark.slow

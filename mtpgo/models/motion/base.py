@@ -139,6 +139,13 @@ class MotionModel(nn.Module):
         i, j = (KINEMATICS.index(name) for name in self.offset_kinematics)
         return torch.stack([kin[..., i], kin[..., j]], dim=-1)
 
+    def prepare(self, solver: Solver, dt: float) -> None:
+        """Build what :meth:`propagate` caches for ``solver`` and ``dt`` (a hook; nothing by default).
+
+        Called before a rollout, so that a compiled step finds the cache filled rather than filling it
+        while it is traced (its tensors would be the traced graph's, inference tensors in inference).
+        """
+
     def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:  # noqa: ARG002 (hook)
         """Static parameters from the vehicle's size (and, for some models, its t0 kinematics).
 
@@ -223,7 +230,8 @@ class MotionModel(nn.Module):
         Compiled for the nonlinear models' batches with the Runge-Kutta solvers (stages and Jacobian
         products are ~100 small ops per step), else plain.
         """
-        if self.linear or not solver.exportable:  # adaptive solvers: data-dependent control flow
+        if self.linear or not solver.exportable or torch.compiler.is_compiling():
+            # adaptive solvers: data-dependent control flow; compiling: inside a compiled region
             return lambda state, u, static: self._step(state, u, static, solver, dt)
         steps = _COMPILED_STEPS.setdefault(self, {})
         key = (id(solver), float(dt))

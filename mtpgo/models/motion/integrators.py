@@ -87,6 +87,11 @@ class IntegratorModel(MotionModel):
             self._discrete[key] = cached
         return cached
 
+    @override
+    def prepare(self, solver: Solver, dt: float) -> None:
+        if isinstance(solver, RungeKuttaSolver):
+            self.discrete(solver.tableau, dt)
+
     def _step(
         self, state: Tensor, u: Tensor, static: Tensor, solver: Solver, dt: float
     ) -> tuple[Tensor, Tensor]:
