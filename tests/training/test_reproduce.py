@@ -10,8 +10,8 @@ import pytest
 from mtpgo.training.reproduce import ReproduceOptions, _stored_since, reproduce
 
 
-def test_an_entry_stored_after_the_start_is_not_retrained(tmp_path: Path) -> None:
-    # another reproduce process finished it while this one ran: --retrain must not train it again
+def test_stored_since_sees_only_entries_written_after_the_start(tmp_path: Path) -> None:
+    # the check that keeps --retrain from training again what another reproduce process just stored
     sidecar = tmp_path / "round" / "2xi-rk4.json"
     sidecar.parent.mkdir()
     sidecar.write_text("{}")
