@@ -352,19 +352,20 @@ def _decode(
     return h, state, cov, motion.kinematics(state, static)
 
 
-# Without gradients (inference, evaluation), each step runs as one compiled graph (the GAT+ cell, the
-# heads, the solver step with its Jacobian and the EKF update): a few fused loops instead of hundreds
-# of small operations per step, and the C++ wrapper calls the generated kernels without a Python frame
-# each. Training and large batches keep the compiled kernels of the single operations: compiled whole,
-# a training step was no faster and took minutes more to compile, and a step of ~4600 agents was 7 %
-# slower (docs/speed.md).
+# Each step runs as one compiled graph (the GAT+ cell, the heads, the solver step with its Jacobian
+# and the EKF update; with gradients, inductor's backward of it too): a few fused loops instead of
+# hundreds of small operations per step, and the C++ wrapper calls the generated kernels without a
+# Python frame each. Large batches keep the compiled kernels of the single operations: a step of ~4600
+# agents was 7 % slower compiled whole (docs/speed.md).
 _STEP_OPTIONS: Final[dict[str, str | int | bool]] = {"cpp_wrapper": True}
 _encode_step = Compiled(_encode, options=_STEP_OPTIONS)
 _decode_step = Compiled(_decode, options=_STEP_OPTIONS)
 
 
-WHOLE_STEP_MAX_NODES: Final[int] = 2048  # one step faster compiled whole: 9 agents 2x, 1150 agents 1.2x
+# one step faster compiled whole: inference 9 agents 2x, 1150 agents 1.2x; a training step at batch 32
+# (~290 agents) 1.4x, at batch 128 1.2x
+WHOLE_STEP_MAX_NODES: Final[int] = 2048
 
 
 def _whole_steps(nodes: int) -> bool:
-    return nodes <= WHOLE_STEP_MAX_NODES and not torch.is_grad_enabled()
+    return nodes <= WHOLE_STEP_MAX_NODES

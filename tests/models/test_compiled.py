@@ -84,9 +84,9 @@ def _outputs(
     monkeypatch.setenv(COMPILE_ENV, compile_on)
     torch.manual_seed(0)
     model = build_model({"motion": motion, "solver": "rk4"}).to(dtype)
-    # 8 scenes: every compiled kernel is above its eager-size threshold; inference runs each rollout
-    # step compiled whole, and one scene is a compilation of its own (float32 only: each compiles for
-    # minutes on a cold cache)
+    # 8 scenes: every compiled kernel is above its eager-size threshold; inference and training run
+    # each rollout step compiled whole (training with inductor's backward), and one scene is a
+    # compilation of its own (float32 only: each compiles for minutes on a cold cache)
     batch = random_batch(3, agents=(8, 9, 10, 7, 9, 8, 10, 9), history=model.config.num_history)
     one = random_batch(4, agents=(9,), history=model.config.num_history)
     for key in ("x", "y", "length", "width"):
@@ -104,7 +104,7 @@ def _outputs(
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(2400)  # each model compiles its steps whole (float64, float32; 1 and 8 scenes)
+@pytest.mark.timeout(3600)  # each model compiles its steps whole (float64, float32; 1 and 8 scenes; training)
 @pytest.mark.parametrize("motion", ["2xi", "st", "node2"])
 def test_compiled_model_matches_eager(motion: str, monkeypatch: pytest.MonkeyPatch) -> None:
     # float64: the same function (to rounding of a long rollout)
