@@ -8,6 +8,8 @@ From the store's ``uncertainty`` and ``calibration`` sidecar blocks
   calibrated one (``raw → calibrated``), for every entry that has them.
 - ``calibration_<dataset>.png``: coverage against nominal level, one line per horizon second, for the
   data set's learned entry of lowest test ADE (solid: calibrated, dashed: raw).
+- :func:`calibration_targets`: the calibration issue's targets, checked per horizon second on the
+  learned RK4 entries trained on the corpus (their test split is the corpus's unseen sites).
 """
 
 from __future__ import annotations
@@ -24,7 +26,13 @@ import matplotlib.pyplot as plt
 
 from mtpgo.scene import DATASETS, dataset_spec
 
-__all__ = ["calibration_figures", "calibration_section", "format_uncertainty"]
+__all__ = [
+    "HPD_TARGETS",
+    "calibration_figures",
+    "calibration_section",
+    "calibration_targets",
+    "format_uncertainty",
+]
 
 log = logging.getLogger(__name__)
 _STEPS_PER_SECOND: Final[int] = 5  # 0.2 s steps
@@ -40,6 +48,10 @@ _COLUMNS: Final[tuple[tuple[str, str, str], ...]] = (
     ("Brier-minFDE6", "brier_min_fde_6", "{:.2f}"),
     ("mode ECE", "mode_ece", "{:.3f}"),
 )
+
+
+# HPD level [%] -> the share of true positions its region must hold at every horizon second
+HPD_TARGETS: Final[dict[int, tuple[float, float]]] = {95: (0.92, 0.98), 50: (0.45, 0.55)}
 
 
 def _name(dataset: str) -> str:
@@ -99,6 +111,8 @@ def calibration_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         "temperature T and the range of the per-step covariance scales s (`docs/calibration.md`). "
         "Tables II and III above give the raw mixture's ANLL and FNLL, like the paper's.",
         "",
+        *calibration_targets(entries),
+        "",
     ]
     header = ["model", "calibration", *(c[0] for c in _COLUMNS)]
     for ds in DATASETS:
@@ -112,6 +126,62 @@ def calibration_section(entries: dict[str, dict[str, Any]]) -> list[str]:
             cells = [mid, _fit(e), *(_cell(e, key, fmt) for _, key, fmt in _COLUMNS)]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+    return lines
+
+
+def _per_second(entry: dict[str, Any], level: int) -> list[float]:
+    """Calibrated coverage of the ``level`` % HPD region at the last step of each horizon second."""
+    unc = entry["uncertainty"]["calibrated"]
+    col = [round(100 * v) for v in unc["levels"]].index(level)
+    coverage = unc["hpd_coverage"]
+    return [
+        float(coverage[sec * _STEPS_PER_SECOND - 1][col])
+        for sec in range(1, len(coverage) // _STEPS_PER_SECOND + 1)
+    ]
+
+
+def _on_unseen_sites(entry: dict[str, Any] | None) -> bool:
+    data = ((entry or {}).get("training") or {}).get("data") or {}
+    return data.get("source") == "corpus" and isinstance((entry or {}).get("uncertainty"), dict)
+
+
+def calibration_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
+    """The calibration issue's targets per data set, as Markdown bullets.
+
+    For every learned RK4 entry trained on the corpus (tested on its unseen sites), the calibrated
+    mixture's 95 % region holds 92–98 % and its 50 % region 45–55 % of the true positions at every
+    horizon second (``HPD_TARGETS``), and its ANLL is no worse than the raw mixture's.
+    """
+    from mtpgo.models.motion import LEARNED_MOTION_MODELS
+
+    lines = []
+    for ds in DATASETS:
+        learned = {m: entries.get(f"{ds}/{m}-rk4") for m in LEARNED_MOTION_MODELS}
+        scored = {m: e for m, e in learned.items() if e is not None and _on_unseen_sites(e)}
+        if not scored:
+            lines.append(f"- {ds}: not checkable yet (no learned RK4 entry trained on the corpus)")
+            continue
+        missing = sorted(m.upper() for m in learned if m not in scored)
+        tail = f" ({len(missing)} not trained on the corpus: {', '.join(missing)})" if missing else ""
+        for level, (low, high) in HPD_TARGETS.items():
+            bad = []
+            for m, e in scored.items():
+                per_second = _per_second(e, level)
+                out = [f"{v:.3f} at {sec} s" for sec, v in enumerate(per_second, 1) if not low <= v <= high]
+                if out:
+                    bad.append(f"{m.upper()} " + ", ".join(out))
+            verdict = "met" if not bad else f"NOT met ({len(bad)} of {len(scored)}): " + "; ".join(bad)
+            lines.append(
+                f"- {ds}, unseen sites: the calibrated {level} % region of every learned RK4 model holds "
+                f"{low * 100:.0f}–{high * 100:.0f} % at every horizon second: {verdict}{tail}"
+            )
+        worse = []
+        for m, e in scored.items():
+            raw, cal = _value(e, "uncalibrated", "anll"), _value(e, "calibrated", "anll")
+            if raw is not None and cal is not None and cal > raw:
+                worse.append(f"{m.upper()} {raw:.2f} → {cal:.2f}")
+        verdict = "met" if not worse else "NOT met: " + "; ".join(worse)
+        lines.append(f"- {ds}, unseen sites: calibrated ANLL no worse than raw: {verdict}{tail}")
     return lines
 
 
