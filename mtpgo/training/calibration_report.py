@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from mtpgo.scene import DATASETS, dataset_spec
+from mtpgo.training.store import trained_on_corpus
 
 __all__ = [
     "HPD_TARGETS",
@@ -140,11 +141,6 @@ def _per_second(entry: dict[str, Any], level: int) -> list[float]:
     ]
 
 
-def _on_unseen_sites(entry: dict[str, Any] | None) -> bool:
-    data = ((entry or {}).get("training") or {}).get("data") or {}
-    return data.get("source") == "corpus" and isinstance((entry or {}).get("uncertainty"), dict)
-
-
 def calibration_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
     """The calibration issue's targets per data set, as Markdown bullets.
 
@@ -157,7 +153,11 @@ def calibration_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
     lines = []
     for ds in DATASETS:
         learned = {m: entries.get(f"{ds}/{m}-rk4") for m in LEARNED_MOTION_MODELS}
-        scored = {m: e for m, e in learned.items() if e is not None and _on_unseen_sites(e)}
+        scored = {
+            m: e
+            for m, e in learned.items()
+            if e is not None and trained_on_corpus(e) and isinstance(e.get("uncertainty"), dict)
+        }
         if not scored:
             lines.append(f"- {ds}: not checkable yet (no learned RK4 entry trained on the corpus)")
             continue
