@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -82,6 +83,7 @@ def test_tiny_corpus_end_to_end(
     facts = build_corpus(tmp_path, ("round",), workers=1)
     synth = {n: json.loads((tmp_path / "raw" / n / "round" / "synth.json").read_text()) for n in CORPUS_SETS}
     params = {n: {r["recordingId"]: r["parameters"] for r in s["recordings"]} for n, s in synth.items()}
+    assert {s["sumo"] for s in synth.values()} == {metadata.version("eclipse-sumo")}
     split = load_manifest(corpus_cache(tmp_path, "train"), "round")["recordings"]  # type: ignore[index]
     assert len(split["train"]) == 2 and len(split["val"]) == 1 and split["test"] == []
     # heldout: the train split's sites exactly, with other traffic

@@ -2,8 +2,9 @@
 
 Layout of an output directory ``OUT`` (the same as an unzipped highD/rounD download)::
 
-    OUT/synth.json                 what was generated: scenario parameters, seeds, durations (with
-                                   ``--sites``: per recording its drawn site, geometry and parameters)
+    OUT/synth.json                 what was generated: the SUMO version, scenario parameters, seeds,
+                                   durations (with ``--sites``: per recording its drawn site, geometry
+                                   and parameters)
     OUT/data/NN_tracks.csv         one recording per NN, in the dataset's format
     OUT/data/NN_tracksMeta.csv
     OUT/data/NN_recordingMeta.csv
@@ -32,6 +33,7 @@ from mtpgo.data.readers import LOCATIONS_FILE
 from mtpgo.data.synth.highd_writer import highd_recording, highway_geometry, write_highd
 from mtpgo.data.synth.images import HIGHD_METERS_PER_PIXEL, highway_image, roundabout_image
 from mtpgo.data.synth.kinematics import to_trajectories
+from mtpgo.data.synth.network import sumo_version
 from mtpgo.data.synth.ramps import ROADS
 from mtpgo.data.synth.round_writer import round_recording, write_round
 from mtpgo.data.synth.scenarios import HighwayScenario, OffRamp, OnRamp, RoundaboutScenario, Scenario
@@ -236,6 +238,7 @@ def synthesize_sites(
         (data_dir / LOCATIONS_FILE).write_text(json.dumps(locations, indent=2) + "\n")
     manifest = {
         "generator": "mtpgo data synth",
+        "sumo": sumo_version(),
         "scenario": kind,
         "family": family,
         "ranges": dataclasses.asdict(SITE_FAMILIES[family].ranges),
@@ -296,6 +299,7 @@ def synthesize(
         (data_dir / LOCATIONS_FILE).write_text(json.dumps(locations, indent=2) + "\n")
     manifest = {
         "generator": "mtpgo data synth",
+        "sumo": sumo_version(),
         "scenario": scenario.kind,
         "seed": seed,
         "minutes": minutes,

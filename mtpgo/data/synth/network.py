@@ -12,6 +12,7 @@ import math
 import os
 import re
 import subprocess
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ __all__ = [
     "highway_recorded_edges",
     "roundabout_plain_xml",
     "sumo_binary",
+    "sumo_version",
 ]
 
 # polyline resolution of the ring arcs [deg] and points per entry/exit curve: fine enough that SUMO's
@@ -35,6 +37,11 @@ _CURVE_POINTS: int = 48
 # half length [m] of the junction between an arm's curve and its straight, and the square's corners
 _JOINT_HALF_LENGTH: float = 0.75
 _SQUARE: tuple[tuple[float, float], ...] = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
+
+
+def sumo_version() -> str:
+    """Version of the installed ``eclipse-sumo`` wheel: its simulations differ between releases."""
+    return metadata.version("eclipse-sumo")
 
 
 def sumo_binary(name: str) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -131,6 +132,7 @@ def test_sites_cli_is_seeded_parallel_and_writes_every_drawn_value(
     manifest = json.loads(runs["a"]["synth.json"])
     ranges = json.loads(json.dumps(dataclasses.asdict(SITE_FAMILIES[family].ranges)))
     assert manifest["family"] == family and manifest["ranges"] == ranges
+    assert manifest["sumo"] == metadata.version("eclipse-sumo")
     recs = manifest["recordings"]
     assert [r["recordingId"] for r in recs] == [first, first + 1] == [r["locationId"] for r in recs]
     cls = RoundaboutScenario if family == "roundabout" else HighwayScenario

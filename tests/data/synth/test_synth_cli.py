@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -34,6 +35,7 @@ def test_same_seed_same_bytes(scenario: str, tmp_path: Path, capsys: pytest.Capt
     assert runs["a"][tracks] != runs["c"][tracks], "another seed: other traffic"
     manifest = json.loads(runs["a"]["synth.json"])
     assert manifest["seed"] == 5 and manifest["parameters"]["warmup"] == 10.0
+    assert manifest["sumo"] == metadata.version("eclipse-sumo")  # releases simulate differently
 
 
 def test_bad_parameters_are_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
