@@ -25,8 +25,9 @@ from collections.abc import Callable, Mapping
 from typing import Any, Final, Generic, ParamSpec, TypeVar
 
 import torch
+from torch import Tensor
 
-__all__ = ["COMPILE_ENV", "Compiled", "compile_enabled"]
+__all__ = ["COMPILE_ENV", "Compiled", "compile_enabled", "small_matmul"]
 
 logger = logging.getLogger(__name__)
 
@@ -44,6 +45,18 @@ R = TypeVar("R")
 def compile_enabled() -> bool:
     """Whether :class:`Compiled` functions compile (``MTPGO_COMPILE`` is unset or not an off value)."""
     return os.environ.get(COMPILE_ENV, "1").strip().lower() not in _OFF
+
+
+def small_matmul(a: Tensor, b: Tensor) -> Tensor:
+    """``a @ b`` for batches of tiny matrices (the EKF's and the solver stages' (S, S) products).
+
+    Inside a compiled region it is a broadcast multiply-and-sum, which inductor fuses into its loops:
+    an extern batched GEMM runs one tiny product at a time (three (9200, 5, 5) products in
+    one compiled function: 5.3 -> 2.0 ms). Elsewhere (eager, tracing, ONNX export) it is the plain product.
+    """
+    if torch.compiler.is_compiling():
+        return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
+    return a @ b
 
 
 def _tracing() -> bool:

@@ -24,7 +24,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from mtpgo.models.compiled import Compiled
+from mtpgo.models.compiled import Compiled, small_matmul
 
 __all__ = ["covariance_update", "process_noise", "process_noise_term", "reference_jacobian", "time_update"]
 
@@ -54,7 +54,7 @@ def process_noise_term(gain: Tensor, q: Tensor) -> Tensor:
     multiplication runs one tiny product per batch element, in torch and ONNX Runtime alike).
     """
     gt = gain.transpose(-1, -2)
-    return (q @ gt).transpose(-1, -2) @ gt
+    return small_matmul(small_matmul(q, gt).transpose(-1, -2), gt)
 
 
 def time_update(cov: Tensor, transition: Tensor, noise: Tensor) -> Tensor:
@@ -69,7 +69,9 @@ def time_update(cov: Tensor, transition: Tensor, noise: Tensor) -> Tensor:
         :math:`P'`, shape (..., S, S), exactly symmetric.
     """
     ft = transition.transpose(-1, -2)
-    if transition.dim() == 2:
+    if torch.compiler.is_compiling():  # either F: fused multiply-and-sums (small_matmul)
+        spread = small_matmul(small_matmul(transition, cov), ft)
+    elif transition.dim() == 2:
         # constant F (linear models): right-multiplications fold the batch into one matrix product,
         # much faster than a batched product of tiny matrices; F P^T F^T symmetrises to F P F^T below
         spread = (cov @ ft).transpose(-1, -2).contiguous() @ ft

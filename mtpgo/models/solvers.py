@@ -67,6 +67,8 @@ from torch import Tensor
 from torchdiffeq import odeint
 from typing_extensions import override
 
+from mtpgo.models.compiled import small_matmul
+
 __all__ = [
     "SOLVERS",
     "TABLEAUS",
@@ -189,7 +191,7 @@ def _rk_step_with_jacobian(
         assert stage is not None
         k, jac = fj(stage)
         ks.append(k)
-        dks.append(jac if acc is None else jac + jac @ acc)  # J (I + h sum_j a_ij dk_j)
+        dks.append(jac if acc is None else jac + small_matmul(jac, acc))  # J (I + h sum_j a_ij dk_j)
     x_next = _weighted_sum(x, [(h * b, k) for b, k in zip(tableau.b, ks, strict=True)])
     eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
     jac_next = _weighted_sum(eye, [(h * b, dk) for b, dk in zip(tableau.b, dks, strict=True)])

@@ -11,7 +11,7 @@ import torch
 
 from mtpgo.models import compiled
 from mtpgo.models.build import build_model
-from mtpgo.models.compiled import COMPILE_ENV, Compiled
+from mtpgo.models.compiled import COMPILE_ENV, Compiled, small_matmul
 from mtpgo.models.dense import _FusedScores, gatv2_scores
 from mtpgo.models.losses import LossSchedule, training_loss
 from mtpgo.models.random_scenes import random_batch
@@ -31,6 +31,29 @@ def test_fused_scores_backward_matches_autograd(heads: int, monkeypatch: pytest.
     inputs = (rand(s, a, heads, c), rand(s, a, heads, c), rand(s, a, a), rand(heads, c), rand(heads, c))
     assert torch.autograd.gradcheck(lambda *t: _FusedScores.apply(*t, 0.2), inputs)
     torch.testing.assert_close(_FusedScores.apply(*inputs, 0.2), gatv2_scores(*inputs, 0.2))
+
+
+@pytest.mark.parametrize(
+    ("left", "right"), [((7, 8, 4, 4), (7, 8, 4, 4)), ((7, 8, 2, 2), (2, 5)), ((5, 3), (7, 8, 3, 5))]
+)
+def test_small_matmul_is_the_matrix_product_in_and_out_of_compiled_regions(
+    left: tuple[int, ...], right: tuple[int, ...]
+) -> None:
+    gen = torch.Generator().manual_seed(len(left))
+    a = torch.randn(*left, generator=gen, dtype=torch.float64)
+    b = torch.randn(*right, generator=gen, dtype=torch.float64)
+    graphs: list[torch.fx.GraphModule] = []
+
+    def record(gm: torch.fx.GraphModule, _inputs: Any) -> Any:
+        graphs.append(gm)
+        return gm.forward
+
+    # a backend that only records dynamo's graph: the traced (broadcast) form runs, uncompiled
+    inside = torch.compile(small_matmul, backend=record, fullgraph=True)(a, b)
+    ops = {str(node.target) for gm in graphs for node in gm.graph.nodes}
+    assert graphs and not any("matmul" in op for op in ops), ops
+    torch.testing.assert_close(inside, a @ b, rtol=1e-12, atol=1e-12)
+    assert torch.equal(small_matmul(a, b), a @ b)
 
 
 def _boom(*_args: Any, **_kwargs: Any) -> Any:
