@@ -69,14 +69,13 @@ def time_update(cov: Tensor, transition: Tensor, noise: Tensor) -> Tensor:
         :math:`P'`, shape (..., S, S), exactly symmetric.
     """
     ft = transition.transpose(-1, -2)
-    if torch.compiler.is_compiling():  # either F: fused multiply-and-sums (small_matmul)
-        spread = small_matmul(small_matmul(transition, cov), ft)
-    elif transition.dim() == 2:
+    if transition.dim() == 2 and not torch.compiler.is_compiling():
         # constant F (linear models): right-multiplications fold the batch into one matrix product,
-        # much faster than a batched product of tiny matrices; F P^T F^T symmetrises to F P F^T below
+        # much faster than a batched product of tiny matrices; F P^T F^T symmetrises to F P F^T below.
+        # Compiled, small_matmul's fused multiply-and-sums serve either F.
         spread = (cov @ ft).transpose(-1, -2).contiguous() @ ft
     else:
-        spread = transition @ cov @ ft
+        spread = small_matmul(small_matmul(transition, cov), ft)
     out = spread + noise
     return 0.5 * (out + out.transpose(-1, -2))
 
