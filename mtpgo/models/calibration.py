@@ -1,25 +1,33 @@
-r"""Post-hoc calibration of a model's mixture: a covariance scale per horizon step and a weight temperature.
+r"""Post-hoc calibration of a model's mixture: a weight temperature and a per-step covariance transform.
 
 For a prediction with weights :math:`\pi`, means :math:`\mu_{jk}` and covariances :math:`P_{jk}`
 (component j, step k), the calibrated mixture is
 
 .. math::
     \pi'_j = \operatorname{softmax}_j(\log \pi_j / T), \qquad \mu'_{jk} = \mu_{jk}, \qquad
-    P'_{jk} = s_k P_{jk},
+    P'_{jk} = s_k \left(\det P_{jk} / e^{\ell_k}\right)^{g_k / 2} P_{jk},
 
-with a temperature :math:`T > 0` and variance scales :math:`s_k > 0`. The means are never touched and
-the temperature keeps the order of the weights, so the top component, and with it ADE, FDE and MR,
-are the same before and after.
+with a temperature :math:`T > 0`, variance scales :math:`s_k > 0` and size exponents :math:`g_k`
+about a reference log-determinant :math:`\ell_k` (the fit's mean, so that :math:`s_k` stays the scale
+of a typical component). :math:`g_k < 0` narrows the spread of the components' sizes (small ones
+grow more than large ones), :math:`g_k > 0` widens it; :math:`g_k = 0` is a plain scale. The means
+are never touched and the temperature keeps the order of the weights, so the top component, and with
+it ADE, FDE and MR, are the same before and after.
 
-:func:`fit_calibration` fits :math:`(T, s_1..s_H)` on one split (the validation split after training)
-by minimising the ANLL (:mod:`mtpgo.models.metrics`'s definition) of the raw predictions with L-BFGS
-over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`, starting at the identity;
-if the optimum is not better than the identity, the identity is kept. :math:`T` stays within
-:math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
-:math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change.
+:func:`fit_calibration` fits in two stages on one split (the validation split after training):
+:math:`T` and a first :math:`s_k` by minimising the ANLL (:mod:`mtpgo.models.metrics`'s definition) of
+the raw predictions with L-BFGS over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`,
+then, with that :math:`T`, :math:`(s_k, g_k)` per step so that the mixture's 50 % and 95 %
+highest-density regions hold 50 % and 95 % of the true positions
+(:func:`mtpgo.models.coverage_fit.fit_coverage`). If that second stage makes the ANLL worse than the
+raw mixture's, the first stage's scales are kept (with :math:`g_k = 0`); if neither beats the raw
+ANLL, the identity is. :math:`T` stays within :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`):
+an unbounded fit of a weak model drives :math:`T` to :math:`10^7`, where float32 weights tie and the
+top component (so the ADE) could change.
 
-A checkpoint stores the result (:meth:`Calibration.to_dict`, plain types, versioned); a checkpoint
-without it loads with :meth:`Calibration.identity`.
+A checkpoint stores the result (:meth:`Calibration.to_dict`, plain types, versioned; version 1, the
+scale-only form of earlier checkpoints, reads with :math:`g_k = 0`); a checkpoint without it loads
+with :meth:`Calibration.identity`.
 """
 
 from __future__ import annotations
@@ -35,18 +43,26 @@ from torch import Tensor
 from mtpgo.models.losses import mixture_nll
 
 __all__ = [
+    "ANLL_METHOD",
     "CALIBRATION_METHOD",
     "CALIBRATION_VERSION",
     "MAX_TEMPERATURE",
     "Calibration",
     "apply_calibration",
     "fit_calibration",
+    "log_det",
 ]
 
-CALIBRATION_VERSION: Final[int] = 1
-CALIBRATION_METHOD: Final[str] = "per-step covariance scale + mixture-weight temperature, min ANLL (L-BFGS)"
+CALIBRATION_VERSION: Final[int] = 2
+READS_VERSIONS: Final[tuple[int, ...]] = (1, 2)  # 1: scale only (no size exponent)
+CALIBRATION_METHOD: Final[str] = (
+    "weight temperature by min ANLL; per-step covariance scale and size exponent fitted to the 50 % and "
+    "95 % HPD coverage"
+)
+ANLL_METHOD: Final[str] = "per-step covariance scale + mixture-weight temperature, min ANLL (L-BFGS)"
 MAX_TEMPERATURE: Final[float] = 10.0
-MAX_FIT_AGENTS: Final[int] = 16384  # agents the fit sees at most (evenly spread)
+MAX_FIT_AGENTS: Final[int] = 16384  # agents the ANLL fit sees at most (evenly spread)
+_MAX_RHO2: Final[float] = 1.0 - 1e-6  # correlation² a log-determinant is computed with at most
 
 
 @dataclass(frozen=True)
@@ -56,6 +72,9 @@ class Calibration:
     Attributes:
         cov_scale: variance multiplier :math:`s_k` per horizon step (H values, all > 0).
         temperature: :math:`T` of the mixture weights (> 0).
+        size_exponent: :math:`g_k` per horizon step (H values; both this and ``ref_log_det`` left
+            empty: all 0, a plain scale).
+        ref_log_det: ℓ_k per horizon step, log m⁴ (H values).
         method: how it was fitted (:data:`CALIBRATION_METHOD`) or ``"identity"``.
         fitted_on: plain facts about the fit (split, scenes, agents, ANLL before/after, ...).
         coverage: plain coverage before/after on ``fitted_on``'s split (filled by the fitting code).
@@ -66,6 +85,8 @@ class Calibration:
     method: str = "identity"
     fitted_on: dict[str, Any] = field(default_factory=dict)
     coverage: dict[str, Any] = field(default_factory=dict)
+    size_exponent: tuple[float, ...] = ()
+    ref_log_det: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.cov_scale:
@@ -75,6 +96,18 @@ class Calibration:
             raise ValueError(f"calibration: cov_scale values must be finite and > 0, got {bad[:3]}")
         if not (math.isfinite(self.temperature) and self.temperature > 0):
             raise ValueError(f"calibration: temperature must be finite and > 0, got {self.temperature!r}")
+        if not self.size_exponent and not self.ref_log_det:  # a plain scale: g = 0 about 0
+            zeros = (0.0,) * len(self.cov_scale)
+            object.__setattr__(self, "size_exponent", zeros)
+            object.__setattr__(self, "ref_log_det", zeros)
+        for name in ("size_exponent", "ref_log_det"):
+            values = getattr(self, name)
+            if len(values) != len(self.cov_scale):
+                raise ValueError(
+                    f"calibration: {name} has {len(values)} values, cov_scale {len(self.cov_scale)}"
+                )
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError(f"calibration: {name} values must be finite")
 
     @classmethod
     def identity(cls, horizon: int) -> Calibration:
@@ -86,6 +119,11 @@ class Calibration:
         """Whether this is a fitted calibration (not the identity placeholder)."""
         return self.method != "identity"
 
+    @property
+    def sized(self) -> bool:
+        """Whether any size exponent is non-zero (else the covariance transform is a plain scale)."""
+        return any(g != 0.0 for g in self.size_exponent)
+
     def to_dict(self) -> dict[str, Any]:
         """Plain-typed form stored in checkpoints and sidecars."""
         return {
@@ -93,36 +131,58 @@ class Calibration:
             "method": self.method,
             "temperature": float(self.temperature),
             "cov_scale": [float(s) for s in self.cov_scale],
+            "size_exponent": [float(g) for g in self.size_exponent],
+            "ref_log_det": [float(v) for v in self.ref_log_det],
             "fitted_on": dict(self.fitted_on),
             "coverage": dict(self.coverage),
         }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], horizon: int) -> Calibration:
-        """Read :meth:`to_dict`'s form back.
+        """Read :meth:`to_dict`'s form back (version 1, without size exponents, reads as all 0).
 
         Raises:
-            ValueError: another version, or a ``cov_scale`` that does not have ``horizon`` values.
+            ValueError: another version, or per-step values that do not have ``horizon`` entries.
         """
-        if data.get("version") != CALIBRATION_VERSION:
-            raise ValueError(
-                f"calibration version {data.get('version')!r}, this mtpgo reads {CALIBRATION_VERSION}"
-            )
+        version = data.get("version")
+        if version not in READS_VERSIONS:
+            raise ValueError(f"calibration version {version!r}, this mtpgo reads {list(READS_VERSIONS)}")
         scale = tuple(float(s) for s in data.get("cov_scale", ()))
         if len(scale) != horizon:
             raise ValueError(f"calibration has {len(scale)} cov_scale values, the model {horizon} steps")
+        size = tuple(float(g) for g in data.get("size_exponent") or ())
+        ref = tuple(float(v) for v in data.get("ref_log_det") or ())
         return cls(
             cov_scale=scale,
             temperature=float(data.get("temperature", 1.0)),
             method=str(data.get("method", "identity")),
             fitted_on=dict(data.get("fitted_on") or {}),
             coverage=dict(data.get("coverage") or {}),
+            size_exponent=size,
+            ref_log_det=ref,
         )
 
 
-def _apply(pi: Tensor, cov: Tensor, log_t: Tensor, log_s: Tensor) -> tuple[Tensor, Tensor]:
-    pi = torch.softmax(torch.log(pi.clamp_min(1e-30)) / log_t.exp(), dim=-1)
-    return pi, cov * log_s.exp()[:, None, None]
+def log_det(cov: Tensor) -> Tensor:
+    """log|P| of 2 x 2 covariances (..., 2, 2), robust to float rounding of nearly singular ones."""
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    rho2 = (b * b / (a * c)).clamp(max=_MAX_RHO2)
+    return torch.log(a) + torch.log(c) + torch.log1p(-rho2)
+
+
+def temper(pi: Tensor, log_t: Tensor) -> Tensor:
+    """The weights at temperature exp(log_t) (their order kept)."""
+    return torch.softmax(torch.log(pi.clamp_min(1e-30)) / log_t.exp(), dim=-1)
+
+
+def transform_cov(
+    cov: Tensor, log_s: Tensor, size: Tensor | None = None, ref: Tensor | None = None
+) -> Tensor:
+    """:math:`P'` of the module docstring for cov (N, M, H, 2, 2); ``size``/``ref`` None: a plain scale."""
+    if size is None or ref is None:
+        return cov * log_s.exp()[:, None, None]
+    factor = torch.exp(log_s + 0.5 * size * (log_det(cov) - ref))  # (N, M, H)
+    return cov * factor[..., None, None]
 
 
 def apply_calibration(calibration: Calibration, pi: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
@@ -137,36 +197,27 @@ def apply_calibration(calibration: Calibration, pi: Tensor, cov: Tensor) -> tupl
         return pi, cov
     log_t = torch.tensor(math.log(calibration.temperature), dtype=pi.dtype)
     log_s = torch.log(torch.tensor(calibration.cov_scale, dtype=cov.dtype))
-    return _apply(pi, cov, log_t, log_s)
+    size = ref = None
+    if calibration.sized:
+        size = torch.tensor(calibration.size_exponent, dtype=cov.dtype)
+        ref = torch.tensor(calibration.ref_log_det, dtype=cov.dtype)
+    return temper(pi, log_t), transform_cov(cov, log_s, size, ref)
+
+
+def step_nll(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Each step's share of the ANLL (H,): the ANLL is their sum (float64 inputs)."""
+    nll = torch.where(mask, mixture_nll(pi, mean, cov, target), torch.zeros((), dtype=cov.dtype))
+    return (nll / mask.sum(1, keepdim=True).clamp_min(1)).mean(0)
 
 
 def _anll(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """ANLL: mean NLL over each agent's observed steps, then over agents (float64 inputs)."""
-    nll = torch.where(mask, mixture_nll(pi, mean, cov, target), torch.zeros((), dtype=cov.dtype))
-    return (nll.sum(1) / mask.sum(1).clamp_min(1)).mean()
+    return step_nll(pi, mean, cov, target, mask).sum()
 
 
-def fit_calibration(
+def _gather(
     predictions: Iterable[tuple[Tensor, Tensor, Tensor, Tensor, Tensor]],
-    facts: Mapping[str, Any] | None = None,
-    iterations: int = 100,
-    max_agents: int | None = MAX_FIT_AGENTS,
-) -> Calibration:
-    """Fit :math:`T` and :math:`s_k` by minimising the ANLL of raw predictions (see the module docstring).
-
-    Args:
-        predictions: batches ``(pi, mean, cov, target, mask)`` shaped as
-            :func:`mtpgo.models.metrics.agent_metrics`'s arguments (agents with no observed step are
-            dropped).
-        facts: plain data recorded in ``fitted_on`` (e.g. the split and its size).
-        iterations: L-BFGS iterations at most.
-        max_agents: fit on at most this many agents, evenly spread over the given order (``None``:
-            all). Each L-BFGS evaluation is a mixture NLL and its gradient over every agent, step and
-            component, and 26 parameters need far fewer agents than a corpus's validation split holds.
-
-    Raises:
-        ValueError: no agent has an observed future step.
-    """
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     parts = [tuple(t.detach().double() if t.is_floating_point() else t for t in p) for p in predictions]
     keep = [p[4].any(1) for p in parts]
     pi, mean, cov, target, mask = (
@@ -174,39 +225,108 @@ def fit_calibration(
     )
     if pi.shape[0] == 0:
         raise ValueError("fit_calibration: no agent with an observed future step")
-    total = pi.shape[0]
-    if max_agents is not None and total > max_agents:
-        pick = torch.linspace(0, total - 1, max_agents, dtype=torch.float64).round().long()
-        pi, mean, cov, target, mask = (t[pick] for t in (pi, mean, cov, target, mask))
-    horizon = cov.shape[2]
+    return pi, mean, cov, target, mask
+
+
+def _even_share(tensors: tuple[Tensor, ...], most: int | None) -> tuple[Tensor, ...]:
+    total = tensors[0].shape[0]
+    if most is None or total <= most:
+        return tensors
+    pick = torch.linspace(0, total - 1, most, dtype=torch.float64).round().long()
+    return tuple(t[pick] for t in tensors)
+
+
+def _fit_anll(
+    pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor, iterations: int
+) -> tuple[Tensor, Tensor]:
+    """Stage one: ``(log T, log s)`` minimising the ANLL (L-BFGS from the identity)."""
     theta = torch.zeros((), dtype=torch.float64, requires_grad=True)
     t_max = math.log(MAX_TEMPERATURE)
-    log_s = torch.zeros(horizon, dtype=torch.float64, requires_grad=True)
-    with torch.no_grad():
-        before = float(_anll(pi, mean, cov, target, mask))
+    log_s = torch.zeros(cov.shape[2], dtype=torch.float64, requires_grad=True)
     opt = torch.optim.LBFGS([theta, log_s], lr=0.5, max_iter=iterations, line_search_fn="strong_wolfe")
 
     def closure() -> Tensor:
         opt.zero_grad()
-        p, c = _apply(pi, cov, t_max * torch.tanh(theta), log_s)
-        loss = _anll(p, mean, c, target, mask)
+        log_t = t_max * torch.tanh(theta)
+        loss = _anll(temper(pi, log_t), mean, transform_cov(cov, log_s), target, mask)
         loss.backward()
         return loss
 
-    opt.step(closure)
+    with torch.enable_grad():
+        opt.step(closure)
+    return (t_max * torch.tanh(theta)).detach(), log_s.detach()
+
+
+def fit_calibration(
+    predictions: Iterable[tuple[Tensor, Tensor, Tensor, Tensor, Tensor]],
+    facts: Mapping[str, Any] | None = None,
+    iterations: int = 100,
+    max_agents: int | None = MAX_FIT_AGENTS,
+    coverage: bool = True,
+) -> Calibration:
+    """Fit :math:`T`, :math:`s_k` and :math:`g_k` (see the module docstring).
+
+    Args:
+        predictions: batches ``(pi, mean, cov, target, mask)`` shaped as
+            :func:`mtpgo.models.metrics.agent_metrics`'s arguments (agents with no observed step are
+            dropped).
+        facts: plain data recorded in ``fitted_on`` (e.g. the split and its size).
+        iterations: L-BFGS iterations at most.
+        max_agents: the ANLL stage fits on at most this many agents, evenly spread over the given
+            order (``None``: all); 26 parameters need far fewer agents than a corpus's validation
+            split holds. The coverage stage takes its own even share
+            (:data:`mtpgo.models.coverage_fit.COVERAGE_FIT_AGENTS`).
+        coverage: run the coverage stage (``False``: stage one only, the version-1 method).
+
+    Raises:
+        ValueError: no agent has an observed future step.
+    """
+    from mtpgo.models.coverage_fit import fit_coverage
+
+    every = _gather(predictions)
+    total = every[0].shape[0]
+    pi, mean, cov, target, mask = _even_share(every, max_agents)
+    horizon = cov.shape[2]
     with torch.no_grad():
-        log_t = t_max * torch.tanh(theta)
-        p, c = _apply(pi, cov, log_t, log_s)
-        after = float(_anll(p, mean, c, target, mask))
+        raw = step_nll(*every)
+        before = float(raw.sum())
+    log_t, log_s = _fit_anll(pi, mean, cov, target, mask, iterations)
+    tempered = temper(every[0], log_t)
+    with torch.no_grad():
+        anll_fit = float(_anll(tempered, every[1], transform_cov(every[2], log_s), every[3], every[4]))
     record = {**dict(facts or {}), "agents": int(total), "agents_fitted": int(pi.shape[0])}
     record["anll_before"] = before
-    if not (math.isfinite(after) and after < before):
+    if not (math.isfinite(anll_fit) and anll_fit < before):
         return Calibration(
             cov_scale=(1.0,) * horizon, method="identity", fitted_on=record | {"anll_after": before}
         )
-    return Calibration(
-        cov_scale=tuple(float(v) for v in log_s.detach().exp()),
-        temperature=float(log_t.detach().exp()),
-        method=CALIBRATION_METHOD,
-        fitted_on=record | {"anll_after": after},
+    temperature = float(log_t.exp())
+    stage_one = Calibration(
+        cov_scale=tuple(float(v) for v in log_s.exp()),
+        temperature=temperature,
+        method=ANLL_METHOD,
+        fitted_on=record | {"anll_after": anll_fit},
     )
+    if not coverage:
+        return stage_one
+    fit = fit_coverage(tempered, *every[1:], log_s)
+    sized = Calibration(
+        cov_scale=tuple(float(v) for v in fit.log_scale.exp()),
+        temperature=temperature,
+        method=CALIBRATION_METHOD,
+        size_exponent=tuple(float(g) for g in fit.size_exponent),
+        ref_log_det=tuple(float(v) for v in fit.ref_log_det),
+    )
+    with torch.no_grad():
+        cal_pi, cal_cov = apply_calibration(sized, every[0], every[2])
+        anll_cov = float(_anll(cal_pi, every[1], cal_cov, every[3], every[4]))
+    if not (math.isfinite(anll_cov) and anll_cov < before):
+        return Calibration(
+            stage_one.cov_scale, temperature, ANLL_METHOD,
+            stage_one.fitted_on | {"coverage_fit": fit.facts | {"kept": False, "anll_after": anll_cov}},
+        )  # fmt: skip
+    return Calibration(
+        sized.cov_scale, temperature, CALIBRATION_METHOD,
+        record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": fit.facts},
+        size_exponent=sized.size_exponent, ref_log_det=sized.ref_log_det,
+    )  # fmt: skip

@@ -312,7 +312,8 @@ class PredictOptions(_Wire):
     decimals: int = Field(default=6, ge=0, le=12, description="Decimal places of every returned number.")
     calibrated: bool = Field(
         default=True,
-        description="Apply the model's post-hoc calibration (covariance scale per step, weight temperature); "
+        description="Apply the model's post-hoc calibration (per-step covariance scale and size exponent, "
+        "weight temperature); "
         "false returns the raw mixture the network outputs, to compare. The means are the same either way.",
     )
 
@@ -438,8 +439,9 @@ class ModelInfo(BaseModel):
     sha256: str = Field(description="SHA-256 of the checkpoint file.")
     calibration: dict[str, Any] | None = Field(
         default=None,
-        description="The post-hoc calibration /predict applies: method, temperature, cov_scale per step, "
-        "what it was fitted on and coverage before/after (null: none fitted).",
+        description="The post-hoc calibration /predict applies: method, temperature, cov_scale, "
+        "size_exponent and ref_log_det per step, what it was fitted on and coverage before/after "
+        "(null: none fitted).",
     )
     uncertainty: dict[str, Any] | None = Field(
         default=None,

@@ -12,6 +12,7 @@ metrics, uncertainty and calibration blocks, and its sha256, stay consistent.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -78,12 +79,13 @@ def fit_model_calibration(
     was, now = coverage_summary(before.compute()), coverage_summary(after.compute())
     coverage: dict[str, Any] = {"split": split, "before": was, "after": now}
     log.info(
-        "%s: calibration T=%.3g, scale %.3g..%.3g; %s HPD95 %.3f -> %.3f, ANLL %.3f -> %.3f",
+        "%s: calibration T=%.3g, scale %.3g..%.3g; %s HPD50 %.3f -> %.3f, HPD95 %.3f -> %.3f, "
+        "ANLL %.3f -> %.3f",
         model.config.model_id, fitted.temperature, min(fitted.cov_scale), max(fitted.cov_scale), split,
-        was["hpd95"], now["hpd95"],
+        was["hpd50"], now["hpd50"], was["hpd95"], now["hpd95"],
         fitted.fitted_on["anll_before"], fitted.fitted_on["anll_after"],
     )  # fmt: skip
-    return Calibration(fitted.cov_scale, fitted.temperature, fitted.method, fitted.fitted_on, coverage)
+    return dataclasses.replace(fitted, coverage=coverage)
 
 
 def calibrate_checkpoint(path: Path, cache: Path, split: str = "val", out: Path | None = None) -> Calibration:
@@ -101,32 +103,52 @@ def calibrate_checkpoint(path: Path, cache: Path, split: str = "val", out: Path 
     return model.calibration
 
 
-def calibrate_store_entry(store: Path, model_id: str, cache: Path, split: str = "val") -> dict[str, Any]:
+def calibrate_store_entry(
+    store: Path, model_id: str, cache: Path, split: str = "val", corpus: Path | None = None
+) -> dict[str, Any]:
     """Fit the calibration of a store entry on ``split`` and rewrite the entry.
 
     The entry is re-evaluated on the test split (inference timing kept from the sidecar) and rewritten
-    with :func:`~mtpgo.training.store.write_entry`.
+    with :func:`~mtpgo.training.store.write_entry`. An entry trained on the corpus is fitted on the
+    corpus's training sites (``split`` of its ``train`` part) and tested on its unseen sites, as
+    ``mtpgo reproduce --train-corpus`` does; an entry with corpus test sets (``test_sets``) has them
+    scored again, since its calibrated ANLL there changes too. Both need ``corpus``.
 
     Returns:
         The new sidecar.
 
     Raises:
-        ValueError: no such entry in ``store``.
+        ValueError: no such entry in ``store``, or an entry that needs ``corpus`` without it.
     """
     from mtpgo.data.cache import load_split
+    from mtpgo.data.corpus import corpus_cache
     from mtpgo.training.evaluate import full_evaluation
-    from mtpgo.training.store import entry_paths, read_entry, write_entry
+    from mtpgo.training.generalisation import evaluate_test_sets
+    from mtpgo.training.store import entry_paths, read_entry, trained_on_corpus, write_entry
 
     sidecar = read_entry(store, model_id)
     if sidecar is None:
         raise ValueError(f"no store entry {model_id!r} in {store}")
+    on_corpus = trained_on_corpus(sidecar)
+    if (on_corpus or sidecar.get("test_sets")) and corpus is None:
+        why = "was trained on the corpus" if on_corpus else "has corpus test sets"
+        raise ValueError(f"store entry {model_id!r} {why}: give the corpus folder (--corpus)")
+    fit_cache, test_cache = cache, cache
+    if on_corpus and corpus is not None:
+        fit_cache, test_cache = corpus_cache(corpus, "train"), corpus_cache(corpus, "unseen")
     pt, _ = entry_paths(store, model_id)
     model, _ = load_checkpoint(pt)
     model.calibration = fit_model_calibration(
-        model, load_split(cache, model.config.dataset, split, model.config.reads_context), split
+        model, load_split(fit_cache, model.config.dataset, split, model.config.reads_context), split
     )
-    result = full_evaluation(model, cache, "test", timing_scenes=0)
+    result = full_evaluation(model, test_cache, "test", timing_scenes=0)
     result.pop("inference")
+    if sidecar.get("test_sets") and corpus is not None:
+        known = {}
+        if on_corpus:  # its own test split is the unseen set: scored just now
+            unseen = {k: result[k] for k in ("metrics", "metrics_target")}
+            known["unseen"] = unseen | {"scenes": result["evaluation"]["scenes"]}
+        result["test_sets"] = evaluate_test_sets(model, corpus, heldout=on_corpus, known=known)
     meta = {k: v for k, v in sidecar.items() if k not in _WRITER_KEYS} | result
     write_entry(store, model, meta)
     entry = read_entry(store, model_id)
@@ -144,7 +166,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         print(json.dumps(cal.to_dict(), indent=1))
         return 0
     for model_id in args.entry:
-        entry = calibrate_store_entry(Path(args.store), model_id, args.data, args.split)
+        entry = calibrate_store_entry(Path(args.store), model_id, args.data, args.split, args.corpus)
         summary = {"id": model_id, "calibration": entry["calibration"]}
         print(json.dumps(summary, indent=1))
     return 0
@@ -164,5 +186,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--store", default=str(DEFAULT_STORE), help="model store of --entry")
     p.add_argument("--split", choices=("train", "val", "test"), default="val", help="split fitted on")
     p.add_argument("--data", type=Path, default=cache_dir(), help="scene-cache root")
+    p.add_argument(
+        "--corpus", type=Path, default=None,
+        help="corpus folder (`mtpgo data corpus`): needed for an --entry trained on it or scored on it",
+    )  # fmt: skip
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=_calibrate)

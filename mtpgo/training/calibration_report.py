@@ -97,7 +97,9 @@ def _fit(entry: dict[str, Any]) -> str:
     if cal.get("method", "identity") == "identity":
         return "none"
     scale = cal.get("cov_scale") or [math.nan]
-    return f"T {cal['temperature']:.2f}, s {min(scale):.2g}–{max(scale):.2g}"
+    text = f"T {cal['temperature']:.2f}, s {min(scale):.2g}–{max(scale):.2g}"
+    size = [g for g in cal.get("size_exponent") or () if g != 0.0]
+    return text + (f", g {min(size):.2f}–{max(size):.2f}" if size else "")
 
 
 def calibration_section(entries: dict[str, dict[str, Any]]) -> list[str]:
@@ -109,7 +111,8 @@ def calibration_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         "value: calibration changed nothing, e.g. no calibration or a metric of the means). HPD x %: "
         "share of true positions inside the mixture's x % highest-density region (a calibrated model "
         "has x %); top 95 %: inside the top component's 95 % ellipse; calibration: the fitted weight "
-        "temperature T and the range of the per-step covariance scales s (`docs/calibration.md`). "
+        "temperature T and the ranges of the per-step covariance scales s and size exponents g "
+        "(`docs/calibration.md`). "
         "Tables II and III above give the raw mixture's ANLL and FNLL, like the paper's.",
         "",
         *calibration_targets(entries),

@@ -2,23 +2,47 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 import torch
 
 from mtpgo.models.build import CheckpointError, build_model, load_checkpoint, save_checkpoint
-from mtpgo.models.calibration import CALIBRATION_METHOD, Calibration, apply_calibration, fit_calibration
+from mtpgo.models.calibration import (
+    ANLL_METHOD,
+    CALIBRATION_METHOD,
+    Calibration,
+    apply_calibration,
+    fit_calibration,
+    log_det,
+)
 from mtpgo.models.config import ModelConfig
+from mtpgo.models.uncertainty import hpd_levels
 
 
 def _fitted(h: int = 3) -> Calibration:
     return Calibration(tuple(1.0 + i for i in range(h)), 1.7, CALIBRATION_METHOD, {"split": "val"})
 
 
+def _sized(h: int = 3) -> Calibration:
+    return Calibration(
+        tuple(1.0 + i for i in range(h)), 1.7, CALIBRATION_METHOD, {"split": "val"},
+        size_exponent=tuple(-0.1 * i for i in range(h)), ref_log_det=(0.5,) * h,
+    )  # fmt: skip
+
+
 def test_round_trip_and_bad_values() -> None:
     cal = _fitted()
     assert Calibration.from_dict(cal.to_dict(), 3) == cal
+    assert Calibration.from_dict(_sized().to_dict(), 3) == _sized()
+    version_one = {k: v for k, v in cal.to_dict().items() if k not in ("size_exponent", "ref_log_det")}
+    old = Calibration.from_dict(version_one | {"version": 1}, 3)  # what earlier checkpoints hold
+    assert old == cal and not old.sized and _sized().sized
+    with pytest.raises(ValueError, match="size_exponent has 2 values, cov_scale 3"):
+        Calibration((1.0,) * 3, size_exponent=(0.0, 0.0), ref_log_det=(0.0, 0.0))
+    with pytest.raises(ValueError, match="ref_log_det has 0 values, cov_scale 1"):
+        Calibration((1.0,), size_exponent=(0.1,))
     assert not Calibration.identity(3).fitted and cal.fitted
     with pytest.raises(ValueError, match="version"):
         Calibration.from_dict(cal.to_dict() | {"version": 99}, 3)
@@ -42,6 +66,51 @@ def test_apply_scales_covariances_and_keeps_the_weight_order() -> None:
     assert same_pi is pi and same_cov is cov
     with pytest.raises(ValueError, match="3 steps, cov has 25"):
         apply_calibration(_fitted(), pi, torch.eye(2).expand(1, 3, 25, 2, 2))
+
+
+def test_size_exponent_scales_each_component_by_its_size() -> None:
+    pi = torch.tensor([[0.5, 0.5]])
+    cov = torch.stack([torch.eye(2), 4.0 * torch.eye(2)]).reshape(1, 2, 1, 2, 2)
+    ref = 2.0 * math.log(2.0)  # det of the 2 I between them
+    flat = Calibration((3.0,), 1.0, CALIBRATION_METHOD, size_exponent=(-1.0,), ref_log_det=(ref,))
+    _, out = apply_calibration(flat, pi, cov)  # g = -1: every component gets the same size, s e^(ref/2)
+    assert torch.allclose(out[0, :, 0], 6.0 * torch.eye(2).expand(2, 2, 2))
+    plain = Calibration((3.0,), 1.0, CALIBRATION_METHOD, size_exponent=(0.0,), ref_log_det=(ref,))
+    assert torch.allclose(apply_calibration(plain, pi, cov)[1], 3.0 * cov)  # g = 0: a plain scale
+    near = torch.tensor([[1.0, 1.0 - 1e-9], [1.0 - 1e-9, 1.0]])  # det rounds to <= 0 in float32
+    assert torch.isfinite(log_det(near.float())) and log_det(near.float()) < -10
+
+
+def _coverage(
+    cal: Calibration, pi: torch.Tensor, mean: torch.Tensor, cov: torch.Tensor, y: torch.Tensor
+) -> list[float]:
+    new_pi, new_cov = apply_calibration(cal, pi, cov)
+    levels = hpd_levels(new_pi, mean, new_cov, y, torch.Generator().manual_seed(0))  # exact: one component
+    return [float((levels <= a).double().mean()) for a in (0.5, 0.95)]
+
+
+def test_fit_matches_both_levels_where_a_scale_alone_cannot() -> None:
+    gen = torch.Generator().manual_seed(3)
+    n, h = 6000, 2
+    size = torch.exp(4.0 * torch.rand(n, 1, h, generator=gen))  # predicted variances over e^4
+    cov = size[..., None, None] * torch.eye(2)
+    mean = torch.zeros(n, 1, h, 2)
+    # the truth's variance grows as the square root of the predicted one: the sizes are too spread
+    y = torch.randn(n, h, 2, generator=gen) * size[:, 0, :, None] ** 0.25
+    pi, mask = torch.ones(n, 1), torch.ones(n, h, dtype=torch.bool)
+    fit, scale_only = (
+        fit_calibration([(pi[:3000], mean[:3000], cov[:3000], y[:3000], mask[:3000])], coverage=c)
+        for c in (True, False)
+    )
+    assert fit.method == CALIBRATION_METHOD and scale_only.method == ANLL_METHOD and not scale_only.sized
+    assert fit.size_exponent == pytest.approx((-0.5, -0.5), abs=0.2)  # the 50 % level is flat near it
+    assert fit.fitted_on["anll_after"] < fit.fitted_on["anll_before"]
+    held, fresh = (
+        _coverage(fit, pi[3000:], mean[3000:], cov[3000:], y[3000:]),
+        _coverage(scale_only, pi[3000:], mean[3000:], cov[3000:], y[3000:]),
+    )
+    assert held == pytest.approx([0.5, 0.95], abs=0.025)  # on agents the fit never saw
+    assert abs(fresh[0] - 0.5) > 0.04 or abs(fresh[1] - 0.95) > 0.02
 
 
 def test_fit_recovers_a_known_scale_and_lowers_the_anll() -> None:

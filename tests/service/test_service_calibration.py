@@ -26,7 +26,10 @@ from mtpgo.service.store import load_model
 from mtpgo.service.wire_examples import EXAMPLE_REQUEST
 
 STEPS = 3
-CALIBRATION = Calibration((1.5, 2.5, 4.0), 1.8, CALIBRATION_METHOD, {"split": "val", "scenes": 1})
+CALIBRATION = Calibration(
+    (1.5, 2.5, 4.0), 1.8, CALIBRATION_METHOD, {"split": "val", "scenes": 1},
+    size_exponent=(-0.3, 0.2, 0.0), ref_log_det=(-1.0, 0.5, 0.0),
+)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +65,8 @@ def test_backends_apply_the_library_calibration(calibrated_store: Path, tmp_path
     np.testing.assert_allclose(served.mean, want.mean.numpy(), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(served.cov, want.cov.numpy(), rtol=1e-3, atol=1e-5)
     np.testing.assert_array_equal(served.mean, raw.mean)
-    np.testing.assert_allclose(served.cov[:, :, 2], 4.0 * raw.cov[:, :, 2], rtol=1e-6)
+    np.testing.assert_allclose(served.cov[:, :, 2], 4.0 * raw.cov[:, :, 2], rtol=1e-6)  # g = 0 there
+    assert not np.allclose(served.cov[:, :, 0], 1.5 * raw.cov[:, :, 0], rtol=1e-3)  # g = -0.3 there
 
 
 def _predict(client: TestClient, calibrated: bool | None) -> dict[str, Any]:
@@ -85,6 +89,7 @@ def test_request_can_ask_for_the_raw_mixture(calibrated_store: Path, tmp_path: P
         info = client.get("/models").json()["models"][0]
         assert info["calibration"]["method"] == CALIBRATION_METHOD
         assert info["calibration"]["cov_scale"] == [1.5, 2.5, 4.0]
+        assert info["calibration"]["size_exponent"] == [-0.3, 0.2, 0.0]
         default, raw = _predict(client, None), _predict(client, False)
     assert default["calibrated"] is True and raw["calibrated"] is False
     for cal_agent, raw_agent in zip(default["agents"], raw["agents"], strict=True):

@@ -86,3 +86,26 @@ def test_cli_calibrates_a_checkpoint(
     )
     entry = read_entry(store, "round/2xi-rk4")
     assert entry is not None and entry["calibration"]["method"] != "identity"
+
+
+def test_corpus_entry_is_fitted_on_training_sites_and_tested_on_unseen_ones(
+    tiny_cache: Path, tmp_path: Path
+) -> None:
+    corpus = tmp_path / "corpus"
+    for part in ("train", "unseen", "heldout"):  # laid out as `mtpgo data corpus` writes it
+        (corpus / "cache").mkdir(parents=True, exist_ok=True)
+        (corpus / "cache" / part).symlink_to(tiny_cache, target_is_directory=True)
+    model, store = _model(), tmp_path / "store"
+    old = full_evaluation(model, corpus / "cache" / "unseen", timing_scenes=0)
+    training = {"data": {"source": "corpus", "test_set": "unseen"}}
+    stale = {"unseen": {"metrics": {"ade": -1.0}, "metrics_target": {}, "scenes": 0}}
+    write_entry(store, model, {**old, "training": training, "test_sets": stale})
+    with pytest.raises(ValueError, match="trained on the corpus: give the corpus folder"):
+        calibrate_store_entry(store, "round/2xi-rk4", tiny_cache)
+    entry = calibrate_store_entry(store, "round/2xi-rk4", tiny_cache, corpus=corpus)
+    sets = entry["test_sets"]
+    assert set(sets) == {"unseen", "heldout"}  # the tiny corpus has no out-of-range set
+    assert sets["unseen"]["metrics"] == entry["metrics"]  # its own test split, scored once
+    assert sets["unseen"]["metrics"]["ade"] == pytest.approx(old["metrics"]["ade"], rel=1e-9)
+    assert sets["heldout"]["metrics"]["anll"] == pytest.approx(entry["metrics"]["anll"], rel=1e-9)
+    assert entry["calibration"]["fitted_on"]["split"] == "val"
