@@ -20,10 +20,11 @@ the raw predictions with L-BFGS over :math:`\log s_k` and :math:`\log T = \log(T
 then, with that :math:`T`, :math:`(s_k, g_k)` per step so that the mixture's 50 % and 95 %
 highest-density regions hold 50 % and 95 % of the true positions
 (:func:`mtpgo.models.coverage_fit.fit_coverage`). If that second stage makes the ANLL worse than the
-raw mixture's, the first stage's scales are kept (with :math:`g_k = 0`); if neither beats the raw
-ANLL, the identity is. :math:`T` stays within :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`):
-an unbounded fit of a weak model drives :math:`T` to :math:`10^7`, where float32 weights tie and the
-top component (so the ADE) could change.
+raw mixture's, the steps whose share of the ANLL got worse than raw take the first stage's scale
+(with :math:`g_k = 0`); if that is still worse, the first stage's scales are kept at every step, and
+if neither beats the raw ANLL, the identity is. :math:`T` stays within
+:math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
+:math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change.
 
 A checkpoint stores the result (:meth:`Calibration.to_dict`, plain types, versioned; version 1, the
 scale-only form of earlier checkpoints, reads with :math:`g_k = 0`); a checkpoint without it loads
@@ -310,23 +311,36 @@ def fit_calibration(
     if not coverage:
         return stage_one
     fit = fit_coverage(tempered, *every[1:], log_s)
-    sized = Calibration(
-        cov_scale=tuple(float(v) for v in fit.log_scale.exp()),
-        temperature=temperature,
-        method=CALIBRATION_METHOD,
-        size_exponent=tuple(float(g) for g in fit.size_exponent),
-        ref_log_det=tuple(float(v) for v in fit.ref_log_det),
-    )
-    with torch.no_grad():
-        cal_pi, cal_cov = apply_calibration(sized, every[0], every[2])
-        anll_cov = float(_anll(cal_pi, every[1], cal_cov, every[3], every[4]))
-    if not (math.isfinite(anll_cov) and anll_cov < before):
-        return Calibration(
-            stage_one.cov_scale, temperature, ANLL_METHOD,
-            stage_one.fitted_on | {"coverage_fit": fit.facts | {"kept": False, "anll_after": anll_cov}},
-        )  # fmt: skip
+    size, scale = fit.size_exponent, fit.log_scale
+    facts = dict(fit.facts)
+    for per_step in (False, True):
+        if per_step:  # the steps whose share of the ANLL got worse than raw take stage one's scale
+            worse = step_nll(*_calibrated(every, temperature, scale, size, fit.ref_log_det)) > raw
+            size, scale = torch.where(worse, 0.0, size), torch.where(worse, log_s, scale)
+            facts["steps_with_stage_one_scale"] = int(worse.sum())
+        anll_cov = float(_anll(*_calibrated(every, temperature, scale, size, fit.ref_log_det)))
+        if math.isfinite(anll_cov) and anll_cov < before:
+            return Calibration(
+                tuple(float(v) for v in scale.exp()), temperature, CALIBRATION_METHOD,
+                record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": facts},
+                size_exponent=tuple(float(g) for g in size),
+                ref_log_det=tuple(float(v) for v in fit.ref_log_det),
+            )  # fmt: skip
     return Calibration(
-        sized.cov_scale, temperature, CALIBRATION_METHOD,
-        record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": fit.facts},
-        size_exponent=sized.size_exponent, ref_log_det=sized.ref_log_det,
+        stage_one.cov_scale, temperature, ANLL_METHOD,
+        stage_one.fitted_on | {"coverage_fit": facts | {"kept": False, "anll_after": anll_cov}},
     )  # fmt: skip
+
+
+@torch.no_grad()
+def _calibrated(
+    every: tuple[Tensor, Tensor, Tensor, Tensor, Tensor],
+    temperature: float,
+    log_s: Tensor,
+    size: Tensor,
+    ref: Tensor,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """``every`` = (pi, mean, cov, target, mask) with the given calibration parameters applied."""
+    pi, mean, cov, target, mask = every
+    log_t = torch.tensor(math.log(temperature), dtype=pi.dtype)
+    return temper(pi, log_t), mean, transform_cov(cov, log_s, size, ref), target, mask

@@ -171,3 +171,32 @@ def test_checkpoint_stores_calibration_and_old_files_load_identity(tmp_path: Pat
     torch.save(payload, tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match="invalid calibration"):
         load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_steps_the_coverage_stage_makes_worse_fall_back_to_the_anll_scale(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import mtpgo.models.coverage_fit as coverage_fit
+
+    gen = torch.Generator().manual_seed(4)
+    n, h = 2000, 2
+    mean, cov = torch.zeros(n, 1, h, 2), torch.eye(2).expand(n, 1, h, 2, 2).clone()
+    target = torch.randn(n, h, 2, generator=gen) * torch.tensor([1.0, 2.0])[:, None]
+    batch = [(torch.ones(n, 1), mean, cov, target, torch.ones(n, h, dtype=torch.bool))]
+
+    def ruinous(*args: torch.Tensor) -> coverage_fit.CoverageFit:
+        log_s = args[-1]  # stage one's scales; step 0 made 10^4 times too wide
+        bad = log_s + torch.tensor([math.log(1e4), 0.0], dtype=log_s.dtype)
+        zeros = torch.zeros(h, dtype=log_s.dtype)
+        return coverage_fit.CoverageFit(bad, zeros + torch.tensor([0.0, 0.1]), zeros, {"agents": n})
+
+    monkeypatch.setattr(coverage_fit, "fit_coverage", ruinous)
+    cal = fit_calibration(batch)
+    stage_one = fit_calibration(batch, coverage=False)
+    assert (
+        cal.method == CALIBRATION_METHOD and cal.fitted_on["coverage_fit"]["steps_with_stage_one_scale"] == 1
+    )
+    assert cal.cov_scale[0] == pytest.approx(stage_one.cov_scale[0]) and cal.size_exponent == pytest.approx(
+        (0.0, 0.1)
+    )
+    assert cal.fitted_on["anll_after"] < cal.fitted_on["anll_before"]
