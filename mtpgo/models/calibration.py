@@ -318,6 +318,8 @@ def fit_calibration(
             worse = step_nll(*_calibrated(every, temperature, scale, size, fit.ref_log_det)) > raw
             size, scale = torch.where(worse, 0.0, size), torch.where(worse, log_s, scale)
             facts["steps_with_stage_one_scale"] = int(worse.sum())
+            if bool(worse.all()):  # that is stage one itself
+                break
         anll_cov = float(_anll(*_calibrated(every, temperature, scale, size, fit.ref_log_det)))
         if math.isfinite(anll_cov) and anll_cov < before:
             return Calibration(
