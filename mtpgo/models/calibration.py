@@ -311,38 +311,32 @@ def fit_calibration(
     if not coverage:
         return stage_one
     fit = fit_coverage(tempered, *every[1:], log_s)
-    size, scale = fit.size_exponent, fit.log_scale
+    _, mean, cov, target, mask = every
     facts = dict(fit.facts)
-    for per_step in (False, True):
-        if per_step:  # the steps whose share of the ANLL got worse than raw take stage one's scale
-            worse = step_nll(*_calibrated(every, temperature, scale, size, fit.ref_log_det)) > raw
+
+    def shares(log_scale: Tensor, size: Tensor) -> Tensor:
+        with torch.no_grad():
+            return step_nll(
+                tempered, mean, transform_cov(cov, log_scale, size, fit.ref_log_det), target, mask
+            )
+
+    size, scale = fit.size_exponent, fit.log_scale
+    full = shares(scale, size)
+    anll_cov = float(full.sum())
+    if not (math.isfinite(anll_cov) and anll_cov < before):
+        worse = full > raw  # these steps take stage one's scale
+        facts["steps_with_stage_one_scale"] = int(worse.sum())
+        if not bool(worse.all()):  # else that is stage one itself
             size, scale = torch.where(worse, 0.0, size), torch.where(worse, log_s, scale)
-            facts["steps_with_stage_one_scale"] = int(worse.sum())
-            if bool(worse.all()):  # that is stage one itself
-                break
-        anll_cov = float(_anll(*_calibrated(every, temperature, scale, size, fit.ref_log_det)))
-        if math.isfinite(anll_cov) and anll_cov < before:
-            return Calibration(
-                tuple(float(v) for v in scale.exp()), temperature, CALIBRATION_METHOD,
-                record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": facts},
-                size_exponent=tuple(float(g) for g in size),
-                ref_log_det=tuple(float(v) for v in fit.ref_log_det),
-            )  # fmt: skip
+            anll_cov = float(shares(scale, size).sum())
+    if math.isfinite(anll_cov) and anll_cov < before:
+        return Calibration(
+            tuple(float(v) for v in scale.exp()), temperature, CALIBRATION_METHOD,
+            record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": facts},
+            size_exponent=tuple(float(g) for g in size),
+            ref_log_det=tuple(float(v) for v in fit.ref_log_det),
+        )  # fmt: skip
     return Calibration(
         stage_one.cov_scale, temperature, ANLL_METHOD,
         stage_one.fitted_on | {"coverage_fit": facts | {"kept": False, "anll_after": anll_cov}},
     )  # fmt: skip
-
-
-@torch.no_grad()
-def _calibrated(
-    every: tuple[Tensor, Tensor, Tensor, Tensor, Tensor],
-    temperature: float,
-    log_s: Tensor,
-    size: Tensor,
-    ref: Tensor,
-) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """``every`` = (pi, mean, cov, target, mask) with the given calibration parameters applied."""
-    pi, mean, cov, target, mask = every
-    log_t = torch.tensor(math.log(temperature), dtype=pi.dtype)
-    return temper(pi, log_t), mean, transform_cov(cov, log_s, size, ref), target, mask

@@ -30,7 +30,7 @@ from typing import Any, Final
 import torch
 from torch import Tensor
 
-from mtpgo.models.calibration import log_det, transform_cov
+from mtpgo.models.calibration import _even_share, log_det, transform_cov
 from mtpgo.models.uncertainty import HPD_SAMPLES, hpd_levels
 
 __all__ = ["COVERAGE_FIT_AGENTS", "COVERAGE_FIT_DRAWS", "CoverageFit", "fit_coverage"]
@@ -89,10 +89,7 @@ def fit_coverage(
         agents: at most this many agents, evenly spread.
         draws: Monte Carlo draws per agent.
     """
-    total = pi.shape[0]
-    if total > agents:
-        pick = torch.linspace(0, total - 1, agents, dtype=torch.float64).round().long()
-        pi, mean, cov, target, mask = (t[pick] for t in (pi, mean, cov, target, mask))
+    pi, mean, cov, target, mask = _even_share((pi, mean, cov, target, mask), agents)
     observed = mask.sum(0)
     searched = observed >= MIN_STEP_AGENTS
     weight = mask[:, None, :].expand(-1, cov.shape[1], -1).double()
