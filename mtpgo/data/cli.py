@@ -115,8 +115,9 @@ def add_data_commands(data_sub: argparse._SubParsersAction[argparse.ArgumentPars
         "corpus",
         help="generate and prepare the site-diverse corpus and its leave-site-out test sets (cached)",
         description="SUMO recordings on drawn sites (docs/corpus.md): train (split by site), heldout "
-        "(other traffic on the training sites), unseen (new sites, training ranges) and ood (sites "
-        "outside the ranges) per road type, each prepared into OUT/cache/<set>.",
+        "(other traffic on the training sites), unseen (new sites, training ranges), ood (sites "
+        "outside the ranges) and calib (new sites the calibration is fitted on) per road type, each "
+        "prepared into OUT/cache/<set>.",
     )
     cor.add_argument("--out", type=Path, default=None, help="corpus folder (default data_cache/corpus)")
     cor.add_argument("--dataset", nargs="+", choices=DATASETS, default=list(DATASETS))

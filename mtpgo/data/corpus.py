@@ -1,16 +1,19 @@
 """The site-diverse corpus (``mtpgo data corpus``) and its leave-site-out test sets.
 
-Per road type (data set ``highd`` / ``round``) the corpus has four parts (:data:`CORPUS_SETS`), each a
+Per road type (data set ``highd`` / ``round``) the corpus has five parts (:data:`CORPUS_SETS`), each a
 ``mtpgo data synth --sites`` run prepared by ``mtpgo data prepare``:
 
 - ``train``: the training sites (one recording each), split *by site* into train and val;
 - ``heldout``: other traffic on the training split's sites (the held-out-recordings test set);
 - ``unseen``: new sites drawn from the training ranges (another seed): the unseen-site test set;
-- ``ood``: sites drawn outside the training ranges (the ``-out`` site families).
+- ``ood``: sites drawn outside the training ranges (the ``-out`` site families);
+- ``calib``: more new sites from the training ranges (a seed of their own), neither trained, selected
+  nor tested on: what the post-hoc calibration is fitted on (:func:`calibration_split`).
 
-No site of a test set is in the train split: ``heldout`` simulates only the train split's sites
-(``split_recordings`` is deterministic, so it is known before anything is simulated), ``unseen`` and
-``ood`` draw their own. Layout of ``DIR`` (default ``data_cache/corpus``, git-ignored)::
+No site of a test set is in the train split or in ``calib``: ``heldout`` simulates only the train
+split's sites (``split_recordings`` is deterministic, so it is known before anything is simulated),
+``unseen``, ``ood`` and ``calib`` draw their own. Layout of ``DIR`` (default ``data_cache/corpus``,
+git-ignored)::
 
     DIR/raw/<set>/<dataset>/synth.json, data/...     the recordings (sites and parameters in synth.json)
     DIR/cache/<set>/<dataset>/{train,val,test}.pt    scene caches (``--data`` of train / evaluate)
@@ -43,6 +46,7 @@ __all__ = [
     "DEFAULT_CORPUS_ROOT",
     "CorpusPart",
     "build_corpus",
+    "calibration_split",
     "corpus_cache",
 ]
 
@@ -82,6 +86,7 @@ def _parts(kind: str, base: int) -> dict[str, CorpusPart]:
         "heldout": CorpusPart(kind, 60, 0.5, base, traffic_seed=base + 1),
         "unseen": CorpusPart(kind, 20, 1.0, base + 2),
         "ood": CorpusPart(f"{kind}-out", 12, 1.0, base + 3),
+        "calib": CorpusPart(kind, 40, 1.0, base + 4),
     }
 
 
@@ -90,7 +95,7 @@ CORPUS: Final[dict[str, dict[str, CorpusPart]]] = {
     "round": _parts("roundabout", 1400),
     "highd": _parts("highway", 1500),
 }
-CORPUS_SETS: Final[tuple[str, ...]] = ("train", "heldout", "unseen", "ood")
+CORPUS_SETS: Final[tuple[str, ...]] = ("train", "heldout", "unseen", "ood", "calib")
 SPLIT_SEED: Final[int] = 0
 STRIDE: Final[int] = 5
 
@@ -100,6 +105,21 @@ def corpus_cache(root: Path, part: str) -> Path:
     if part not in CORPUS_SETS:
         raise ValueError(f"unknown corpus set {part!r}; valid: {', '.join(CORPUS_SETS)}")
     return Path(root) / "cache" / part
+
+
+def calibration_split(root: Path, dataset: str) -> tuple[Path, str, str]:
+    """Where a model of ``dataset`` trained on the corpus ``root`` is calibrated: (cache, split, label).
+
+    The ``calib`` sites (its test split; label ``calib``): 40 sites that neither training nor model
+    selection saw. The 9 val sites chose the epoch, and 9 sites are too few for a fit to the coverage
+    of a 50 % region, which differs by about 0.1 from site to site (docs/calibration.md). A corpus
+    built before that part has the val split instead (label ``val``), with a warning.
+    """
+    calib = corpus_cache(root, "calib")
+    if (calib / dataset / "test.pt").is_file():
+        return calib, "test", "calib"
+    log.warning("%s: no calib sites of %s; calibrating on the val sites (`mtpgo data corpus`)", root, dataset)
+    return corpus_cache(root, "train"), "val", "val"
 
 
 def _scaled(part: CorpusPart, fraction: float) -> CorpusPart:

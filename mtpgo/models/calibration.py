@@ -20,9 +20,10 @@ the raw predictions with L-BFGS over :math:`\log s_k` and :math:`\log T = \log(T
 then, with that :math:`T`, :math:`(s_k, g_k)` per step so that the mixture's 50 % and 95 %
 highest-density regions hold 50 % and 95 % of the true positions
 (:func:`mtpgo.models.coverage_fit.fit_coverage`). If that second stage makes the ANLL worse than the
-raw mixture's, the steps whose share of the ANLL got worse than raw take the first stage's scale
-(with :math:`g_k = 0`); if that is still worse, the first stage's scales are kept at every step, and
-if neither beats the raw ANLL, the identity is. :math:`T` stays within
+raw mixture's, the fewest steps that bring it back below raw take the first stage's scale (with
+:math:`g_k = 0`), those whose coverage transform cost the most ANLL first; if the result is not
+better than raw, the first stage's scales are kept at every step, and if neither beats the raw ANLL,
+the identity is. :math:`T` stays within
 :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
 :math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change.
 
@@ -289,8 +290,7 @@ def fit_calibration(
     pi, mean, cov, target, mask = _even_share(every, max_agents)
     horizon = cov.shape[2]
     with torch.no_grad():
-        raw = step_nll(*every)
-        before = float(raw.sum())
+        before = float(step_nll(*every).sum())
     log_t, log_s = _fit_anll(pi, mean, cov, target, mask, iterations)
     tempered = temper(every[0], log_t)
     with torch.no_grad():
@@ -322,14 +322,21 @@ def fit_calibration(
 
     size, scale = fit.size_exponent, fit.log_scale
     full = shares(scale, size)
-    anll_cov = float(full.sum())
+    anll_cov, everywhere = float(full.sum()), False
     if not (math.isfinite(anll_cov) and anll_cov < before):
-        worse = full > raw  # these steps take stage one's scale
-        facts["steps_with_stage_one_scale"] = int(worse.sum())
-        if not bool(worse.all()):  # else that is stage one itself
-            size, scale = torch.where(worse, 0.0, size), torch.where(worse, log_s, scale)
-            anll_cov = float(shares(scale, size).sum())
-    if math.isfinite(anll_cov) and anll_cov < before:
+        # the fewest steps that bring the ANLL below raw take stage one's scale, those whose
+        # coverage transform cost the most ANLL first (all of them is stage one itself)
+        one = shares(log_s, torch.zeros_like(size))
+        order = torch.nan_to_num(full - one, nan=math.inf).argsort(descending=True)
+        back = torch.zeros(horizon, dtype=torch.bool)
+        for step in order.tolist():
+            back[step] = True
+            if float(torch.where(back, one, full).sum()) < before:
+                break
+        facts["steps_with_stage_one_scale"] = int(back.sum())
+        size, scale = torch.where(back, 0.0, size), torch.where(back, log_s, scale)
+        anll_cov, everywhere = float(shares(scale, size).sum()), bool(back.all())
+    if math.isfinite(anll_cov) and anll_cov < before and not everywhere:
         return Calibration(
             tuple(float(v) for v in scale.exp()), temperature, CALIBRATION_METHOD,
             record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": facts},

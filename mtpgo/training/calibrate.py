@@ -110,9 +110,10 @@ def calibrate_store_entry(
 
     The entry is re-evaluated on the test split (inference timing kept from the sidecar) and rewritten
     with :func:`~mtpgo.training.store.write_entry`. An entry trained on the corpus is fitted on the
-    corpus's training sites (``split`` of its ``train`` part) and tested on its unseen sites, as
-    ``mtpgo reproduce --train-corpus`` does; an entry with corpus test sets (``test_sets``) has them
-    scored again, since its calibrated ANLL there changes too. Both need ``corpus``.
+    corpus's calibration sites (:func:`mtpgo.data.corpus.calibration_split`; ``split`` is not used)
+    and tested on its unseen sites, as ``mtpgo reproduce --train-corpus`` does; an entry with corpus
+    test sets (``test_sets``) has them scored again, since its calibrated ANLL there changes too. Both
+    need ``corpus``.
 
     Returns:
         The new sidecar.
@@ -121,7 +122,7 @@ def calibrate_store_entry(
         ValueError: no such entry in ``store``, or an entry that needs ``corpus`` without it.
     """
     from mtpgo.data.cache import load_split
-    from mtpgo.data.corpus import corpus_cache
+    from mtpgo.data.corpus import calibration_split, corpus_cache
     from mtpgo.training.evaluate import full_evaluation
     from mtpgo.training.generalisation import evaluate_test_sets
     from mtpgo.training.store import entry_paths, read_entry, trained_on_corpus, write_entry
@@ -133,14 +134,14 @@ def calibrate_store_entry(
     if (on_corpus or sidecar.get("test_sets")) and corpus is None:
         why = "was trained on the corpus" if on_corpus else "has corpus test sets"
         raise ValueError(f"store entry {model_id!r} {why}: give the corpus folder (--corpus)")
-    fit_cache, test_cache = cache, cache
+    fit_cache, fit_split, label, test_cache = cache, split, split, cache
     if on_corpus and corpus is not None:
-        fit_cache, test_cache = corpus_cache(corpus, "train"), corpus_cache(corpus, "unseen")
+        fit_cache, fit_split, label = calibration_split(corpus, sidecar["dataset"])
+        test_cache = corpus_cache(corpus, "unseen")
     pt, _ = entry_paths(store, model_id)
     model, _ = load_checkpoint(pt)
-    model.calibration = fit_model_calibration(
-        model, load_split(fit_cache, model.config.dataset, split, model.config.reads_context), split
-    )
+    scenes = load_split(fit_cache, model.config.dataset, fit_split, model.config.reads_context)
+    model.calibration = fit_model_calibration(model, scenes, label)
     result = full_evaluation(model, test_cache, "test", timing_scenes=0)
     result.pop("inference")
     if sidecar.get("test_sets") and corpus is not None:

@@ -91,6 +91,15 @@ class _Data:
     test: Path  # cache root whose test split is the entry's test split
     facts: dict[str, Any]  # data set -> the data facts of the sidecar
     corpus: bool
+    root: Path | None = None  # the corpus folder, where corpus is True
+
+    def calibration(self, dataset: str) -> tuple[Path, str, str]:
+        """(cache, split, label) of the scenes an entry of ``dataset`` is calibrated on."""
+        if self.root is None:
+            return self.train, "val", "val"
+        from mtpgo.data.corpus import calibration_split
+
+        return calibration_split(self.root, dataset)
 
     def done(self, store: Path, model_id: str) -> bool:
         """Whether the store holds ``model_id`` trained on this run's data."""
@@ -116,7 +125,7 @@ def _corpus_data(corpus: Path) -> _Data:
         }
         for dataset, parts in built.items()
     }
-    return _Data(corpus_cache(corpus, "train"), corpus_cache(corpus, "unseen"), facts, True)
+    return _Data(corpus_cache(corpus, "train"), corpus_cache(corpus, "unseen"), facts, True, Path(corpus))
 
 
 def _known(data: _Data, result: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -199,7 +208,8 @@ def _train_command(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: P
     run.mkdir(parents=True, exist_ok=True)
     path = run / "train_config.json"
     path.write_text(json.dumps(_train_config(entry, opts, cache, run).to_dict(), indent=1) + "\n")
-    cmd = [sys.executable, "-m", "mtpgo.cli", "train", "--config", str(path)]
+    # --no-calibrate: _finish fits the calibration, on the scenes of _Data.calibration
+    cmd = [sys.executable, "-m", "mtpgo.cli", "train", "--config", str(path), "--no-calibrate"]
     return [*cmd, "--resume"] if opts.resume else cmd
 
 
@@ -236,9 +246,9 @@ def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) ->
     summary = json.loads(summary_path.read_text())
     model, _ = load_checkpoint(best)
     torch.set_num_threads(1)
-    if not model.calibration.fitted:  # `mtpgo train` fits it; a run from older code did not
-        val = load_split(data.train, entry.dataset, "val", model.config.reads_context)
-        model.calibration = fit_model_calibration(model, val)
+    cache, split, label = data.calibration(entry.dataset)
+    scenes = load_split(cache, entry.dataset, split, model.config.reads_context)
+    model.calibration = fit_model_calibration(model, scenes, label)
     result = full_evaluation(model, data.test, "test", timing_scenes=opts.timing_scenes)
     if opts.corpus is not None:
         result["test_sets"] = evaluate_test_sets(model, opts.corpus, data.corpus, known=_known(data, result))

@@ -36,8 +36,9 @@ def test_standard_corpus_size_and_seeds() -> None:
         assert train.sites >= 60 and train.sites * train.minutes >= 120.0, dataset
         assert train.split == TRAIN_SPLIT and TRAIN_SPLIT[2] == 0.0  # no test split of the training sites
         assert parts["heldout"].seed == train.seed and parts["heldout"].traffic_seed != train.seed
-        assert len({parts[n].seed for n in ("train", "unseen", "ood")}) == 3
+        assert len({parts[n].seed for n in ("train", "unseen", "ood", "calib")}) == 4
         assert parts["ood"].family.endswith("-out") and not parts["unseen"].family.endswith("-out")
+        assert parts["calib"].family == train.family and parts["calib"].sites >= 40  # many sites
     with pytest.raises(ValueError, match="unknown corpus set 'val'"):
         corpus_cache(Path("x"), "val")
 
@@ -69,6 +70,7 @@ def _tiny(monkeypatch: pytest.MonkeyPatch) -> None:
         "heldout": CorpusPart("roundabout", 3, 0.3, 7, traffic_seed=8),
         "unseen": CorpusPart("roundabout", 2, 0.3, 9),
         "ood": CorpusPart("roundabout-out", 2, 0.3, 10),
+        "calib": CorpusPart("roundabout", 2, 0.3, 11),
     }
     monkeypatch.setitem(CORPUS, "round", parts)
 
@@ -77,7 +79,7 @@ def _tiny(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_tiny_corpus_end_to_end(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Ten 18-second roundabout recordings: build, cache hit, leave-site-out facts, evaluate --corpus."""
+    """Twelve 18-second roundabout recordings: build, cache hit, leave-site-out facts, evaluate --corpus."""
     torch.set_num_threads(1)
     _tiny(monkeypatch)
     facts = build_corpus(tmp_path, ("round",), workers=1)
@@ -93,9 +95,10 @@ def test_tiny_corpus_end_to_end(
     assert [r["seed"] for r in synth["heldout"]["recordings"]] != [
         r["seed"] for r in synth["train"]["recordings"] if r["recordingId"] in split["train"]
     ]
-    # unseen and ood: sites of their own; ood outside the training ranges
+    # unseen, ood and calib: sites of their own; ood outside the training ranges
     train_sites = list(params["train"].values())
-    assert all(p not in train_sites for n in ("unseen", "ood") for p in params[n].values())
+    assert all(p not in train_sites for n in ("unseen", "ood", "calib") for p in params[n].values())
+    assert all(p not in list(params["unseen"].values()) for p in params["calib"].values())
     assert all(len(p["arm_angles"]) == 7 and p["diameter"] >= 65 for p in params["ood"].values())
     for name in CORPUS_SETS:
         sites = json.loads((corpus_cache(tmp_path, name) / "round" / "sites.json").read_text())

@@ -200,3 +200,30 @@ def test_steps_the_coverage_stage_makes_worse_fall_back_to_the_anll_scale(
         (0.0, 0.1)
     )
     assert cal.fitted_on["anll_after"] < cal.fitted_on["anll_before"]
+
+
+def test_only_the_fewest_steps_that_restore_the_anll_fall_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Step 0 ruined, step 1 a little worse than raw, step 2 much better: only step 0 falls back."""
+    import mtpgo.models.coverage_fit as coverage_fit
+
+    gen = torch.Generator().manual_seed(5)
+    n, h = 2000, 3
+    mean, cov = torch.zeros(n, 1, h, 2), torch.eye(2).expand(n, 1, h, 2, 2).clone()
+    target = torch.randn(n, h, 2, generator=gen) * torch.tensor([1.0, 2.0, 2.0])[:, None]
+    batch = [(torch.ones(n, 1), mean, cov, target, torch.ones(n, h, dtype=torch.bool))]
+    stage_one = fit_calibration(batch, coverage=False)
+    tight = math.log(0.8 / stage_one.cov_scale[1])  # step 1 at 0.8 x the raw variance: worse than raw
+
+    def mixed(*args: torch.Tensor) -> coverage_fit.CoverageFit:
+        log_s = args[-1]
+        bad = log_s + torch.tensor([math.log(1e4), tight, 0.0], dtype=log_s.dtype)
+        zeros = torch.zeros(h, dtype=log_s.dtype)
+        return coverage_fit.CoverageFit(bad, zeros + torch.tensor([0.0, 0.1, 0.2]), zeros, {"agents": n})
+
+    monkeypatch.setattr(coverage_fit, "fit_coverage", mixed)
+    cal = fit_calibration(batch)
+    assert cal.method == CALIBRATION_METHOD
+    assert cal.fitted_on["coverage_fit"]["steps_with_stage_one_scale"] == 1
+    assert cal.cov_scale[0] == pytest.approx(stage_one.cov_scale[0]) and cal.size_exponent[0] == 0.0
+    assert cal.cov_scale[1] == pytest.approx(0.8) and cal.size_exponent[1:] == pytest.approx((0.1, 0.2))
+    assert cal.fitted_on["anll_after"] < cal.fitted_on["anll_before"]

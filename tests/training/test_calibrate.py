@@ -92,7 +92,7 @@ def test_corpus_entry_is_fitted_on_training_sites_and_tested_on_unseen_ones(
     tiny_cache: Path, tmp_path: Path
 ) -> None:
     corpus = tmp_path / "corpus"
-    for part in ("train", "unseen", "heldout"):  # laid out as `mtpgo data corpus` writes it
+    for part in ("train", "unseen", "heldout", "calib"):  # laid out as `mtpgo data corpus` writes it
         (corpus / "cache").mkdir(parents=True, exist_ok=True)
         (corpus / "cache" / part).symlink_to(tiny_cache, target_is_directory=True)
     model, store = _model(), tmp_path / "store"
@@ -108,4 +108,20 @@ def test_corpus_entry_is_fitted_on_training_sites_and_tested_on_unseen_ones(
     assert sets["unseen"]["metrics"] == entry["metrics"]  # its own test split, scored once
     assert sets["unseen"]["metrics"]["ade"] == pytest.approx(old["metrics"]["ade"], rel=1e-9)
     assert sets["heldout"]["metrics"]["anll"] == pytest.approx(entry["metrics"]["anll"], rel=1e-9)
-    assert entry["calibration"]["fitted_on"]["split"] == "val"
+    fitted_on = entry["calibration"]["fitted_on"]  # on the calibration sites: the calib set's scenes
+    assert fitted_on["split"] == "calib"
+    assert fitted_on["split_scenes"] == len(load_split(corpus / "cache" / "calib", "round", "test"))
+
+
+def test_a_corpus_without_calibration_sites_calibrates_on_its_val_sites(
+    tiny_cache: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from mtpgo.data.corpus import calibration_split
+
+    corpus = tmp_path / "corpus"
+    (corpus / "cache").mkdir(parents=True)
+    (corpus / "cache" / "train").symlink_to(tiny_cache, target_is_directory=True)
+    assert calibration_split(corpus, "round") == (corpus / "cache" / "train", "val", "val")
+    assert "no calib sites of round" in caplog.text
+    (corpus / "cache" / "calib").symlink_to(tiny_cache, target_is_directory=True)
+    assert calibration_split(corpus, "round") == (corpus / "cache" / "calib", "test", "calib")

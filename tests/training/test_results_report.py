@@ -145,6 +145,7 @@ def test_reproduce_passes_input_offset_to_its_trainings(offset: bool, tmp_path: 
     entry = next(e for e in grid() if e.id == "round/2xi-heun")
     cmd = _train_command(entry, ReproduceOptions(input_offset=offset), tmp_path / "cache", tmp_path / "run")
     assert cmd[1:4] == ["-m", "mtpgo.cli", "train"]
+    assert "--no-calibrate" in cmd  # reproduce fits the calibration itself, on its calibration scenes
     model = _parsed_train_config(cmd).model
     assert model.input_offset is offset and (model.motion, model.solver) == ("2xi", "heun")
 
