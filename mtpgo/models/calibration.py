@@ -19,11 +19,11 @@ it ADE, FDE and MR, are the same before and after.
 the raw predictions with L-BFGS over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`,
 then, with that :math:`T`, :math:`(s_k, g_k)` per step so that the mixture's 50 % and 95 %
 highest-density regions hold 50 % and 95 % of the true positions
-(:func:`mtpgo.models.coverage_fit.fit_coverage`). If that second stage makes the ANLL worse than the
-raw mixture's, the fewest steps that bring it back below raw take the first stage's scale (with
-:math:`g_k = 0`), those whose coverage transform cost the most ANLL first; if the result is not
-better than raw, the first stage's scales are kept at every step, and if neither beats the raw ANLL,
-the identity is. :math:`T` stays within
+(:func:`mtpgo.models.coverage_fit.fit_coverage`). The second stage may spend at most half of the
+first stage's ANLL gain over the raw mixture: where it spends more, the result is the largest blend
+:math:`w` of the two, :math:`\log s_k = (1 - w) \log s^{(1)}_k + w \log s^{(2)}_k`,
+:math:`g_k = w g^{(2)}_k`, that keeps that budget (bisection on :math:`w`; :math:`w = 0` is the first
+stage). If the first stage does not beat the raw ANLL, the identity is the result. :math:`T` stays within
 :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
 :math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change.
 
@@ -64,6 +64,7 @@ CALIBRATION_METHOD: Final[str] = (
 ANLL_METHOD: Final[str] = "per-step covariance scale + mixture-weight temperature, min ANLL (L-BFGS)"
 MAX_TEMPERATURE: Final[float] = 10.0
 MAX_FIT_AGENTS: Final[int] = 16384  # agents the ANLL fit sees at most (evenly spread)
+BLEND_BISECTIONS: Final[int] = 10  # resolution 1/1024 of the blend between the two stages
 _MAX_RHO2: Final[float] = 1.0 - 1e-6  # correlation² a log-determinant is computed with at most
 
 
@@ -320,23 +321,28 @@ def fit_calibration(
                 tempered, mean, transform_cov(cov, log_scale, size, fit.ref_log_det), target, mask
             )
 
-    size, scale = fit.size_exponent, fit.log_scale
-    full = shares(scale, size)
-    anll_cov, everywhere = float(full.sum()), False
-    if not (math.isfinite(anll_cov) and anll_cov < before):
-        # the fewest steps that bring the ANLL below raw take stage one's scale, those whose
-        # coverage transform cost the most ANLL first (all of them is stage one itself)
-        one = shares(log_s, torch.zeros_like(size))
-        order = torch.nan_to_num(full - one, nan=math.inf).argsort(descending=True)
-        back = torch.zeros(horizon, dtype=torch.bool)
-        for step in order.tolist():
-            back[step] = True
-            if float(torch.where(back, one, full).sum()) < before:
-                break
-        facts["steps_with_stage_one_scale"] = int(back.sum())
-        size, scale = torch.where(back, 0.0, size), torch.where(back, log_s, scale)
-        anll_cov, everywhere = float(shares(scale, size).sum()), bool(back.all())
-    if math.isfinite(anll_cov) and anll_cov < before and not everywhere:
+    # the coverage stage may spend at most half of stage one's ANLL gain over raw: at the edge of the
+    # raw ANLL on the fit's sites it can end up worse than raw on others
+    budget = 0.5 * (before + anll_fit)
+
+    def blend(weight: float) -> tuple[Tensor, Tensor]:  # (log scale, size exponent): stage one -> two
+        return log_s + weight * (fit.log_scale - log_s), weight * fit.size_exponent
+
+    def within(weight: float) -> bool:
+        value = float(shares(*blend(weight)).sum())
+        return math.isfinite(value) and value <= budget
+
+    weight = 1.0
+    if not within(weight):
+        low, high = 0.0, 1.0  # blend(low) keeps the budget (stage one does), blend(high) does not
+        for _ in range(BLEND_BISECTIONS):
+            mid = 0.5 * (low + high)
+            low, high = (mid, high) if within(mid) else (low, mid)
+        weight = low
+    facts["blend"] = weight
+    scale, size = blend(weight)
+    anll_cov = float(shares(scale, size).sum())
+    if weight > 0.0:
         return Calibration(
             tuple(float(v) for v in scale.exp()), temperature, CALIBRATION_METHOD,
             record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": facts},

@@ -173,57 +173,62 @@ def test_checkpoint_stores_calibration_and_old_files_load_identity(tmp_path: Pat
         load_checkpoint(tmp_path / "bad.pt")
 
 
-def test_steps_the_coverage_stage_makes_worse_fall_back_to_the_anll_scale(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def _unit_batch(n: int, stds: tuple[float, ...], seed: int) -> list[tuple[torch.Tensor, ...]]:
+    gen, h = torch.Generator().manual_seed(seed), len(stds)
+    mean, cov = torch.zeros(n, 1, h, 2), torch.eye(2).expand(n, 1, h, 2, 2).clone()
+    target = torch.randn(n, h, 2, generator=gen) * torch.tensor(stds)[:, None]
+    return [(torch.ones(n, 1), mean, cov, target, torch.ones(n, h, dtype=torch.bool))]
+
+
+def _coverage_stage(monkeypatch: pytest.MonkeyPatch, shift: list[float], size: list[float]) -> None:
+    """Replace the coverage stage by stage one's log scales + ``shift`` and size exponents ``size``."""
     import mtpgo.models.coverage_fit as coverage_fit
 
-    gen = torch.Generator().manual_seed(4)
-    n, h = 2000, 2
-    mean, cov = torch.zeros(n, 1, h, 2), torch.eye(2).expand(n, 1, h, 2, 2).clone()
-    target = torch.randn(n, h, 2, generator=gen) * torch.tensor([1.0, 2.0])[:, None]
-    batch = [(torch.ones(n, 1), mean, cov, target, torch.ones(n, h, dtype=torch.bool))]
-
-    def ruinous(*args: torch.Tensor) -> coverage_fit.CoverageFit:
-        log_s = args[-1]  # stage one's scales; step 0 made 10^4 times too wide
-        bad = log_s + torch.tensor([math.log(1e4), 0.0], dtype=log_s.dtype)
-        zeros = torch.zeros(h, dtype=log_s.dtype)
-        return coverage_fit.CoverageFit(bad, zeros + torch.tensor([0.0, 0.1]), zeros, {"agents": n})
-
-    monkeypatch.setattr(coverage_fit, "fit_coverage", ruinous)
-    cal = fit_calibration(batch)
-    stage_one = fit_calibration(batch, coverage=False)
-    assert (
-        cal.method == CALIBRATION_METHOD and cal.fitted_on["coverage_fit"]["steps_with_stage_one_scale"] == 1
-    )
-    assert cal.cov_scale[0] == pytest.approx(stage_one.cov_scale[0]) and cal.size_exponent == pytest.approx(
-        (0.0, 0.1)
-    )
-    assert cal.fitted_on["anll_after"] < cal.fitted_on["anll_before"]
-
-
-def test_only_the_fewest_steps_that_restore_the_anll_fall_back(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Step 0 ruined, step 1 a little worse than raw, step 2 much better: only step 0 falls back."""
-    import mtpgo.models.coverage_fit as coverage_fit
-
-    gen = torch.Generator().manual_seed(5)
-    n, h = 2000, 3
-    mean, cov = torch.zeros(n, 1, h, 2), torch.eye(2).expand(n, 1, h, 2, 2).clone()
-    target = torch.randn(n, h, 2, generator=gen) * torch.tensor([1.0, 2.0, 2.0])[:, None]
-    batch = [(torch.ones(n, 1), mean, cov, target, torch.ones(n, h, dtype=torch.bool))]
-    stage_one = fit_calibration(batch, coverage=False)
-    tight = math.log(0.8 / stage_one.cov_scale[1])  # step 1 at 0.8 x the raw variance: worse than raw
-
-    def mixed(*args: torch.Tensor) -> coverage_fit.CoverageFit:
+    def fixed(*args: torch.Tensor) -> coverage_fit.CoverageFit:
         log_s = args[-1]
-        bad = log_s + torch.tensor([math.log(1e4), tight, 0.0], dtype=log_s.dtype)
-        zeros = torch.zeros(h, dtype=log_s.dtype)
-        return coverage_fit.CoverageFit(bad, zeros + torch.tensor([0.0, 0.1, 0.2]), zeros, {"agents": n})
+        zeros = torch.zeros(len(shift), dtype=log_s.dtype)
+        return coverage_fit.CoverageFit(
+            log_s + torch.tensor(shift, dtype=log_s.dtype), zeros + torch.tensor(size), zeros, {"agents": 1}
+        )
 
-    monkeypatch.setattr(coverage_fit, "fit_coverage", mixed)
+    monkeypatch.setattr(coverage_fit, "fit_coverage", fixed)
+
+
+@pytest.mark.parametrize("ruin", [math.log(1e4), math.log(8.0)])
+def test_a_coverage_stage_over_its_anll_budget_is_blended_with_stage_one(
+    monkeypatch: pytest.MonkeyPatch, ruin: float
+) -> None:
+    """Step 0 made 10^4 (worse than raw) or 8 times too wide (better than raw, over the budget)."""
+    batch = _unit_batch(2000, (1.0, 2.0), seed=4)
+    stage_one = fit_calibration(batch, coverage=False)
+    _coverage_stage(monkeypatch, [ruin, 0.0], [0.0, 0.1])
     cal = fit_calibration(batch)
-    assert cal.method == CALIBRATION_METHOD
-    assert cal.fitted_on["coverage_fit"]["steps_with_stage_one_scale"] == 1
-    assert cal.cov_scale[0] == pytest.approx(stage_one.cov_scale[0]) and cal.size_exponent[0] == 0.0
-    assert cal.cov_scale[1] == pytest.approx(0.8) and cal.size_exponent[1:] == pytest.approx((0.1, 0.2))
-    assert cal.fitted_on["anll_after"] < cal.fitted_on["anll_before"]
+    weight = cal.fitted_on["coverage_fit"]["blend"]
+    assert cal.method == CALIBRATION_METHOD and 0.0 < weight < 1.0
+    before, one = cal.fitted_on["anll_before"], cal.fitted_on["anll_after_stage_one"]
+    assert one == pytest.approx(stage_one.fitted_on["anll_after"])
+    # within the budget (half of stage one's gain), and close to it: the largest blend that keeps it
+    assert one < cal.fitted_on["anll_after"] <= 0.5 * (before + one) < before
+    assert 0.5 * (before + one) - cal.fitted_on["anll_after"] < 1e-2 * (before - one)
+    for k, (shift, g) in enumerate([(ruin, 0.0), (0.0, 0.1)]):
+        assert math.log(cal.cov_scale[k]) == pytest.approx(math.log(stage_one.cov_scale[k]) + weight * shift)
+        assert cal.size_exponent[k] == pytest.approx(weight * g)
+
+
+def test_a_coverage_stage_within_its_budget_is_kept_whole(monkeypatch: pytest.MonkeyPatch) -> None:
+    batch = _unit_batch(2000, (1.0, 2.0), seed=4)
+    stage_one = fit_calibration(batch, coverage=False)
+    _coverage_stage(monkeypatch, [0.05, -0.05], [0.0, 0.0])  # a little off the ANLL optimum
+    cal = fit_calibration(batch)
+    assert cal.fitted_on["coverage_fit"]["blend"] == 1.0
+    shifted = (s * math.exp(d) for s, d in zip(stage_one.cov_scale, (0.05, -0.05), strict=True))
+    assert cal.cov_scale == pytest.approx(tuple(shifted))
+
+
+def test_a_coverage_stage_that_cannot_be_blended_leaves_stage_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    batch = _unit_batch(2000, (1.0, 2.0), seed=4)
+    stage_one = fit_calibration(batch, coverage=False)
+    _coverage_stage(monkeypatch, [math.inf, 0.0], [0.0, 0.0])  # not finite at any blend
+    cal = fit_calibration(batch)
+    assert cal.method == ANLL_METHOD and cal.cov_scale == stage_one.cov_scale
+    assert cal.fitted_on["coverage_fit"]["kept"] is False and cal.fitted_on["coverage_fit"]["blend"] == 0.0
