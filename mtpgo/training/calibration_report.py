@@ -182,7 +182,7 @@ def calibration_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
         for m, e in scored.items():
             raw, cal = _value(e, "uncalibrated", "anll"), _value(e, "calibrated", "anll")
             if raw is not None and cal is not None and cal > raw:
-                worse.append(f"{m.upper()} {raw:.2f} → {cal:.2f}")
+                worse.append(f"{m.upper()} {raw:.3f} → {cal:.3f}")
         verdict = "met" if not worse else "NOT met: " + "; ".join(worse)
         lines.append(f"- {ds}, unseen sites: calibrated ANLL no worse than raw: {verdict}{tail}")
     return lines

@@ -97,5 +97,5 @@ def test_targets_checked_per_horizon_second_on_corpus_entries() -> None:
     anll = next(line for line in lines if "round" in line and "ANLL" in line)
     assert ": met (" in r95 and "NOT met" not in r95  # both hold 95 % exactly
     assert "NOT met (1 of 2): 2XI 0.300 at 5 s" in r50 and "ST" not in r50
-    assert "NOT met: ST 1.00 → 1.20" in anll
+    assert "NOT met: ST 1.000 → 1.200" in anll
     assert all("not trained on the corpus: 1XI, 3XI, CL, CT, NODE1, NODE2, UC" in line for line in (r95, r50))
