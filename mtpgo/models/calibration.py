@@ -18,10 +18,10 @@ it ADE, FDE and MR, are the same before and after.
 :math:`T` and a first :math:`s_k` by minimising the ANLL (:mod:`mtpgo.models.metrics`'s definition) of
 the raw predictions with L-BFGS over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`,
 then, with that :math:`T`, :math:`(s_k, g_k)` per step so that the mixture's 50 % and 95 %
-highest-density regions hold 50 % and 95 % of the true positions
-(:func:`mtpgo.models.coverage_fit.fit_coverage`). The second stage may spend at most half of the
-first stage's ANLL gain over the raw mixture: where it spends more, the result is the largest blend
-:math:`w` of the two, :math:`\log s_k = (1 - w) \log s^{(1)}_k + w \log s^{(2)}_k`,
+highest-density regions hold about 50 % and 95 % of the true positions, within bands, at the lowest
+ANLL that allows (:func:`mtpgo.models.coverage_fit.fit_coverage`). The second stage may spend at
+most half of the first stage's ANLL gain over the raw mixture: where it spends more, the result is
+the largest blend :math:`w` of the two, :math:`\log s_k = (1 - w) \log s^{(1)}_k + w \log s^{(2)}_k`,
 :math:`g_k = w g^{(2)}_k`, that keeps that budget (bisection on :math:`w`; :math:`w = 0` is the first
 stage). If the first stage does not beat the raw ANLL, the identity is the result. :math:`T` stays within
 :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
@@ -58,8 +58,8 @@ __all__ = [
 CALIBRATION_VERSION: Final[int] = 2
 READS_VERSIONS: Final[tuple[int, ...]] = (1, 2)  # 1: scale only (no size exponent)
 CALIBRATION_METHOD: Final[str] = (
-    "weight temperature by min ANLL; per-step covariance scale and size exponent fitted to the 50 % and "
-    "95 % HPD coverage"
+    "weight temperature by min ANLL; per-step covariance scale and size exponent at min ANLL within "
+    "bands about the 50 % and 95 % HPD coverage"
 )
 ANLL_METHOD: Final[str] = "per-step covariance scale + mixture-weight temperature, min ANLL (L-BFGS)"
 MAX_TEMPERATURE: Final[float] = 10.0

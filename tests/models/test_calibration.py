@@ -173,7 +173,10 @@ def test_checkpoint_stores_calibration_and_old_files_load_identity(tmp_path: Pat
         load_checkpoint(tmp_path / "bad.pt")
 
 
-def _unit_batch(n: int, stds: tuple[float, ...], seed: int) -> list[tuple[torch.Tensor, ...]]:
+_Batch = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]  # pi, mean, cov, y, mask
+
+
+def _unit_batch(n: int, stds: tuple[float, ...], seed: int) -> list[_Batch]:
     gen, h = torch.Generator().manual_seed(seed), len(stds)
     mean, cov = torch.zeros(n, 1, h, 2), torch.eye(2).expand(n, 1, h, 2, 2).clone()
     target = torch.randn(n, h, 2, generator=gen) * torch.tensor(stds)[:, None]
@@ -232,3 +235,58 @@ def test_a_coverage_stage_that_cannot_be_blended_leaves_stage_one(monkeypatch: p
     cal = fit_calibration(batch)
     assert cal.method == ANLL_METHOD and cal.cov_scale == stage_one.cov_scale
     assert cal.fitted_on["coverage_fit"]["kept"] is False and cal.fitted_on["coverage_fit"]["blend"] == 0.0
+
+
+def _heavy_tailed(n: int, h: int, seed: int) -> _Batch:
+    """Mixtures with a too-wide tenth of their weight (16x the core's variance) over right-sized cores.
+
+    The size exponent cannot remove the tail without shrinking the large cores: at the ANLL optimum
+    the 95 % region holds too much.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    core = torch.exp(3.0 * torch.rand(n, 1, h, generator=gen))
+    cov = (torch.cat([core, 16.0 * core], 1)[..., None, None] * torch.eye(2)).double()
+    pi = torch.tensor([[0.9, 0.1]], dtype=torch.float64).expand(n, 2)
+    y = (torch.randn(n, h, 2, generator=gen) * core[:, 0, :, None].sqrt()).double()
+    return pi, torch.zeros(n, 2, h, 2, dtype=torch.float64), cov, y, torch.ones(n, h, dtype=torch.bool)
+
+
+def test_the_coverage_stage_stops_at_its_bands_where_the_levels_cost_anll(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import mtpgo.models.coverage_fit as coverage_fit
+    from mtpgo.models.calibration import step_nll, transform_cov
+
+    pi, mean, cov, y, mask = _heavy_tailed(1000, 2, seed=7)
+
+    def fit_and_score() -> tuple[torch.Tensor, list[float]]:
+        fit = coverage_fit.fit_coverage(pi, mean, cov, y, mask, torch.zeros(2, dtype=torch.float64))
+        assert all(met >= 1 for met in fit.facts["bands_met"])  # the 95 % band at least
+        new = transform_cov(cov, fit.log_scale, fit.size_exponent, fit.ref_log_det)
+        levels = hpd_levels(
+            pi.float(), mean.float(), new.float(), y.float(), torch.Generator().manual_seed(0)
+        )
+        held = [float((levels[:, k] <= a).double().mean()) for k in range(2) for a in (0.5, 0.95)]
+        return step_nll(pi, mean, new, y, mask), held  # the same draws as the fit's: exact in-band
+
+    banded, held = fit_and_score()
+    for c50, c95 in zip(held[::2], held[1::2], strict=True):
+        assert coverage_fit.OUTER_BAND[0] <= c50 <= coverage_fit.OUTER_BAND[1]
+        assert coverage_fit.INNER_BAND[0] <= c95 <= coverage_fit.INNER_BAND[1]
+    monkeypatch.setattr(coverage_fit, "OUTER_BAND", (0.49, 0.51))  # about the levels themselves
+    monkeypatch.setattr(coverage_fit, "INNER_BAND", (0.945, 0.955))
+    exact, held_exact = fit_and_score()
+    assert held_exact[1::2] == pytest.approx([0.95] * 2, abs=0.006)
+    assert bool((banded < exact).all())  # the bands cost less ANLL than the levels
+
+
+def test_a_step_already_within_its_bands_keeps_the_anll_optimum() -> None:
+    import mtpgo.models.coverage_fit as coverage_fit
+
+    batch = _unit_batch(2500, (1.0, 2.0), seed=6)  # the raw Gaussians are right: s = 1, 4 is optimal
+    pi, mean, cov, y, mask = (t.double() if t.is_floating_point() else t for t in batch[0])
+    stage_one = fit_calibration(batch, coverage=False)
+    log_s = torch.log(torch.tensor(stage_one.cov_scale, dtype=torch.float64))
+    fit = coverage_fit.fit_coverage(pi, mean, cov, y, mask, log_s)
+    assert fit.facts["bands_met"] == [2, 2]
+    assert torch.allclose(fit.log_scale, log_s, atol=1e-3)  # (the size exponent is moot: equal sizes)
