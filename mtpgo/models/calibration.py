@@ -23,9 +23,11 @@ ANLL that allows (:func:`mtpgo.models.coverage_fit.fit_coverage`). The second st
 most half of the first stage's ANLL gain over the raw mixture: where it spends more, the result is
 the largest blend :math:`w` of the two, :math:`\log s_k = (1 - w) \log s^{(1)}_k + w \log s^{(2)}_k`,
 :math:`g_k = w g^{(2)}_k`, that keeps that budget (bisection on :math:`w`; :math:`w = 0` is the first
-stage). If the first stage does not beat the raw ANLL, the identity is the result. :math:`T` stays within
-:math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
-:math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change.
+stage); where the fit's agents come from several sites, the cost is judged at its one-sided 90 % bound
+over them (:data:`SITE_Z`). If the first stage does not beat the raw ANLL, the identity is the
+result. :math:`T` stays within :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded
+fit of a weak model drives :math:`T` to :math:`10^7`, where float32 weights tie and the top component
+(so the ADE) could change.
 
 A checkpoint stores the result (:meth:`Calibration.to_dict`, plain types, versioned; version 1, the
 scale-only form of earlier checkpoints, reads with :math:`g_k = 0`); a checkpoint without it loads
@@ -35,7 +37,7 @@ with :meth:`Calibration.identity`.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -65,6 +67,9 @@ ANLL_METHOD: Final[str] = "per-step covariance scale + mixture-weight temperatur
 MAX_TEMPERATURE: Final[float] = 10.0
 MAX_FIT_AGENTS: Final[int] = 16384  # agents the ANLL fit sees at most (evenly spread)
 BLEND_BISECTIONS: Final[int] = 10  # resolution 1/1024 of the blend between the two stages
+# the blend's ANLL cost is judged at its one-sided 90 % bound over the fit's sites (mean + z x the
+# standard error over sites): a few large errors make a model's ANLL move between site draws
+SITE_Z: Final[float] = 1.2816
 _MAX_RHO2: Final[float] = 1.0 - 1e-6  # correlation² a log-determinant is computed with at most
 
 
@@ -213,6 +218,24 @@ def step_nll(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor
     return (nll / mask.sum(1, keepdim=True).clamp_min(1)).mean(0)
 
 
+def agent_nll(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Each agent's mean NLL over its observed steps (N,): the ANLL is their mean (float64 inputs)."""
+    nll = torch.where(mask, mixture_nll(pi, mean, cov, target), torch.zeros((), dtype=cov.dtype))
+    return nll.sum(1) / mask.sum(1).clamp_min(1)
+
+
+def site_error(values: Tensor, site: Tensor | None) -> float:
+    """The standard error of ``values.mean()`` with the agents clustered by ``site`` (0: one site or none)."""
+    if site is None:
+        return 0.0
+    ids, inverse = torch.unique(site, return_inverse=True)
+    if ids.numel() < 2:
+        return 0.0
+    totals = torch.zeros(ids.numel(), dtype=values.dtype).index_add_(0, inverse, values - values.mean())
+    g = ids.numel()
+    return math.sqrt(float((totals * totals).sum()) * g / (g - 1)) / values.numel()
+
+
 def _anll(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """ANLL: mean NLL over each agent's observed steps, then over agents (float64 inputs)."""
     return step_nll(pi, mean, cov, target, mask).sum()
@@ -266,6 +289,7 @@ def fit_calibration(
     iterations: int = 100,
     max_agents: int | None = MAX_FIT_AGENTS,
     coverage: bool = True,
+    sites: Sequence[Tensor] | None = None,
 ) -> Calibration:
     """Fit :math:`T`, :math:`s_k` and :math:`g_k` (see the module docstring).
 
@@ -280,13 +304,20 @@ def fit_calibration(
             split holds. The coverage stage takes its own even share
             (:data:`mtpgo.models.coverage_fit.COVERAGE_FIT_AGENTS`).
         coverage: run the coverage stage (``False``: stage one only, the version-1 method).
+        sites: per batch of ``predictions``, each agent's site (e.g. its recording): the blend's
+            ANLL cost is then judged at its one-sided bound over sites (:data:`SITE_Z`); ``None`` or
+            a single site: at its mean.
 
     Raises:
         ValueError: no agent has an observed future step.
     """
     from mtpgo.models.coverage_fit import fit_coverage
 
-    every = _gather(predictions)
+    batches = list(predictions)
+    every = _gather(batches)
+    site = None
+    if sites is not None:
+        site = torch.cat([s[b[4].any(1)] for s, b in zip(sites, batches, strict=True)])
     total = every[0].shape[0]
     pi, mean, cov, target, mask = _even_share(every, max_agents)
     horizon = cov.shape[2]
@@ -323,14 +354,23 @@ def fit_calibration(
 
     # the coverage stage may spend at most half of stage one's ANLL gain over raw: at the edge of the
     # raw ANLL on the fit's sites it can end up worse than raw on others
-    budget = 0.5 * (before + anll_fit)
+    allowed = 0.5 * (before - anll_fit)
+    with torch.no_grad():
+        one = agent_nll(tempered, mean, transform_cov(cov, log_s), target, mask)
 
     def blend(weight: float) -> tuple[Tensor, Tensor]:  # (log scale, size exponent): stage one -> two
         return log_s + weight * (fit.log_scale - log_s), weight * fit.size_exponent
 
     def within(weight: float) -> bool:
-        value = float(shares(*blend(weight)).sum())
-        return math.isfinite(value) and value <= budget
+        with torch.no_grad():
+            scale, size = blend(weight)
+            cost = (
+                agent_nll(tempered, mean, transform_cov(cov, scale, size, fit.ref_log_det), target, mask)
+                - one
+            )
+        if not bool(torch.isfinite(cost).all()):
+            return False
+        return float(cost.mean()) + SITE_Z * site_error(cost, site) <= allowed
 
     weight = 1.0
     if not within(weight):
@@ -340,6 +380,8 @@ def fit_calibration(
             low, high = (mid, high) if within(mid) else (low, mid)
         weight = low
     facts["blend"] = weight
+    if site is not None:
+        facts["sites"] = int(torch.unique(site).numel())
     scale, size = blend(weight)
     anll_cov = float(shares(scale, size).sum())
     if weight > 0.0:

@@ -60,13 +60,15 @@ def fit_model_calibration(
     total = len(dataset)  # type: ignore[arg-type]
     if max_scenes is not None and total > max_scenes:
         dataset = Subset(dataset, spread(total, max_scenes))
-    batches = []
+    batches, sites = [], []
     for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):
         pred = model(batch)  # the raw mixture: calibration is fitted on it
         batches.append((pred.pi, pred.mean, pred.cov, batch.y[..., :2], batch.fut_mask))
+        sites.append(batch.recording_id[batch.batch])  # a recording is one site
     scenes = len(dataset)  # type: ignore[arg-type]
     with torch.enable_grad():
-        fitted = fit_calibration(batches, {"split": split, "scenes": scenes, "split_scenes": total})
+        facts = {"split": split, "scenes": scenes, "split_scenes": total}
+        fitted = fit_calibration(batches, facts, sites=sites)
     share = coverage_fraction(scenes)
     before, after = (
         UncertaintyAccumulator(coverage_fraction=share),

@@ -290,3 +290,25 @@ def test_a_step_already_within_its_bands_keeps_the_anll_optimum() -> None:
     fit = coverage_fit.fit_coverage(pi, mean, cov, y, mask, log_s)
     assert fit.facts["bands_met"] == [2, 2]
     assert torch.allclose(fit.log_scale, log_s, atol=1e-3)  # (the size exponent is moot: equal sizes)
+
+
+def test_the_blend_is_judged_at_its_bound_over_sites(monkeypatch: pytest.MonkeyPatch) -> None:
+    batch = _unit_batch(2000, (1.0, 2.0), seed=4)
+    _coverage_stage(monkeypatch, [math.log(8.0), 0.0], [0.0, 0.0])  # over the budget: blended
+    pooled = fit_calibration(batch)
+    twenty = fit_calibration(batch, sites=[torch.arange(2000) % 20])
+    one = fit_calibration(batch, sites=[torch.zeros(2000, dtype=torch.long)])
+    w = {k: c.fitted_on["coverage_fit"]["blend"] for k, c in (("pooled", pooled), ("20", twenty), ("1", one))}
+    assert 0.0 < w["20"] < w["pooled"] < 1.0  # the spread over sites takes some of the budget
+    assert w["1"] == w["pooled"]  # one site: no spread to judge
+    assert twenty.fitted_on["coverage_fit"]["sites"] == 20
+    assert twenty.fitted_on["anll_after"] < pooled.fitted_on["anll_after"]
+
+
+def test_site_error_is_the_standard_error_of_site_means() -> None:
+    from mtpgo.models.calibration import site_error
+
+    means = torch.tensor([0.3, -0.1, 0.8, 0.0, 0.5], dtype=torch.float64)
+    values, site = means.repeat_interleave(7), torch.arange(5).repeat_interleave(7)
+    assert site_error(values, site) == pytest.approx(float(means.std() / math.sqrt(5)))
+    assert site_error(values, torch.zeros(35, dtype=torch.long)) == 0.0 and site_error(values, None) == 0.0
