@@ -212,16 +212,20 @@ def apply_calibration(calibration: Calibration, pi: Tensor, cov: Tensor) -> tupl
     return temper(pi, log_t), transform_cov(cov, log_s, size, ref)
 
 
+def _nll_shares(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """(N, H): each observed step's NLL over its agent's observed steps (0 where unobserved)."""
+    nll = torch.where(mask, mixture_nll(pi, mean, cov, target), torch.zeros((), dtype=cov.dtype))
+    return nll / mask.sum(1, keepdim=True).clamp_min(1)
+
+
 def step_nll(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """Each step's share of the ANLL (H,): the ANLL is their sum (float64 inputs)."""
-    nll = torch.where(mask, mixture_nll(pi, mean, cov, target), torch.zeros((), dtype=cov.dtype))
-    return (nll / mask.sum(1, keepdim=True).clamp_min(1)).mean(0)
+    return _nll_shares(pi, mean, cov, target, mask).mean(0)
 
 
 def agent_nll(pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """Each agent's mean NLL over its observed steps (N,): the ANLL is their mean (float64 inputs)."""
-    nll = torch.where(mask, mixture_nll(pi, mean, cov, target), torch.zeros((), dtype=cov.dtype))
-    return nll.sum(1) / mask.sum(1).clamp_min(1)
+    return _nll_shares(pi, mean, cov, target, mask).sum(1)
 
 
 def site_error(values: Tensor, site: Tensor | None) -> float:
@@ -346,28 +350,22 @@ def fit_calibration(
     _, mean, cov, target, mask = every
     facts = dict(fit.facts)
 
-    def shares(log_scale: Tensor, size: Tensor) -> Tensor:
-        with torch.no_grad():
-            return step_nll(
-                tempered, mean, transform_cov(cov, log_scale, size, fit.ref_log_det), target, mask
-            )
-
     # the coverage stage may spend at most half of stage one's ANLL gain over raw: at the edge of the
     # raw ANLL on the fit's sites it can end up worse than raw on others
     allowed = 0.5 * (before - anll_fit)
-    with torch.no_grad():
-        one = agent_nll(tempered, mean, transform_cov(cov, log_s), target, mask)
 
     def blend(weight: float) -> tuple[Tensor, Tensor]:  # (log scale, size exponent): stage one -> two
         return log_s + weight * (fit.log_scale - log_s), weight * fit.size_exponent
 
-    def within(weight: float) -> bool:
+    def agents(weight: float) -> Tensor:  # each agent's ANLL at blend weight
         with torch.no_grad():
             scale, size = blend(weight)
-            cost = (
-                agent_nll(tempered, mean, transform_cov(cov, scale, size, fit.ref_log_det), target, mask)
-                - one
-            )
+            return agent_nll(tempered, mean, transform_cov(cov, scale, size, fit.ref_log_det), target, mask)
+
+    one = agents(0.0)  # stage one
+
+    def within(weight: float) -> bool:
+        cost = agents(weight) - one
         if not bool(torch.isfinite(cost).all()):
             return False
         return float(cost.mean()) + SITE_Z * site_error(cost, site) <= allowed
@@ -383,7 +381,7 @@ def fit_calibration(
     if site is not None:
         facts["sites"] = int(torch.unique(site).numel())
     scale, size = blend(weight)
-    anll_cov = float(shares(scale, size).sum())
+    anll_cov = float(agents(weight).mean())
     if weight > 0.0:
         return Calibration(
             tuple(float(v) for v in scale.exp()), temperature, CALIBRATION_METHOD,
