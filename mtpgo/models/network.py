@@ -22,7 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mtpgo.models.compiled import Compiled
+from mtpgo.models import native
+from mtpgo.models.compiled import Compiled, compile_enabled
 from mtpgo.models.dense import DenseGraph, gatv2_scores
 
 __all__ = [
@@ -137,17 +138,34 @@ class GATPlus(nn.Module):
         x_r = gat.lin_r(x).view(-1, heads, out_ch)[graph.node]
         weight = torch.exp(-graph.sq_dist * torch.exp(-2.0 * self.log_bandwidth))  # (S, A, A)
         w_edge, att = gat.lin_edge.weight.view(heads, out_ch), gat.att.view(heads, out_ch)
-        score = gatv2_scores(x_l, x_r, weight, w_edge, att, NEGATIVE_SLOPE)  # (S, A, A, heads)
-        mask = graph.mask[..., None]
-        top = score.detach().masked_fill(~mask, torch.finfo(score.dtype).min).amax(2, keepdim=True)
-        expo = torch.exp((score - top).masked_fill(~mask, -math.inf))
-        alpha = expo / (expo.sum(2, keepdim=True) + 1e-16)
-        agg = (alpha.permute(0, 3, 1, 2) @ x_l.permute(0, 2, 1, 3)).mean(1)  # (S, A, C): heads averaged
+        attend = _native_attention()
+        if attend is not None:  # the same formulas in one C++ kernel (mtpgo.models.native)
+            agg = attend(x_l, x_r, weight, graph.mask, w_edge, att, NEGATIVE_SLOPE)
+        else:
+            score = gatv2_scores(x_l, x_r, weight, w_edge, att, NEGATIVE_SLOPE)  # (S, A, A, heads)
+            mask = graph.mask[..., None]
+            top = score.detach().masked_fill(~mask, torch.finfo(score.dtype).min).amax(2, keepdim=True)
+            expo = torch.exp((score - top).masked_fill(~mask, -math.inf))
+            alpha = expo / (expo.sum(2, keepdim=True) + 1e-16)
+            agg = (alpha.permute(0, 3, 1, 2) @ x_l.permute(0, 2, 1, 3)).mean(1)  # (S, A, C): heads averaged
         out: Tensor = self.lin(x) + agg.flatten(0, 1)[graph.slot]
         return out
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.in_channels}, {self.out_channels}, heads={self.heads})"
+
+
+def _native_attention() -> native.AttendOp | None:
+    """The C++ attention (:mod:`mtpgo.models.native`) where the compiled kernels apply.
+
+    Not while tracing (the ONNX export sees the tensor formulas), not with ``MTPGO_COMPILE`` off; inside
+    a compiled region, if it was loaded before (the encoder's input gates run eagerly first).
+    """
+    if torch.compiler.is_compiling():
+        return native.attend_op()
+    # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
+    tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()  # type: ignore[attr-defined, no-untyped-call]
+    return None if tracing or not compile_enabled() else native.attend_op()
 
 
 class GNN(nn.Module):

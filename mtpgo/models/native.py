@@ -1,0 +1,140 @@
+"""The GATv2 attention of the dense GAT+ layers as a C++ kernel (``gatv2.cpp``), built on first use.
+
+Inside a compiled training step, inductor's backward of the attention logits wrote the
+(S, A, A, heads, C) gradient of the pre-activation to memory and read it back once per reduction:
+about 10 ms of a 2XI decoder step of 128 scenes (both GNNs), the largest kernel of the step; the
+masked softmax and the aggregation (a batched product of (A, A) by (A, C) matrices, one tiny product
+per scene) were a dozen more small kernels. ``gatv2.cpp`` computes the logits, the softmax and the
+aggregation of one scene at a time in cache, and its backward recomputes each pair's pre-activation
+and accumulates all gradients in one pass over the scene's pairs.
+
+The ops ``torch.ops.mtpgo.gatv2_attend`` and ``torch.ops.mtpgo.gatv2_attend_backward`` are registered
+with PyTorch's dispatcher together with their shapes (a fake implementation) and the autograd formula,
+so they run eagerly and inside ``torch.compile``'d regions (inductor calls them as extern kernels).
+:func:`attend_op` builds the extension with ``torch.utils.cpp_extension`` (a C++ compiler and ninja)
+into torch's extension folder (``TORCH_EXTENSIONS_DIR``; by default under the user's cache), once per
+source and CPU instruction set (about 25 s), and loads it; where that fails it logs once and returns
+``None``, and the GAT+ layers keep their tensor formulas.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import threading
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from typing import Any, Final
+
+import torch
+from torch import Tensor
+
+__all__ = ["AttendOp", "attend_op"]
+
+logger = logging.getLogger(__name__)
+
+_SOURCE: Final[str] = "gatv2.cpp"
+# compiler flags per instruction set torch dispatches to (the generated loops are vectorised over C)
+_ISA_FLAGS: Final[dict[str, list[str]]] = {
+    "AVX512": ["-mavx512f", "-mavx512vl", "-mavx512bw", "-mavx512dq", "-mfma"],
+    "AVX2": ["-mavx2", "-mfma"],
+}
+
+# (x_l, x_r, weight, mask, w_edge, att, negative_slope) -> (S, A, C), as GATPlus.forward's attention
+AttendOp = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, float], Tensor]
+
+
+class _State:
+    op: AttendOp | None = None
+    failed: bool = False
+    lock = threading.Lock()
+
+
+def attend_op() -> AttendOp | None:
+    """The attention of a GAT+ layer: the kernel, built and loaded on the first call; ``None`` if that failed.
+
+    Inside a compiled region it only reports what was loaded before (no build while dynamo traces).
+    """
+    if _State.op is not None or _State.failed or torch.compiler.is_compiling():
+        return _State.op
+    with _State.lock:
+        if _State.op is None and not _State.failed:
+            try:
+                _load()
+            except Exception as exc:  # compiler or ninja missing, a build error: keep inductor's kernels
+                _State.failed = True
+                logger.warning("the GATv2 C++ kernel could not be built; using the tensor formulas (%s: %s)",
+                               type(exc).__name__, exc)  # fmt: skip
+    return _State.op
+
+
+def _load() -> None:
+    from torch.utils import cpp_extension
+
+    source = resources.files("mtpgo.models").joinpath(_SOURCE)
+    text = source.read_bytes()
+    isa = torch.backends.cpu.get_cpu_capability()
+    flags = ["-O3", "-fopenmp-simd", "-ffp-contract=fast", *_ISA_FLAGS.get(isa, [])]
+    digest = hashlib.sha256(text + " ".join(flags).encode() + torch.__version__.encode()).hexdigest()
+    if shutil.which("ninja") is None:  # the ninja wheel's binary, when the venv is not on PATH
+        import ninja
+
+        os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
+    with resources.as_file(source) as path:
+        cpp_extension.load(
+            name=f"mtpgo_gatv2_{isa.lower()}_{digest[:12]}",
+            sources=[str(Path(path))],
+            extra_cflags=flags,
+            is_python_module=False,
+        )
+    _register()
+    _State.op = _attend
+
+
+def _attend(
+    x_l: Tensor, x_r: Tensor, weight: Tensor, mask: Tensor, w_edge: Tensor, att: Tensor, slope: float
+) -> Tensor:
+    out: Tensor = torch.ops.mtpgo.gatv2_attend.default(x_l, x_r, weight, mask, w_edge, att, slope)[0]
+    return out
+
+
+def _register() -> None:
+    """Shapes and the autograd formula of the ops (the attention weights are saved, not differentiated)."""
+
+    @torch.library.register_fake("mtpgo::gatv2_attend")  # type: ignore[untyped-decorator]
+    def _attend_fake(
+        x_l: Tensor, _x_r: Tensor, _w: Tensor, _mask: Tensor, _w_edge: Tensor, _att: Tensor, _slope: float
+    ) -> tuple[Tensor, Tensor]:
+        s, a, heads, c = x_l.shape
+        return x_l.new_empty(s, a, c), x_l.new_empty(s, a, a, heads)
+
+    @torch.library.register_fake("mtpgo::gatv2_attend_backward")  # type: ignore[untyped-decorator]
+    def _backward_fake(
+        _grad: Tensor,
+        x_l: Tensor,
+        x_r: Tensor,
+        weight: Tensor,
+        w_edge: Tensor,
+        att: Tensor,
+        _alpha: Tensor,
+        _slope: float,
+    ) -> tuple[Tensor, ...]:
+        return tuple(torch.empty_like(t) for t in (x_l, x_r, weight, w_edge, att))
+
+    def setup_context(ctx: Any, inputs: tuple[Any, ...], output: tuple[Tensor, Tensor]) -> None:
+        x_l, x_r, weight, _mask, w_edge, att, slope = inputs
+        ctx.save_for_backward(x_l, x_r, weight, w_edge, att, output[1])
+        ctx.mark_non_differentiable(output[1])
+        ctx.slope = slope
+
+    def backward(ctx: Any, grad: Tensor, _grad_alpha: Tensor | None) -> tuple[Tensor | None, ...]:
+        x_l, x_r, weight, w_edge, att, alpha = ctx.saved_tensors
+        g_l, g_r, g_w, g_edge, g_att = torch.ops.mtpgo.gatv2_attend_backward.default(
+            grad, x_l, x_r, weight, w_edge, att, alpha, ctx.slope
+        )
+        return g_l, g_r, g_w, None, g_edge, g_att, None
+
+    torch.library.register_autograd("mtpgo::gatv2_attend", backward, setup_context=setup_context)

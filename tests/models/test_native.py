@@ -1,0 +1,106 @@
+"""The C++ GATv2 attention (:mod:`mtpgo.models.native`) against the GAT+ layer's tensor formulas.
+
+It builds the extension (about 25 s on a cold cache; a C++ compiler is needed, as for inductor).
+Inside compiled rollout steps it is compared by tests/models/test_compiled.py (slow).
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+
+import pytest
+import torch
+
+from mtpgo.models import native
+from mtpgo.models.compiled import COMPILE_ENV
+from mtpgo.models.dense import DenseGraph, dense_mask, dense_slots, dense_sq_dist
+from mtpgo.models.network import NEGATIVE_SLOPE, GATPlus
+
+pytestmark = pytest.mark.skipif(shutil.which("c++") is None, reason="no C++ compiler")
+
+
+def _graph(seed: int, dtype: torch.dtype) -> DenseGraph:
+    """Scenes of 1-5 agents, some absent (agents without neighbours, rows of padding)."""
+    gen = torch.Generator().manual_seed(seed)
+    counts = torch.randint(1, 6, (7,), generator=gen)
+    batch = torch.repeat_interleave(torch.arange(7), counts)
+    slots = dense_slots(batch)
+    present = torch.rand(batch.numel(), generator=gen) > 0.25
+    pos = 20 * torch.randn(batch.numel(), 2, generator=gen, dtype=dtype)
+    return DenseGraph(slots.node, slots.slot, dense_mask(slots, present), dense_sq_dist(slots, pos))
+
+
+def _layer_outputs(compile_on: str, heads: int, monkeypatch: pytest.MonkeyPatch) -> list[torch.Tensor]:
+    monkeypatch.setenv(COMPILE_ENV, compile_on)  # on: the C++ kernel (eager calls); off: the formulas
+    graph = _graph(heads, torch.float64)
+    torch.manual_seed(heads)
+    layer = GATPlus(6, 5, heads=heads).double()
+    x = torch.randn(graph.slot.numel(), 6, dtype=torch.float64, requires_grad=True)
+    out = layer(x, graph)
+    out.backward(torch.randn(out.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(9)))
+    assert x.grad is not None
+    return [out.detach(), x.grad, *(p.grad for p in layer.parameters() if p.grad is not None)]
+
+
+@pytest.mark.parametrize("heads", [1, 2])
+def test_kernel_gives_the_formulas_values_and_gradients(heads: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    assert native.attend_op() is not None, "the extension did not build (see the warning logged)"
+    fused = _layer_outputs("1", heads, monkeypatch)
+    plain = _layer_outputs("0", heads, monkeypatch)
+    assert len(fused) == len(plain) == 8  # the output; x, lin_l, lin_r, att, lin_edge, lin, the bandwidth
+    for got, want in zip(fused, plain, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+
+
+def test_kernel_gradients_pass_gradcheck() -> None:
+    op = native.attend_op()
+    assert op is not None
+    graph = _graph(3, torch.float64)
+    s, a = graph.node.shape
+    gen = torch.Generator().manual_seed(4)
+
+    def rand(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=gen, dtype=torch.float64).requires_grad_()
+
+    inputs = (rand(s, a, 2, 3), rand(s, a, 2, 3), torch.rand(s, a, a, dtype=torch.float64).requires_grad_())
+    params = (rand(2, 3), rand(2, 3))
+    assert torch.autograd.gradcheck(
+        lambda xl, xr, w, we, att: op(xl, xr, w, graph.mask, we, att, NEGATIVE_SLOPE), (*inputs, *params)
+    )
+
+
+def test_tracing_for_export_sees_the_formulas(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(COMPILE_ENV, "1")
+    graph = _graph(5, torch.float32)
+    layer = GATPlus(4, 3).requires_grad_(False)  # parameters become constants of the trace
+    x = torch.randn(graph.slot.numel(), 4)
+    with torch.no_grad():
+        traced = torch.jit.trace(lambda t: layer(t, graph), (x,), check_trace=False)
+        kinds = {node.kind() for node in traced.graph.nodes()}
+        assert "aten::amax" in kinds and not any(k.startswith("mtpgo::") for k in kinds), kinds
+        torch.testing.assert_close(traced(x), layer(x, graph))
+
+
+def test_a_failed_build_keeps_the_formulas(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setenv(COMPILE_ENV, "1")
+    monkeypatch.setattr(native._State, "op", None)
+    monkeypatch.setattr(native._State, "failed", False)
+
+    def no_compiler() -> None:
+        raise RuntimeError("no compiler")
+
+    monkeypatch.setattr(native, "_load", no_compiler)
+    with caplog.at_level(logging.WARNING, logger="mtpgo.models.native"):
+        assert native.attend_op() is None
+        assert native.attend_op() is None  # tried once
+    assert caplog.text.count("could not be built") == 1
+    graph = _graph(6, torch.float32)
+    layer = GATPlus(4, 3)
+    x = torch.randn(graph.slot.numel(), 4)
+    monkeypatch.setenv(COMPILE_ENV, "0")
+    want = layer(x, graph)
+    monkeypatch.setenv(COMPILE_ENV, "1")
+    torch.testing.assert_close(layer(x, graph), want)
