@@ -13,26 +13,31 @@ with PyTorch's dispatcher together with their shapes (a fake implementation) and
 so they run eagerly and inside ``torch.compile``'d regions (inductor calls them as extern kernels).
 :func:`attend_op` builds the extension with ``torch.utils.cpp_extension`` (a C++ compiler and ninja)
 into torch's extension folder (``TORCH_EXTENSIONS_DIR``; by default under the user's cache), once per
-source and CPU instruction set (about 25 s), and loads it; where that fails it logs once and returns
-``None``, and the GAT+ layers keep their tensor formulas.
+source, CPU instruction set, torch and Python version (about 25 s), and loads it; where that fails it
+logs once and returns ``None``, and the GAT+ layers keep their tensor formulas. Builders take turns
+under an ``flock`` (released by the system when a process dies), so the lock file that a killed
+build leaves behind, on which torch would wait forever, is removed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
 import shutil
+import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any, Final
 
 import torch
 from torch import Tensor
 
-__all__ = ["AttendOp", "attend_op"]
+__all__ = ["AttendOp", "attend_op", "build_directory"]
 
 logger = logging.getLogger(__name__)
 
@@ -71,27 +76,60 @@ def attend_op() -> AttendOp | None:
     return _State.op
 
 
+def build_directory() -> tuple[Path, list[str]]:
+    """The extension's build folder in torch's extension folder, and its compiler flags.
+
+    One folder per source, flags, torch and Python version (the name holds their digest).
+    """
+    from torch.utils import cpp_extension
+
+    isa = torch.backends.cpu.get_cpu_capability()
+    flags = ["-O3", "-fopenmp-simd", "-ffp-contract=fast", *_ISA_FLAGS.get(isa, [])]
+    key = [_source().read_bytes(), " ".join(flags).encode(), torch.__version__.encode()]
+    digest = hashlib.sha256(b"\0".join([*key, sys.version.encode()])).hexdigest()
+    root = os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root()
+    return Path(root) / f"mtpgo_gatv2_{isa.lower()}_{digest[:12]}", flags
+
+
+def _source() -> Traversable:
+    return resources.files("mtpgo.models").joinpath(_SOURCE)
+
+
 def _load() -> None:
     from torch.utils import cpp_extension
 
-    source = resources.files("mtpgo.models").joinpath(_SOURCE)
-    text = source.read_bytes()
-    isa = torch.backends.cpu.get_cpu_capability()
-    flags = ["-O3", "-fopenmp-simd", "-ffp-contract=fast", *_ISA_FLAGS.get(isa, [])]
-    digest = hashlib.sha256(text + " ".join(flags).encode() + torch.__version__.encode()).hexdigest()
+    build, flags = build_directory()
     if shutil.which("ninja") is None:  # the ninja wheel's binary, when the venv is not on PATH
         import ninja
 
         os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
-    with resources.as_file(source) as path:
+    build.mkdir(parents=True, exist_ok=True)
+    with resources.as_file(_source()) as path, _exclusive(build / "mtpgo.lock"):
+        # torch's own lock file is left behind by a build that was killed, and torch then waits for it
+        # forever; every build holds the lock above, so holding it means that file is stale
+        (build / "lock").unlink(missing_ok=True)
         cpp_extension.load(
-            name=f"mtpgo_gatv2_{isa.lower()}_{digest[:12]}",
+            name=build.name,
             sources=[str(Path(path))],
             extra_cflags=flags,
+            build_directory=str(build),
             is_python_module=False,
         )
     _register()
     _State.op = _attend
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path) -> Iterator[None]:
+    """An exclusive ``flock`` on ``path`` (POSIX): the system releases it when its process ends."""
+    import fcntl
+
+    with path.open("a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _attend(

@@ -7,7 +7,11 @@ Inside compiled rollout steps it is compared by tests/models/test_compiled.py (s
 from __future__ import annotations
 
 import logging
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -104,3 +108,20 @@ def test_a_failed_build_keeps_the_formulas(
     want = layer(x, graph)
     monkeypatch.setenv(COMPILE_ENV, "1")
     torch.testing.assert_close(layer(x, graph), want)
+
+
+@pytest.mark.timeout(600)
+def test_a_lock_left_by_a_killed_build_does_not_hang_the_next(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # torch waits for its lock file as long as it exists; a build killed mid-way leaves it behind
+    monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
+    build, _ = native.build_directory()
+    build.mkdir(parents=True)
+    (build / "lock").touch()
+    code = "from mtpgo.models import native; assert native.attend_op() is not None"
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=os.environ.copy(), timeout=300, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert not (build / "lock").exists()
