@@ -27,7 +27,7 @@ from typing import Any, Final, Generic, ParamSpec, TypeVar
 import torch
 from torch import Tensor
 
-__all__ = ["COMPILE_ENV", "Compiled", "compile_enabled", "small_matmul"]
+__all__ = ["COMPILE_ENV", "Compiled", "compile_enabled", "exporting", "small_matmul"]
 
 logger = logging.getLogger(__name__)
 
@@ -59,10 +59,15 @@ def small_matmul(a: Tensor, b: Tensor) -> Tensor:
     return a @ b
 
 
-def _tracing() -> bool:
+def exporting() -> bool:
+    """Whether the caller is being traced for export (``torch.jit.trace``, the ONNX exporter)."""
     # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
     tracing = torch.jit.is_tracing()  # type: ignore[attr-defined, no-untyped-call]
-    return bool(tracing or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
+    return bool(tracing or torch.onnx.is_in_onnx_export())
+
+
+def _tracing() -> bool:
+    return exporting() or torch.compiler.is_compiling()
 
 
 class Compiled(Generic[P, R]):

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from mtpgo.models.compiled import Compiled, compile_enabled
+from mtpgo.models.compiled import Compiled, compile_enabled, exporting
 
 __all__ = [
     "DenseGraph",
@@ -162,8 +162,7 @@ def gatv2_scores(
     Returns:
         (S, A, A, heads) logits ``[s, i, j, h]``.
     """
-    # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
-    tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()  # type: ignore[attr-defined, no-untyped-call]
+    tracing = exporting()
     if torch.compiler.is_compiling():  # inside a compiled region: inductor fuses the formula
         return _formula_scores(x_l, x_r, weight, w_edge, att, negative_slope)
     needs_grad = any(t.requires_grad for t in (x_l, x_r, weight, w_edge, att)) and torch.is_grad_enabled()

@@ -196,7 +196,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> attend_ba
                               gw.data_ptr<scalar_t>(), pe.data_ptr<scalar_t>(),
                               pa.data_ptr<scalar_t>());
   });
-  // d w_edge = att * sum(d pre-activation * w) / att: the kernel summed ge * w without att
+  // the kernel summed g D w and g LeakyReLU(e) per scene: d w_edge = att * sum_s, d att = sum_s
   return {gxl, gxr, gw, a.view(w_edge.sizes()) * pe.sum(0).view(w_edge.sizes()),
           pa.sum(0).view(att.sizes())};
 }

@@ -69,7 +69,7 @@ def attend_op() -> AttendOp | None:
         if _State.op is None and not _State.failed:
             try:
                 _load()
-            except Exception as exc:  # compiler or ninja missing, a build error: keep inductor's kernels
+            except Exception as exc:  # compiler or ninja missing, a build error: keep the formulas
                 _State.failed = True
                 logger.warning("the GATv2 C++ kernel could not be built; using the tensor formulas (%s: %s)",
                                type(exc).__name__, exc)  # fmt: skip

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mtpgo.models import native
-from mtpgo.models.compiled import Compiled, compile_enabled
+from mtpgo.models.compiled import Compiled, compile_enabled, exporting
 from mtpgo.models.dense import DenseGraph, gatv2_scores
 
 __all__ = [
@@ -163,9 +163,7 @@ def _native_attention() -> native.AttendOp | None:
     """
     if torch.compiler.is_compiling():
         return native.attend_op()
-    # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
-    tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()  # type: ignore[attr-defined, no-untyped-call]
-    return None if tracing or not compile_enabled() else native.attend_op()
+    return None if exporting() or not compile_enabled() else native.attend_op()
 
 
 class GNN(nn.Module):
