@@ -60,7 +60,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import Tensor
@@ -68,6 +68,7 @@ from torchdiffeq import odeint
 from typing_extensions import override
 
 from mtpgo.models.compiled import small_matmul
+from mtpgo.models.entries import Matrix, Vector
 
 __all__ = [
     "SOLVERS",
@@ -81,6 +82,7 @@ __all__ = [
     "evaluation_budget",
     "get_solver",
     "rk_step",
+    "rk_step_entries",
 ]
 
 Field = Callable[[Tensor], Tensor]
@@ -147,7 +149,10 @@ _ODEINT_METHODS: dict[str, str] = {"dopri5": "dopri5", "adams": "implicit_adams"
 SOLVERS: tuple[str, ...] = (*TABLEAUS, *_ODEINT_METHODS)
 
 
-def _weighted_sum(base: Tensor | None, terms: list[tuple[float, Tensor]]) -> Tensor | None:
+_T = TypeVar("_T", Tensor, Vector, Matrix)
+
+
+def _weighted_sum(base: _T | None, terms: list[tuple[float, _T]]) -> _T | None:
     """``base + sum(c * t)`` skipping zero coefficients; ``None`` when there is nothing to add."""
     out = base
     for coef, term in terms:
@@ -179,24 +184,48 @@ def rk_step(f: Field, x: Tensor, h: float, tableau: Tableau) -> Tensor:
     return x_next
 
 
-def _rk_step_with_jacobian(
-    fj: DerivativeAndJacobian, x: Tensor, h: float, tableau: Tableau
-) -> tuple[Tensor, Tensor]:
-    """One explicit Runge-Kutta step and its exact state Jacobian (stage-wise chain rule)."""
-    ks: list[Tensor] = []
-    dks: list[Tensor] = []
+def _stages_with_jacobian(
+    fj: Callable[[Any], tuple[Any, Any]],
+    x: Any,
+    eye: Any,
+    matmul: Callable[[Any, Any], Any],
+    h: float,
+    tableau: Tableau,
+) -> tuple[Any, Any]:
+    """The stages of one explicit RK step and its exact state Jacobian (stage-wise chain rule).
+
+    Written once for both layouts: (..., S) / (..., S, S) tensors and :mod:`mtpgo.models.entries`.
+    """
+    ks: list[Any] = []
+    dks: list[Any] = []
     for row in tableau.a:
         stage = _weighted_sum(x, [(h * a, k) for a, k in zip(row, ks, strict=True)])
         acc = _weighted_sum(None, [(h * a, dk) for a, dk in zip(row, dks, strict=True)])
         assert stage is not None
         k, jac = fj(stage)
         ks.append(k)
-        dks.append(jac if acc is None else jac + small_matmul(jac, acc))  # J (I + h sum_j a_ij dk_j)
+        dks.append(jac if acc is None else jac + matmul(jac, acc))  # J (I + h sum_j a_ij dk_j)
     x_next = _weighted_sum(x, [(h * b, k) for b, k in zip(tableau.b, ks, strict=True)])
-    eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
     jac_next = _weighted_sum(eye, [(h * b, dk) for b, dk in zip(tableau.b, dks, strict=True)])
     assert x_next is not None and jac_next is not None
     return x_next, jac_next
+
+
+def _rk_step_with_jacobian(
+    fj: DerivativeAndJacobian, x: Tensor, h: float, tableau: Tableau
+) -> tuple[Tensor, Tensor]:
+    """One explicit Runge-Kutta step and its exact state Jacobian, on (..., S) tensors."""
+    eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
+    x_next, jac = _stages_with_jacobian(fj, x, eye, small_matmul, h, tableau)
+    return x_next, jac
+
+
+def rk_step_entries(
+    fj: Callable[[Vector], tuple[Vector, Matrix]], x: Vector, h: float, tableau: Tableau
+) -> tuple[Vector, Matrix]:
+    """:func:`_rk_step_with_jacobian` on entries (:mod:`mtpgo.models.entries`; compiled steps)."""
+    x_next, jac = _stages_with_jacobian(fj, x, x.identity(), Matrix.matmul, h, tableau)
+    return x_next, jac
 
 
 class Solver(ABC):

@@ -10,7 +10,7 @@ import pytest
 import torch
 from torch import Tensor
 
-from mtpgo.models.ekf import reference_jacobian
+from mtpgo.models.ekf import process_noise, reference_jacobian
 from mtpgo.models.motion import (
     BASELINE_MOTION_MODELS,
     LEARNED_MOTION_MODELS,
@@ -416,6 +416,36 @@ def test_gradients_flow_through_propagate(name: str, solver_name: str) -> None:
     if isinstance(model, NeuralODEModel):
         for pname, param in model.named_parameters():
             assert param.grad is not None and param.grad.abs().sum() > 0, pname
+
+
+ENTRY_PAIRS = [(m, s) for m in [*MOTION_MODELS, *RELATIVE] if make(m).has_entries for s in TABLEAUS]
+
+
+@pytest.mark.parametrize(("name", "solver_name"), ENTRY_PAIRS)
+def test_entries_path_equals_the_tensor_path(name: str, solver_name: str) -> None:
+    """The layout of compiled steps (mtpgo.models.entries) computes the tensor path's update and gradients."""
+    model, solver = make(name), get_solver(solver_name)
+    state, u, static = sample(model, (3, 2), seed=9)
+    state, u = state.requires_grad_(True), u.requires_grad_(True)
+    gen = torch.Generator().manual_seed(10)
+    r = torch.randn(3, 2, model.num_states, model.num_states, generator=gen, dtype=DTYPE)
+    cov = (r @ r.transpose(-1, -2)).requires_grad_(True)
+    sigma = (0.1 + torch.rand(3, 2, 2, generator=gen, dtype=DTYPE)).requires_grad_(True)
+    rho = (0.8 * torch.rand(3, 2, generator=gen, dtype=DTYPE) - 0.4).requires_grad_(True)
+    q = process_noise(sigma, rho)
+    dense = model._propagate_closed(state, cov, u, q, static, solver=solver, dt=DT)
+    entries = model._propagate_entries(state, cov, u, q, static, solver.tableau, DT)
+    w = [torch.randn(t.shape, generator=gen, dtype=DTYPE) for t in dense]
+    inputs = (state, u, sigma, rho)
+    grads = []
+    for x, p in (dense, entries):
+        torch.testing.assert_close(p, p.transpose(-1, -2), rtol=0, atol=0)
+        loss = (x * w[0]).sum() + (p * w[1]).sum()
+        grads.append(torch.autograd.grad(loss, inputs, retain_graph=True, materialize_grads=True))
+    for a, b in zip(dense, entries, strict=True):
+        torch.testing.assert_close(b, a, **TIGHT)
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(b, a, **TIGHT)
 
 
 @pytest.mark.parametrize("name", LEARNED_MOTION_MODELS)

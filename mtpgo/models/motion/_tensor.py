@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["safe_atan2", "safe_hypot", "stack_matrix", "wrap_angle"]
+__all__ = ["safe_atan2", "safe_hypot", "wrap_angle"]
 
 _TINY = 1e-12  # squared speed [m^2/s^2] below which a direction is undefined
 
@@ -28,9 +28,3 @@ def safe_hypot(x: Tensor, y: Tensor) -> Tensor:
 def wrap_angle(angle: Tensor) -> Tensor:
     """Wrap to (-pi, pi] smoothly: ``atan2(sin a, cos a)``."""
     return torch.atan2(torch.sin(angle), torch.cos(angle))
-
-
-def stack_matrix(rows: list[list[Tensor]]) -> Tensor:
-    """Assemble a (..., R, C) matrix from R x C broadcastable (...)-shaped entries."""
-    flat = torch.broadcast_tensors(*[entry for row in rows for entry in row])
-    return torch.stack(flat, dim=-1).reshape(*flat[0].shape, len(rows), len(rows[0]))

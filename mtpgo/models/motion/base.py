@@ -23,8 +23,9 @@ from typing_extensions import override
 
 from mtpgo.models.compiled import Compiled
 from mtpgo.models.ekf import covariance_update, reference_jacobian
+from mtpgo.models.entries import Matrix, Vector, add, sandwich
 from mtpgo.models.motion.implied import Implied
-from mtpgo.models.solvers import Solver
+from mtpgo.models.solvers import RungeKuttaSolver, Solver, Tableau, rk_step_entries
 from mtpgo.scene import KINEMATICS
 
 if TYPE_CHECKING:
@@ -87,8 +88,11 @@ class MotionModel(nn.Module):
         if (
             cls.derivative_and_jacobian is MotionModel.derivative_and_jacobian
             and cls.state_jacobian is MotionModel.state_jacobian
+            and not self.has_entries
         ):
-            raise TypeError(f"{cls.__name__} must implement state_jacobian or derivative_and_jacobian")
+            raise TypeError(
+                f"{cls.__name__} must implement entries, state_jacobian or derivative_and_jacobian"
+            )
         b = self.default_bounds if bounds is None else tuple(float(v) for v in bounds)
         if len(b) != 2 or min(b) < 0:
             raise ValueError(f"bounds must be two non-negative numbers (b1, b2), got {bounds!r}")
@@ -112,6 +116,11 @@ class MotionModel(nn.Module):
         ``default_bounds``).
         """
         return None
+
+    @property
+    def has_entries(self) -> bool:
+        """Whether the model writes its field as :meth:`entries` (then its tensor forms derive from it)."""
+        return type(self).entries is not MotionModel.entries
 
     @property
     def num_states(self) -> int:
@@ -187,9 +196,24 @@ class MotionModel(nn.Module):
         r""":math:`f` and :math:`\partial f/\partial x` together, sharing work.
 
         The Jacobian is only broadcastable to (..., S, S): linear models return their constant (S, S)
-        matrix. Subclasses override this (or :meth:`state_jacobian`, never both defaults).
+        matrix. Models with :meth:`entries` get it stacked from there; the others override this (or
+        :meth:`state_jacobian`, never both defaults).
         """
+        if self.has_entries:
+            f, jac = self.entries(Vector.of(state), u[..., 0], u[..., 1], tuple(static.unbind(-1)))
+            return f.tensor(state), jac.tensor(state)
         return self.derivative(state, u, static), self.state_jacobian(state, u, static)
+
+    def entries(
+        self, state: Vector, u1: Tensor, u2: Tensor, static: tuple[Tensor, ...]
+    ) -> tuple[Vector, Matrix]:
+        r""":math:`f` and :math:`\partial f/\partial x` entry by entry (:mod:`mtpgo.models.entries`).
+
+        The field's one formula for models that write it so (the orientation models, CTRV, CTRA):
+        constants where they are known when traced (``0.0`` for the Jacobian's structural zeros), so
+        compiled steps skip them. ``state`` holds tensors (...,), ``static`` the P static parameters.
+        """
+        raise NotImplementedError
 
     def noise_gain(self, dt: float) -> Tensor:
         r"""Process-noise gain :math:`G = \Delta t\,E`, shape (S, 2).
@@ -222,26 +246,60 @@ class MotionModel(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         return solver.step_fused(lambda s: self.derivative_and_jacobian(s, u, static), state, dt)
 
-    def _batched_step(
+    def _batched_propagate(
         self, solver: Solver, dt: float
-    ) -> Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]:
-        """:meth:`_step` of ``solver`` and ``dt``, compiled where that pays.
+    ) -> Callable[[Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]:
+        """:meth:`_propagate_closed` of ``solver`` and ``dt``, compiled where that pays.
 
-        Compiled for the nonlinear models' batches with the Runge-Kutta solvers (stages and Jacobian
-        products are ~100 small ops per step), else plain.
+        Compiled for the nonlinear models with the Runge-Kutta solvers (stages, Jacobian products and
+        the covariance update are ~100 small ops per step), else plain.
         """
         if self.linear or not solver.exportable or torch.compiler.is_compiling():
             # adaptive solvers: data-dependent control flow; compiling: inside a compiled region
-            return lambda state, u, static: self._step(state, u, static, solver, dt)
+            return lambda *args: self._propagate_closed(*args, solver=solver, dt=dt)
         steps = _COMPILED_STEPS.setdefault(self, {})
         key = (id(solver), float(dt))
         if key not in steps:
 
-            def step(state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-                return self._step(state, u, static, solver, dt)
+            def step(
+                state: Tensor, cov: Tensor, u: Tensor, q: Tensor, static: Tensor
+            ) -> tuple[Tensor, Tensor]:
+                return self._propagate_closed(state, cov, u, q, static, solver=solver, dt=dt)
 
             steps[key] = Compiled(step)  # ~100 ops: faster compiled even for one scene
         return steps[key]
+
+    def _propagate_closed(
+        self, state: Tensor, cov: Tensor, u: Tensor, q: Tensor, static: Tensor, *, solver: Solver, dt: float
+    ) -> tuple[Tensor, Tensor]:
+        """The EKF time update with the closed-form Jacobian; entry by entry inside compiled regions."""
+        if torch.compiler.is_compiling() and self.has_entries and isinstance(solver, RungeKuttaSolver):
+            return self._propagate_entries(state, cov, u, q, static, solver.tableau, dt)
+        x_next, jac = self._step(state, u, static, solver, dt)
+        return x_next, covariance_update(cov, jac, self.noise_gain(dt).to(q.dtype), q)
+
+    def _propagate_entries(
+        self, state: Tensor, cov: Tensor, u: Tensor, q: Tensor, static: Tensor, tableau: Tableau, dt: float
+    ) -> tuple[Tensor, Tensor]:
+        r""":meth:`_propagate_closed` on :mod:`mtpgo.models.entries`: the same formulas, other layout.
+
+        The noise :math:`G Q G^\top` with :math:`G = \Delta t\,E` (:meth:`noise_gain`) adds
+        :math:`\Delta t^2 Q` at the two :attr:`input_states`.
+        """
+        u1, u2 = u.unbind(-1)
+        params = tuple(static.unbind(-1))
+        x_next, jac = rk_step_entries(
+            lambda s: self.entries(s, u1, u2, params), Vector.of(state), dt, tableau
+        )
+        spread = sandwich(jac, Matrix.symmetric(cov))
+        i, j = (self.state_names.index(name) for name in self.input_states)
+        h2 = dt * dt
+        noise = {(i, i): h2 * q[..., 0, 0], (j, j): h2 * q[..., 1, 1], (i, j): h2 * q[..., 0, 1]}
+        noise[j, i] = noise[i, j]
+        rows = [
+            [add(e, noise.get((r, c), 0.0)) for c, e in enumerate(row)] for r, row in enumerate(spread.rows)
+        ]
+        return x_next.tensor(state), Matrix(rows).tensor(cov)
 
     def propagate(
         self,
@@ -277,8 +335,8 @@ class MotionModel(nn.Module):
             next state (..., S) and covariance (..., S, S), symmetric.
         """
         if jacobian == "closed":
-            x_next, jac = self._batched_step(solver, dt)(state, u, static)
-        elif jacobian == "autodiff":
+            return self._batched_propagate(solver, dt)(state, cov, u, q, static)
+        if jacobian == "autodiff":
             x_next = solver.step(lambda s: self.derivative(s, u, static), state, dt)
             jac = reference_jacobian(
                 lambda s, u_, p: solver.step(lambda x: self.derivative(x, u_, p), s, dt),

@@ -15,7 +15,8 @@ import torch
 from torch import Tensor
 from typing_extensions import override
 
-from mtpgo.models.motion._tensor import safe_hypot, stack_matrix, wrap_angle
+from mtpgo.models.entries import Entry, Matrix, Vector
+from mtpgo.models.motion._tensor import safe_hypot, wrap_angle
 from mtpgo.models.motion.base import MotionModel
 from mtpgo.models.motion.implied import Implied
 from mtpgo.models.motion.integrators import DoubleIntegrator, TripleIntegrator
@@ -103,24 +104,23 @@ class TurnRateAcceleration(MotionModel):
         return self.derivative_and_jacobian(state, u, static)[0]
 
     @override
-    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        psi, v, omega = state[..., 2], state[..., 3], state[..., -1]
+    def entries(
+        self, state: Vector, u1: Tensor, u2: Tensor, static: tuple[Tensor, ...]
+    ) -> tuple[Vector, Matrix]:
+        psi, v, omega = state.at(2), state.at(3), state.at(len(state) - 1)
         cos, sin = torch.cos(psi), torch.sin(psi)
         vc, vs = v * cos, v * sin
-        z = torch.zeros_like(vc)
+        n = self.num_states
+        rows: list[list[Entry]] = [[0.0] * n for _ in range(n)]
+        rows[0][2:4] = [-vs, cos]
+        rows[1][2:4] = [vc, sin]
+        rows[2][n - 1] = 1.0  # psi' = omega
         if self.accelerates:
-            f = [vc, vs, omega, state[..., 4], z, z]
-            rows = [
-                [z, z, -vs, cos, z, z],
-                [z, z, vc, sin, z, z],
-                [z, z, z, z, z, z + 1.0],
-                [z, z, z, z, z + 1.0, z],
-            ]
+            rows[3][4] = 1.0  # v' = a
+            f = Vector([vc, vs, omega, state.at(4), 0.0, 0.0])
         else:
-            f = [vc, vs, omega, z, z]
-            rows = [[z, z, -vs, cos, z], [z, z, vc, sin, z], [z, z, z, z, z + 1.0], [z] * 5]
-        rows += [[z] * self.num_states] * (self.num_states - len(rows))
-        return torch.stack(torch.broadcast_tensors(*f), dim=-1), stack_matrix(rows)
+            f = Vector([vc, vs, omega, 0.0, 0.0])
+        return f, Matrix(rows)
 
     @override
     def initial_state(self, kin: Tensor, static: Tensor) -> Tensor:

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from typing_extensions import override
 
+from mtpgo.models.entries import Entry, Matrix, Vector
 from mtpgo.models.motion._tensor import safe_atan2
 from mtpgo.models.motion.base import MotionModel
 
@@ -122,10 +123,9 @@ class NeuralODEModel(MotionModel):
         relative = config.input_offset and cls.relative_kinematics is not None
         return cls(config.input_bounds, output_scale=config.node_output_scale, relative=relative)
 
-    def fields(self, state: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """:math:`f_1, f_2` (...,) and their gradients (..., 2) with respect to the field states."""
-        i, scale = self.field_states[0], self.field_scale
-        read = state[..., i : i + 2]
+    def fields(self, read: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """:math:`f_1, f_2` (...,) and their gradients (..., 2) at the field states ``read`` (..., 2)."""
+        scale = self.field_scale
         lead = torch.broadcast_shapes(read.shape[:-1], u.shape[:-1])
         read = read.expand(*lead, 2)
         u = u.expand(*lead, 2)
@@ -140,6 +140,32 @@ class NeuralODEModel(MotionModel):
             v1, v2, g1, g2 = out * v1, out * v2, out * g1, out * g2
         return v1, v2, g1, g2
 
+    def _dense_fields(
+        self, state: Tensor, u: Tensor, static: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """:meth:`fields` at ``state`` (..., S), plus the relative model's t0 values."""
+        i = self.field_states[0]
+        v1, v2, g1, g2 = self.fields(state[..., i : i + 2], u)
+        if self.relative:  # constants: the Jacobian is unchanged
+            v1, v2 = v1 + static[..., 0], v2 + static[..., 1]
+        return v1, v2, g1, g2
+
+    @override
+    def entries(
+        self, state: Vector, u1: Tensor, u2: Tensor, static: tuple[Tensor, ...]
+    ) -> tuple[Vector, Matrix]:
+        """The fields drive the two ``field_states`` they read; the others integrate (NODE2's velocity)."""
+        i, j = self.field_states
+        v1, v2, g1, g2 = self.fields(torch.stack([state.at(i), state.at(j)], -1), torch.stack([u1, u2], -1))
+        if self.relative:  # plus the t0 values (constants: the Jacobian is unchanged)
+            v1, v2 = v1 + static[0], v2 + static[1]
+        n = self.num_states
+        f: list[Entry] = [*(state.at(k + 2) for k in range(n - 2)), v1, v2]  # NODE2: dx = vx, dy = vy
+        rows: list[list[Entry]] = [[1.0 if c == r + 2 else 0.0 for c in range(n)] for r in range(n - 2)]
+        for g in (g1, g2):
+            rows.append([0.0] * (n - 2) + [g[..., 0], g[..., 1]])
+        return Vector(f), Matrix(rows)
+
     def static_params(self, length: Tensor, width: Tensor, kin: Tensor | None = None) -> Tensor:
         """The t0 values the fields are relative to.
 
@@ -150,12 +176,6 @@ class NeuralODEModel(MotionModel):
         if kin is None:
             raise ValueError(f"{self.name} with t0-relative fields needs the t0 kinematics")
         return torch.stack([kin[..., i] for i in self.relative_kinematics], dim=-1)
-
-    def _offset_fields(self, v1: Tensor, v2: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        """The fields plus the relative model's t0 values (a constant: the Jacobian is unchanged)."""
-        if not self.relative:
-            return v1, v2
-        return v1 + static[..., 0], v2 + static[..., 1]
 
     @override
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
@@ -188,8 +208,8 @@ class FirstOrderNODE(NeuralODEModel):
 
     @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        v1, v2, g1, g2 = self.fields(state, u)
-        v1, v2 = self._offset_fields(v1, v2, static)
+        # :meth:`entries` as (..., S) tensors, assembled in fewer exported nodes than its stacked entries
+        v1, v2, g1, g2 = self._dense_fields(state, u, static)
         return torch.stack([v1, v2], dim=-1), torch.stack([g1, g2], dim=-2)
 
     @override
@@ -224,8 +244,8 @@ class SecondOrderNODE(NeuralODEModel):
 
     @override
     def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        v1, v2, g1, g2 = self.fields(state, u)
-        v1, v2 = self._offset_fields(v1, v2, static)
+        # :meth:`entries` as (..., S) tensors, assembled in fewer exported nodes than its stacked entries
+        v1, v2, g1, g2 = self._dense_fields(state, u, static)
         vel = state[..., 2:4].expand(*v1.shape, 2)
         f = torch.cat([vel, torch.stack([v1, v2], dim=-1)], dim=-1)
         top = torch.eye(4, dtype=state.dtype, device=state.device)[2:].expand(*v1.shape, 2, 4)  # dx=vx, dy=vy

@@ -9,7 +9,8 @@ import torch
 from torch import Tensor
 from typing_extensions import override
 
-from mtpgo.models.motion._tensor import safe_hypot, stack_matrix, wrap_angle
+from mtpgo.models.entries import Entry, Matrix, Vector
+from mtpgo.models.motion._tensor import safe_hypot, wrap_angle
 from mtpgo.models.motion.base import MotionModel
 from mtpgo.models.motion.implied import MIN_SPEED, Implied, always, mean_speed, moving, speed_rate, yaw_rate
 
@@ -32,8 +33,8 @@ class OrientationModel(MotionModel):
     input_states = ("psi", "v")
     has_velocity = True
 
-    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
-        r""":math:`\chi(v, u_1)` and :math:`\partial\chi/\partial v`, shapes (...,)."""
+    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Entry, Entry]:
+        r""":math:`\chi(v, u_1)` and :math:`\partial\chi/\partial v`, shapes (...,) (or constants)."""
         raise NotImplementedError
 
     @override
@@ -41,22 +42,15 @@ class OrientationModel(MotionModel):
         return self.derivative_and_jacobian(state, u, static)[0]
 
     @override
-    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        psi, v = state[..., 2], state[..., 3]
-        u1, u2 = u[..., 0], u[..., 1]
+    def entries(
+        self, state: Vector, u1: Tensor, u2: Tensor, static: tuple[Tensor, ...]
+    ) -> tuple[Vector, Matrix]:
+        psi, v = state.at(2), state.at(3)
         cos, sin = torch.cos(psi), torch.sin(psi)
         chi, dchi_dv = self.turn_rate(v, u1)
         vc, vs = v * cos, v * sin
-        f = torch.stack(torch.broadcast_tensors(vc, vs, chi, u2), dim=-1)
-        z = torch.zeros_like(vc)
-        jac = stack_matrix(
-            [
-                [z, z, -vs, cos],
-                [z, z, vc, sin],
-                [z, z, z, dchi_dv],
-                [z, z, z, z],
-            ]
-        )
+        f = Vector([vc, vs, chi, u2])
+        jac = Matrix([[0.0, 0.0, -vs, cos], [0.0, 0.0, vc, sin], [0.0, 0.0, 0.0, dchi_dv], [0.0] * 4])
         return f, jac
 
     def input_offset(self, kin: Tensor) -> Tensor | None:
@@ -120,7 +114,7 @@ class Curvilinear(OrientationModel):
         return a_lat
 
     @override
-    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
+    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Entry, Entry]:
         eps2 = self.speed_floor**2
         den = v * v + eps2
         return u1 * v / den, u1 * (eps2 - v * v) / (den * den)
@@ -147,8 +141,8 @@ class Curvature(OrientationModel):
         return curvature, speed_rate(a, b), moving(a, b)
 
     @override
-    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
-        return u1 * v, torch.broadcast_to(u1, torch.broadcast_shapes(u1.shape, v.shape))
+    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Entry, Entry]:
+        return u1 * v, u1
 
 
 class Unicycle(OrientationModel):
@@ -170,9 +164,8 @@ class Unicycle(OrientationModel):
         return yaw_rate(a, b), speed_rate(a, b), always(length)
 
     @override
-    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
-        shape = torch.broadcast_shapes(u1.shape, v.shape)
-        return torch.broadcast_to(u1, shape), torch.zeros(shape, dtype=v.dtype, device=v.device)
+    def turn_rate(self, v: Tensor, u1: Tensor) -> tuple[Entry, Entry]:
+        return u1, 0.0
 
 
 class SingleTrack(OrientationModel):
@@ -220,23 +213,16 @@ class SingleTrack(OrientationModel):
         return delta, speed_rate(a, b), moving(a, b)
 
     @override
-    def derivative_and_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> tuple[Tensor, Tensor]:
-        psi, v = state[..., 2], state[..., 3]
-        u1, u2 = u[..., 0], u[..., 1]
-        lf, lr = static[..., 0], static[..., 1]
+    def entries(
+        self, state: Vector, u1: Tensor, u2: Tensor, static: tuple[Tensor, ...]
+    ) -> tuple[Vector, Matrix]:
+        psi, v = state.at(2), state.at(3)
+        lf, lr = static
         beta = torch.atan(lr / (lf + lr) * torch.tan(u1))
         heading = psi + beta
         cos, sin = torch.cos(heading), torch.sin(heading)
         vc, vs = v * cos, v * sin
         dpsi_dv = torch.sin(beta) / lr
-        f = torch.stack(torch.broadcast_tensors(vc, vs, v * dpsi_dv, u2), dim=-1)
-        z = torch.zeros_like(vc)
-        jac = stack_matrix(
-            [
-                [z, z, -vs, cos],
-                [z, z, vc, sin],
-                [z, z, z, dpsi_dv],
-                [z, z, z, z],
-            ]
-        )
+        f = Vector([vc, vs, v * dpsi_dv, u2])
+        jac = Matrix([[0.0, 0.0, -vs, cos], [0.0, 0.0, vc, sin], [0.0, 0.0, 0.0, dpsi_dv], [0.0] * 4])
         return f, jac
