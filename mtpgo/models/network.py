@@ -25,6 +25,7 @@ from torch import Tensor, nn
 from mtpgo.models import native
 from mtpgo.models.compiled import Compiled, compile_enabled, exporting
 from mtpgo.models.dense import DenseGraph, gatv2_scores
+from mtpgo.models.onednn import Linear
 
 __all__ = [
     "GNN",
@@ -61,8 +62,8 @@ class GATv2Weights(nn.Module):
     def __init__(self, in_channels: int, out_channels: int, heads: int = 1) -> None:
         super().__init__()
         self.heads, self.out_channels = heads, out_channels
-        self.lin_l = nn.Linear(in_channels, heads * out_channels, bias=False)
-        self.lin_r = nn.Linear(in_channels, heads * out_channels, bias=False)
+        self.lin_l = Linear(in_channels, heads * out_channels, bias=False)
+        self.lin_r = Linear(in_channels, heads * out_channels, bias=False)
         self.att = nn.Parameter(torch.empty(1, heads, out_channels))
         self.lin_edge = nn.Linear(1, heads * out_channels, bias=False)
         self.reset_parameters()
@@ -99,7 +100,7 @@ class GATPlus(nn.Module):
         self.in_channels, self.out_channels, self.heads = in_channels, out_channels, heads
         self.initial_bandwidth = bandwidth
         self.gat = GATv2Weights(in_channels, out_channels, heads)
-        self.lin = nn.Linear(in_channels, out_channels, bias=False)
+        self.lin = Linear(in_channels, out_channels, bias=False)
         self.log_bandwidth = nn.Parameter(torch.empty(()))
         self.reset_parameters()
 

@@ -40,6 +40,7 @@ from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, 
 from mtpgo.models.ekf import process_noise
 from mtpgo.models.motion import motion_model_class
 from mtpgo.models.network import GraphGRUCell, temporal_attention
+from mtpgo.models.onednn import Linear
 from mtpgo.models.solvers import get_solver
 from mtpgo.scene import FEATURE_DIM, KINEMATICS
 
@@ -79,7 +80,7 @@ class Encoder(nn.Module):
         hid = config.hidden
         self.cell = GraphGRUCell(FEATURE_DIM, hid, config.gnn_layers, config.heads, config.bandwidth)
         self.h0 = nn.Parameter(torch.empty(hid).uniform_(-1e-2, 1e-2))
-        self.mixture = nn.Linear(hid, config.components)
+        self.mixture = Linear(hid, config.components)
 
     def forward(self, x: Tensor, hist_mask: Tensor, pos: Tensor, slots: DenseSlots) -> tuple[Tensor, Tensor]:
         """``(enc, pi)`` of the history on dense padded scene graphs (shapes in the class docstring)."""
@@ -126,13 +127,13 @@ class Decoder(nn.Module):
         hid, m = config.hidden, config.components
         self.components = m
         self.att_scale = 1.0 / math.sqrt(hid)
-        self.embed = nn.Linear(_NUM_KIN * m, hid)
-        self.query = nn.Linear(2 * hid, hid)
-        self.key = nn.Linear(hid, hid)
-        self.combine = nn.Linear(2 * hid, hid)
+        self.embed = Linear(_NUM_KIN * m, hid)
+        self.query = Linear(2 * hid, hid)
+        self.key = Linear(hid, hid)
+        self.combine = Linear(2 * hid, hid)
         self.cell = GraphGRUCell(hid, hid, config.gnn_layers, config.heads, config.bandwidth)
-        self.trunk = nn.Linear(hid, hid)
-        self.head = nn.Linear(hid, 5 * m)  # u1, u2, sigma1, sigma2, rho per component: separate units
+        self.trunk = Linear(hid, hid)
+        self.head = Linear(hid, 5 * m)  # u1, u2, sigma1, sigma2, rho per component: separate units
         self.dropout = nn.Dropout(config.dropout)
 
     def keys(self, enc: Tensor) -> Tensor:

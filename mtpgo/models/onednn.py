@@ -1,0 +1,101 @@
+"""The network's linear layers with their matrix products on oneDNN, where the compiled kernels apply.
+
+torch's CPU matrix product calls MKL, which runs its generic AVX2 kernels on processors other than
+Intel's (the AMD EPYC of this project's machines among them); oneDNN, which torch ships as
+``mkldnn``, picks its kernels by instruction set: a (1200, 64) x (64, 192) product, one thread,
+86 -> 184 GFLOP/s (docs/speed.md). A oneDNN call costs about 20 us against MKL's 3 us, so only products
+of at least :data:`MIN_ROWS` rows take it.
+
+:class:`Linear` is ``nn.Linear`` (same parameters and checkpoints) whose product is
+``torch.ops.mtpgo.mm_nt``, an op with its autograd formula (both gradients are oneDNN products too)
+and its shapes for ``torch.compile``, where compilation is on (``MTPGO_COMPILE``), for float32 on
+CPU, when torch has oneDNN, and not while tracing: exported graphs and the test suite keep
+``F.linear``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Final
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from typing_extensions import override
+
+from mtpgo.models.compiled import compile_enabled, exporting
+
+__all__ = ["MIN_ROWS", "Linear", "available", "linear", "mm_nt"]
+
+MIN_ROWS: Final[int] = 256  # below, MKL's cheaper call wins (one scene: 9 agents, 8 components)
+
+
+# read once: dynamo does not trace torch.backends.mkldnn.is_available (a graph break per call)
+_AVAILABLE: Final[bool] = torch.backends.mkldnn.is_available() and hasattr(
+    torch.ops.mkldnn, "_linear_pointwise"
+)
+
+
+def available() -> bool:
+    """Whether this torch has oneDNN's linear op on CPU."""
+    return _AVAILABLE
+
+
+def _plain(t: Tensor) -> Tensor:
+    """``t`` if it is row- or column-major, else a row-major copy (oneDNN is slow on other strides)."""
+    rows, cols = t.shape
+    if t.stride() in ((cols, 1), (1, rows)):
+        return t
+    return t.contiguous()
+
+
+@torch.library.custom_op("mtpgo::mm_nt", mutates_args=())
+def mm_nt(a: Tensor, b: Tensor) -> Tensor:
+    """``a @ b.T`` of a (M, K) and b (N, K), float32 on CPU, by oneDNN: (M, N)."""
+    out: Tensor = torch.ops.mkldnn._linear_pointwise(_plain(a), _plain(b), None, "none", [], "")
+    return out
+
+
+@mm_nt.register_fake
+def _(a: Tensor, b: Tensor) -> Tensor:
+    return a.new_empty((a.shape[0], b.shape[0]))
+
+
+def _setup_context(ctx: Any, inputs: tuple[Tensor, Tensor], output: Tensor) -> None:  # noqa: ARG001
+    ctx.save_for_backward(*inputs)
+
+
+def _backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
+    a, b = ctx.saved_tensors
+    grad_a = mm_nt(grad, b.t()) if ctx.needs_input_grad[0] else None
+    grad_b = mm_nt(grad.t(), a.t()) if ctx.needs_input_grad[1] else None
+    return grad_a, grad_b
+
+
+mm_nt.register_autograd(_backward, setup_context=_setup_context)
+
+
+def _applies(x: Tensor, weight: Tensor) -> bool:
+    if x.dtype != torch.float32 or weight.dtype != torch.float32 or x.device.type != "cpu":
+        return False
+    if x.numel() < MIN_ROWS * x.shape[-1]:
+        return False
+    if torch.compiler.is_compiling():
+        return available()
+    return compile_enabled() and not exporting() and available()
+
+
+def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    """``F.linear(x, weight, bias)``, the product on oneDNN where that applies (see the module)."""
+    if not _applies(x, weight):
+        return F.linear(x, weight, bias)
+    product: Tensor = mm_nt(x.reshape(-1, x.shape[-1]), weight)
+    out = product.view(*x.shape[:-1], weight.shape[0])
+    return out if bias is None else out + bias
+
+
+class Linear(nn.Linear):
+    """``nn.Linear`` computed by :func:`linear`."""
+
+    @override
+    def forward(self, x: Tensor) -> Tensor:
+        return linear(x, self.weight, self.bias)
