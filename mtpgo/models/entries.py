@@ -9,8 +9,8 @@ solver step, Jacobian and covariance update into loops along them, and products 
 (the orientation models' Jacobian has 5 non-zeros of 16). ST's RK4 step and EKF update at 9600 agent
 components, forward and backward: 13.4 -> 2.0 ms (docs/speed.md).
 
-The classes support ``+``, multiplication by a float and :meth:`Matrix.matmul`, so the
-Runge-Kutta stages of :mod:`mtpgo.models.solvers` run on them unchanged. Eager and exported graphs keep
+The classes support ``+``, multiplication by a float and :meth:`Matrix.matmul`, so the one
+Runge-Kutta stage loop of :mod:`mtpgo.models.solvers` runs on them as on tensors. Eager and exported graphs keep
 the (..., S, S) tensors: there one batched product is one operation, here it is up to S^3.
 """
 
@@ -21,7 +21,7 @@ from collections.abc import Iterable, Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["Entry", "Matrix", "Vector", "sandwich"]
+__all__ = ["Entry", "Matrix", "Vector", "add", "mul", "sandwich"]
 
 Entry = Tensor | float
 """A tensor over the leading dimensions, or a constant (``0.0`` is a structural zero)."""
