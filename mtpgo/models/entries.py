@@ -10,8 +10,8 @@ solver step, Jacobian and covariance update into loops along them, and products 
 components, forward and backward: 13.4 -> 2.0 ms (docs/speed.md).
 
 The classes support ``+``, multiplication by a float and :meth:`Matrix.matmul`, so the one
-Runge-Kutta stage loop of :mod:`mtpgo.models.solvers` runs on them as on tensors. Eager and exported graphs keep
-the (..., S, S) tensors: there one batched product is one operation, here it is up to S^3.
+Runge-Kutta stage loop of :mod:`mtpgo.models.solvers` runs on them as on tensors. Eager and exported
+graphs keep the (..., S, S) tensors: there one batched product is one operation, here up to S^3.
 """
 
 from __future__ import annotations
