@@ -27,7 +27,7 @@ from typing import Any, Final, Generic, ParamSpec, TypeVar
 import torch
 from torch import Tensor
 
-__all__ = ["COMPILE_ENV", "Compiled", "compile_enabled", "exporting", "small_matmul"]
+__all__ = ["COMPILE_ENV", "Compiled", "compile_enabled", "exporting", "kernels_apply", "small_matmul"]
 
 logger = logging.getLogger(__name__)
 
@@ -64,6 +64,15 @@ def exporting() -> bool:
     # torch.jit.is_tracing is public but unannotated and not in torch.jit.__all__
     tracing = torch.jit.is_tracing()  # type: ignore[attr-defined, no-untyped-call]
     return bool(tracing or torch.onnx.is_in_onnx_export())
+
+
+def kernels_apply() -> bool:
+    """Whether the hand-written kernels (C++ attention, oneDNN products) replace the tensor formulas.
+
+    Inside a compiled region, or eagerly with compilation on; never while tracing for export (the
+    ONNX graphs keep the formulas) nor with ``MTPGO_COMPILE`` off (the test suite, the service's default).
+    """
+    return torch.compiler.is_compiling() or (compile_enabled() and not exporting())
 
 
 def _tracing() -> bool:

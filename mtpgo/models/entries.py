@@ -93,9 +93,6 @@ class Vector:
     def __len__(self) -> int:
         return len(self.items)
 
-    def __getitem__(self, i: int) -> Entry:
-        return self.items[i]
-
     def at(self, i: int) -> Tensor:
         """Entry ``i``, which must be a tensor (states are; derivatives may hold constants)."""
         e = self.items[i]

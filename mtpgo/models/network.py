@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mtpgo.models import native
-from mtpgo.models.compiled import Compiled, compile_enabled, exporting
+from mtpgo.models.compiled import Compiled, kernels_apply
 from mtpgo.models.dense import DenseGraph, gatv2_scores
 from mtpgo.models.onednn import Linear
 
@@ -159,12 +159,10 @@ class GATPlus(nn.Module):
 def _native_attention() -> native.AttendOp | None:
     """The C++ attention (:mod:`mtpgo.models.native`) where the compiled kernels apply.
 
-    Not while tracing (the ONNX export sees the tensor formulas), not with ``MTPGO_COMPILE`` off; inside
-    a compiled region, if it was loaded before (the encoder's input gates run eagerly first).
+    Where :func:`~mtpgo.models.compiled.kernels_apply`; inside a compiled region if it was loaded
+    before (the encoder's input gates run eagerly first).
     """
-    if torch.compiler.is_compiling():
-        return native.attend_op()
-    return None if exporting() or not compile_enabled() else native.attend_op()
+    return native.attend_op() if kernels_apply() else None
 
 
 class GNN(nn.Module):

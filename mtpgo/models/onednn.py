@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from typing_extensions import override
 
-from mtpgo.models.compiled import compile_enabled, exporting
+from mtpgo.models.compiled import kernels_apply
 
 __all__ = ["MIN_ROWS", "Linear", "available", "linear", "mm_nt"]
 
@@ -77,11 +77,7 @@ mm_nt.register_autograd(_backward, setup_context=_setup_context)
 def _applies(x: Tensor, weight: Tensor) -> bool:
     if x.dtype != torch.float32 or weight.dtype != torch.float32 or x.device.type != "cpu":
         return False
-    if x.numel() < MIN_ROWS * x.shape[-1]:
-        return False
-    if torch.compiler.is_compiling():
-        return available()
-    return compile_enabled() and not exporting() and available()
+    return x.numel() >= MIN_ROWS * x.shape[-1] and available() and kernels_apply()
 
 
 def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:

@@ -23,7 +23,7 @@ from typing_extensions import override
 
 from mtpgo.models.compiled import Compiled
 from mtpgo.models.ekf import covariance_update, reference_jacobian
-from mtpgo.models.entries import Matrix, Vector, add, sandwich
+from mtpgo.models.entries import Matrix, Vector, sandwich
 from mtpgo.models.motion.implied import Implied
 from mtpgo.models.solvers import RungeKuttaSolver, Solver, Tableau, rk_step_entries
 from mtpgo.scene import KINEMATICS
@@ -183,8 +183,11 @@ class MotionModel(nn.Module):
 
     # --- dynamics --------------------------------------------------------------------------------------
     def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
-        """The vector field :math:`f(x, u; s)`, shape (..., S)."""
-        raise NotImplementedError
+        """The vector field :math:`f(x, u; s)`, shape (..., S) (from :meth:`entries` where written so)."""
+        if not self.has_entries:
+            raise NotImplementedError
+        f, _ = self.entries(Vector.of(state), u[..., 0], u[..., 1], tuple(static.unbind(-1)))
+        return f.tensor(state)
 
     def state_jacobian(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
         r"""Closed-form :math:`\partial f / \partial x`, shape (..., S, S) (``J[..., i, j] = df_i/dx_j``)."""
@@ -283,23 +286,16 @@ class MotionModel(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         r""":meth:`_propagate_closed` on :mod:`mtpgo.models.entries`: the same formulas, other layout.
 
-        The noise :math:`G Q G^\top` with :math:`G = \Delta t\,E` (:meth:`noise_gain`) adds
-        :math:`\Delta t^2 Q` at the two :attr:`input_states`.
+        The gain :math:`G = \Delta t\,E` is :meth:`noise_gain`'s, as constants.
         """
         u1, u2 = u.unbind(-1)
         params = tuple(static.unbind(-1))
         x_next, jac = rk_step_entries(
             lambda s: self.entries(s, u1, u2, params), Vector.of(state), dt, tableau
         )
-        spread = sandwich(jac, Matrix.symmetric(cov))
-        i, j = (self.state_names.index(name) for name in self.input_states)
-        h2 = dt * dt
-        noise = {(i, i): h2 * q[..., 0, 0], (j, j): h2 * q[..., 1, 1], (i, j): h2 * q[..., 0, 1]}
-        noise[j, i] = noise[i, j]
-        rows = [
-            [add(e, noise.get((r, c), 0.0)) for c, e in enumerate(row)] for r, row in enumerate(spread.rows)
-        ]
-        return x_next.tensor(state), Matrix(rows).tensor(cov)
+        gain = Matrix([[dt if name == s else 0.0 for s in self.input_states] for name in self.state_names])
+        out = sandwich(jac, Matrix.symmetric(cov)) + sandwich(gain, Matrix.symmetric(q))
+        return x_next.tensor(state), out.tensor(cov)
 
     def propagate(
         self,

@@ -100,10 +100,6 @@ class TurnRateAcceleration(MotionModel):
     accelerates: ClassVar[bool] = True
 
     @override
-    def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
-        return self.derivative_and_jacobian(state, u, static)[0]
-
-    @override
     def entries(
         self, state: Vector, u1: Tensor, u2: Tensor, static: tuple[Tensor, ...]
     ) -> tuple[Vector, Matrix]:

@@ -177,10 +177,6 @@ class NeuralODEModel(MotionModel):
             raise ValueError(f"{self.name} with t0-relative fields needs the t0 kinematics")
         return torch.stack([kin[..., i] for i in self.relative_kinematics], dim=-1)
 
-    @override
-    def derivative(self, state: Tensor, u: Tensor, static: Tensor) -> Tensor:
-        return self.derivative_and_jacobian(state, u, static)[0]
-
 
 class FirstOrderNODE(NeuralODEModel):
     r"""NODE1: learned first-order dynamics of the position.
