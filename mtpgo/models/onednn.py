@@ -67,8 +67,22 @@ def _setup_context(ctx: Any, inputs: tuple[Tensor, Tensor], output: Tensor) -> N
 def _backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
     a, b = ctx.saved_tensors
     grad_a = mm_nt(grad, b.t()) if ctx.needs_input_grad[0] else None
-    grad_b = mm_nt(grad.t(), a.t()) if ctx.needs_input_grad[1] else None
+    grad_b = _weight_grad(grad, a) if ctx.needs_input_grad[1] else None
     return grad_a, grad_b
+
+
+def _weight_grad(grad: Tensor, a: Tensor) -> Tensor:
+    """``grad.T @ a`` of a (M, N) and a (M, K): (N, K).
+
+    oneDNN copies its first operand to row-major, which a transposed (M, x) operand is not; the product
+    is taken in whichever order copies the narrower of the two (a transposed copy of a (1200, 192)
+    gradient took 125 us, as long as the product itself).
+    """
+    if a.shape[1] < grad.shape[1]:
+        product: Tensor = mm_nt(a.t(), grad.t())
+        return product.t()
+    out: Tensor = mm_nt(grad.t(), a.t())
+    return out
 
 
 mm_nt.register_autograd(_backward, setup_context=_setup_context)

@@ -13,14 +13,16 @@ pytestmark = pytest.mark.skipif(not onednn.available(), reason="this torch has n
 ROWS = onednn.MIN_ROWS + 44
 
 
-def operands(seed: int) -> tuple[Tensor, Tensor]:
+def operands(seed: int, outputs: int = 40) -> tuple[Tensor, Tensor]:
     gen = torch.Generator().manual_seed(seed)
-    return torch.randn(ROWS, 24, generator=gen), torch.randn(40, 24, generator=gen)
+    return torch.randn(ROWS, 24, generator=gen), torch.randn(outputs, 24, generator=gen)
 
 
+# 40 outputs: the weight's gradient is taken transposed (the inputs are narrower), 16: as it is
+@pytest.mark.parametrize("outputs", [40, 16])
 @pytest.mark.parametrize("layout", ["rows", "columns", "sliced", "expanded"])
-def test_product_and_gradients_equal_torch_for_any_strides(layout: str) -> None:
-    a, b = operands(0)
+def test_product_and_gradients_equal_torch_for_any_strides(layout: str, outputs: int) -> None:
+    a, b = operands(0, outputs)
     if layout == "columns":
         a = a.t().contiguous().t()
     elif layout == "sliced":
