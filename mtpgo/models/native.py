@@ -1,4 +1,4 @@
-"""The GATv2 attention of the dense GAT+ layers as a C++ kernel (``gatv2.cpp``), built on first use.
+"""The GATv2 attention of the dense GAT+ layers and the NODE fields as C++ kernels, built on first use.
 
 Inside a compiled training step, inductor's backward of the attention logits wrote the
 (S, A, A, heads, C) gradient of the pre-activation to memory and read it back once per reduction:
@@ -8,15 +8,20 @@ per scene) were a dozen more small kernels. ``gatv2.cpp`` computes the logits, t
 aggregation of one scene at a time in cache, and its backward recomputes each pair's pre-activation
 and accumulates all gradients in one pass over the scene's pairs.
 
-The ops ``torch.ops.mtpgo.gatv2_attend`` and ``torch.ops.mtpgo.gatv2_attend_backward`` are registered
+The NODE1/NODE2 fields (``fields.cpp``, :func:`field_op`): inside a compiled training step each
+evaluation of a field's MLP (value and gradient, 3 -> 16 -> 16 -> 1) was about ten matrix products of
+(N M, 16) operands and as many elementwise kernels, forward and backward; the kernel computes a
+block of rows at a time with each hidden unit one SIMD vector over the rows.
+
+The ops ``torch.ops.mtpgo.gatv2_attend``, ``mtpgo.mlp_field`` and their backward ops are registered
 with PyTorch's dispatcher together with their shapes (a fake implementation) and the autograd formula,
 so they run eagerly and inside ``torch.compile``'d regions (inductor calls them as extern kernels).
 :func:`attend_op` builds the extension with ``torch.utils.cpp_extension`` (a C++ compiler and ninja)
 into torch's extension folder (``TORCH_EXTENSIONS_DIR``; by default under the user's cache), once per
-source, CPU instruction set, torch and Python version (about 25 s), and loads it; where that fails it
-logs once and returns ``None``, and the GAT+ layers keep their tensor formulas. Builders take turns
-under an ``flock`` (released by the system when a process dies), so the lock file that a killed
-build leaves behind, on which torch would wait forever, is removed.
+source, CPU instruction set, torch and Python version (about 40 s), and loads it; where that fails it
+logs once and returns ``None``, and the GAT+ layers and the fields keep their tensor formulas.
+Builders take turns under an ``flock`` (released by the system when a process dies), so the lock
+file that a killed build leaves behind, on which torch would wait forever, is removed.
 """
 
 from __future__ import annotations
@@ -37,19 +42,26 @@ from typing import Any, Final
 import torch
 from torch import Tensor
 
-__all__ = ["AttendOp", "attend_op", "build_directory"]
+__all__ = ["AttendOp", "FieldOp", "attend_op", "build_directory", "field_op"]
 
 logger = logging.getLogger(__name__)
 
-_SOURCE: Final[str] = "gatv2.cpp"
-# compiler flags per instruction set torch dispatches to (the generated loops are vectorised over C)
+# one extension: the attention (gatv2.cpp) and the NODE fields (fields.cpp)
+_SOURCES: Final[tuple[str, ...]] = ("gatv2.cpp", "fields.cpp")
+# compiler flags per instruction set torch dispatches to (the attention's loops are vectorised over C;
+# the fields use at::vec, whose implementation the CPU_CAPABILITY macro picks, as in torch's kernels)
 _ISA_FLAGS: Final[dict[str, list[str]]] = {
-    "AVX512": ["-mavx512f", "-mavx512vl", "-mavx512bw", "-mavx512dq", "-mfma"],
-    "AVX2": ["-mavx2", "-mfma"],
+    "AVX512": ["-mavx512f", "-mavx512vl", "-mavx512bw", "-mavx512dq", "-mfma", "-DCPU_CAPABILITY_AVX512"],
+    "AVX2": ["-mavx2", "-mfma", "-DCPU_CAPABILITY_AVX2"],
 }
 
 # (x_l, x_r, weight, mask, w_edge, att, negative_slope) -> (S, A, C), as GATPlus.forward's attention
 AttendOp = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, float], Tensor]
+
+
+# (z, w1, b1, w2, b2, w3, c, wrt) -> value (R,), gradient (R, wrt): ScalarMLP.value_and_grad of an MLP
+# with two hidden layers (weights w1, w2 and biases b1, b2; the output layer's weight w3 and bias c)
+FieldOp = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, int], tuple[Tensor, Tensor]]
 
 
 class _State:
@@ -76,6 +88,11 @@ def attend_op() -> AttendOp | None:
     return _State.op
 
 
+def field_op() -> FieldOp | None:
+    """The NODE fields' kernel, loaded with the attention's (:func:`attend_op`); ``None`` if that failed."""
+    return _field if attend_op() is not None else None
+
+
 def build_directory() -> tuple[Path, list[str]]:
     """The extension's build folder in torch's extension folder, and its compiler flags.
 
@@ -85,14 +102,18 @@ def build_directory() -> tuple[Path, list[str]]:
 
     isa = torch.backends.cpu.get_cpu_capability()
     flags = ["-O3", "-fopenmp-simd", "-ffp-contract=fast", *_ISA_FLAGS.get(isa, [])]
-    key = [_source().read_bytes(), " ".join(flags).encode(), torch.__version__.encode()]
+    key = [
+        *(source.read_bytes() for source in _sources()),
+        " ".join(flags).encode(),
+        torch.__version__.encode(),
+    ]
     digest = hashlib.sha256(b"\0".join([*key, sys.version.encode()])).hexdigest()
     root = os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root()
     return Path(root) / f"mtpgo_gatv2_{isa.lower()}_{digest[:12]}", flags
 
 
-def _source() -> Traversable:
-    return resources.files("mtpgo.models").joinpath(_SOURCE)
+def _sources() -> list[Traversable]:
+    return [resources.files("mtpgo.models").joinpath(name) for name in _SOURCES]
 
 
 def _load() -> None:
@@ -104,13 +125,15 @@ def _load() -> None:
 
         os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
     build.mkdir(parents=True, exist_ok=True)
-    with resources.as_file(_source()) as path, _exclusive(build / "mtpgo.lock"):
+    with contextlib.ExitStack() as stack:
+        paths = [stack.enter_context(resources.as_file(source)) for source in _sources()]
+        stack.enter_context(_exclusive(build / "mtpgo.lock"))
         # torch's own lock file is left behind by a build that was killed, and torch then waits for it
         # forever; every build holds the lock above, so holding it means that file is stale
         (build / "lock").unlink(missing_ok=True)
         cpp_extension.load(
             name=build.name,
-            sources=[str(Path(path))],
+            sources=[str(Path(path)) for path in paths],
             extra_cflags=flags,
             build_directory=str(build),
             is_python_module=False,
@@ -139,8 +162,48 @@ def _attend(
     return out
 
 
+def _field(
+    z: Tensor, w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor, w3: Tensor, c: Tensor, wrt: int
+) -> tuple[Tensor, Tensor]:
+    value, grad = torch.ops.mtpgo.mlp_field.default(z, w1, b1, w2, b2, w3, c, wrt)
+    return value, grad
+
+
 def _register() -> None:
-    """Shapes and the autograd formula of the ops (the attention weights are saved, not differentiated)."""
+    """Shapes and the autograd formulas of the ops."""
+    _register_attention()
+    _register_field()
+
+
+def _register_field() -> None:
+    @torch.library.register_fake("mtpgo::mlp_field")  # type: ignore[untyped-decorator]
+    def _field_fake(
+        z: Tensor, _w1: Tensor, _b1: Tensor, _w2: Tensor, _b2: Tensor, _w3: Tensor, _c: Tensor, wrt: int
+    ) -> tuple[Tensor, Tensor]:
+        return z.new_empty(z.shape[0]), z.new_empty(z.shape[0], wrt)
+
+    @torch.library.register_fake("mtpgo::mlp_field_backward")  # type: ignore[untyped-decorator]
+    def _field_backward_fake(_gv: Tensor, _gg: Tensor, *inputs: Tensor) -> tuple[Tensor, ...]:
+        return tuple(torch.empty_like(t) for t in inputs)
+
+    def setup_context(ctx: Any, inputs: tuple[Any, ...], output: tuple[Tensor, Tensor]) -> None:  # noqa: ARG001
+        *tensors, wrt = inputs
+        ctx.save_for_backward(*tensors)
+        ctx.wrt = wrt
+
+    def backward(ctx: Any, grad_value: Tensor | None, grad_grad: Tensor | None) -> tuple[Tensor | None, ...]:
+        z, *params = ctx.saved_tensors
+        rows = z.shape[0]
+        grad_value = z.new_zeros(rows) if grad_value is None else grad_value
+        grad_grad = z.new_zeros(rows, ctx.wrt) if grad_grad is None else grad_grad
+        grads = torch.ops.mtpgo.mlp_field_backward.default(grad_value, grad_grad, z, *params)
+        return (*grads, None)
+
+    torch.library.register_autograd("mtpgo::mlp_field", backward, setup_context=setup_context)
+
+
+def _register_attention() -> None:
+    """The attention weights are saved, not differentiated."""
 
     @torch.library.register_fake("mtpgo::gatv2_attend")  # type: ignore[untyped-decorator]
     def _attend_fake(

@@ -10,6 +10,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from typing_extensions import override
 
+from mtpgo.models import native
+from mtpgo.models.compiled import kernels_apply
 from mtpgo.models.entries import Entry, Matrix, Vector
 from mtpgo.models.motion._tensor import safe_atan2
 from mtpgo.models.motion.base import MotionModel
@@ -57,7 +59,27 @@ class ScalarMLP(nn.Module):
         return out.squeeze(-1)
 
     def value_and_grad(self, z: Tensor, wrt: int) -> tuple[Tensor, Tensor]:
-        """Value (...,) and gradient (..., wrt) with respect to the first ``wrt`` inputs of ``z`` (..., d)."""
+        """Value (...,) and gradient (..., wrt) with respect to the first ``wrt`` inputs of ``z`` (..., d).
+
+        Where the compiled kernels apply, an MLP of two hidden layers takes the C++ kernel
+        (:mod:`mtpgo.models.native`, the same formulas a row at a time).
+        """
+        kernel = self._kernel(z)
+        if kernel is not None:
+            first, second = self.hidden
+            assert isinstance(first, nn.Linear) and isinstance(second, nn.Linear)
+            rows = z.reshape(-1, z.shape[-1])
+            value, grad = kernel(
+                rows,
+                first.weight,
+                first.bias,
+                second.weight,
+                second.bias,
+                self.out.weight,
+                self.out.bias,
+                wrt,
+            )
+            return value.view(z.shape[:-1]), grad.view(*z.shape[:-1], wrt)
         h = z
         pre: list[Tensor] = []
         for layer in self.hidden:
@@ -70,6 +92,11 @@ class ScalarMLP(nn.Module):
             assert isinstance(layer, nn.Linear)
             grad = (grad * torch.exp(torch.clamp(a, max=0.0))) @ layer.weight  # ELU'(a) = exp(min(a, 0))
         return value, grad[..., :wrt]
+
+    def _kernel(self, z: Tensor) -> native.FieldOp | None:
+        if len(self.hidden) != 2 or z.device.type != "cpu" or z.dtype not in (torch.float32, torch.float64):
+            return None
+        return native.field_op() if kernels_apply() else None
 
 
 class NeuralODEModel(MotionModel):
