@@ -1,6 +1,6 @@
 """The C++ GATv2 attention (:mod:`mtpgo.models.native`) against the GAT+ layer's tensor formulas.
 
-It builds the extension (about 25 s on a cold cache; a C++ compiler is needed, as for inductor).
+It builds the extension (about 40 s on a cold cache; a C++ compiler is needed, as for inductor).
 Inside compiled rollout steps it is compared by tests/models/test_compiled.py (slow).
 """
 

@@ -104,3 +104,18 @@ def test_tracing_for_export_sees_the_formulas(monkeypatch: pytest.MonkeyPatch) -
         assert not any(k.startswith("mtpgo::") for k in kinds), kinds
         for got, want in zip(traced(z), mlp.value_and_grad(z, 2), strict=True):
             torch.testing.assert_close(got, want)
+
+
+def test_torch_func_transforms_take_the_formulas(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the autodiff Jacobians (ModelConfig.jacobian = "autodiff") vmap a jacrev over the fields
+    mlp = ScalarMLP(3, 16).double()
+    z = torch.randn(6, 3, dtype=torch.float64)
+
+    def jacobians() -> Tensor:
+        jac: Tensor = torch.func.vmap(torch.func.jacrev(lambda row: mlp.value_and_grad(row, 2)[1]))(z)
+        return jac
+
+    monkeypatch.setenv(COMPILE_ENV, "1")
+    fused = jacobians()
+    monkeypatch.setenv(COMPILE_ENV, "0")
+    torch.testing.assert_close(fused, jacobians())

@@ -96,6 +96,10 @@ class ScalarMLP(nn.Module):
     def _kernel(self, z: Tensor) -> native.FieldOp | None:
         if len(self.hidden) != 2 or z.device.type != "cpu" or z.dtype not in (torch.float32, torch.float64):
             return None
+        # not under torch.func's transforms (the autodiff Jacobians' vmap and jacrev): the op has no
+        # batching rule
+        if torch._C._are_functorch_transforms_active():
+            return None
         return native.field_op() if kernels_apply() else None
 
 
