@@ -109,7 +109,7 @@ def build_directory() -> tuple[Path, list[str]]:
     ]
     digest = hashlib.sha256(b"\0".join([*key, sys.version.encode()])).hexdigest()
     root = os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root()
-    return Path(root) / f"mtpgo_gatv2_{isa.lower()}_{digest[:12]}", flags
+    return Path(root) / f"mtpgo_native_{isa.lower()}_{digest[:12]}", flags
 
 
 def _sources() -> list[Traversable]:

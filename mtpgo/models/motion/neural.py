@@ -62,7 +62,7 @@ class ScalarMLP(nn.Module):
         """Value (...,) and gradient (..., wrt) with respect to the first ``wrt`` inputs of ``z`` (..., d).
 
         Where the compiled kernels apply, an MLP of two hidden layers takes the C++ kernel
-        (:mod:`mtpgo.models.native`, the same formulas a row at a time).
+        (:mod:`mtpgo.models.native`, the same formulas a block of rows at a time).
         """
         kernel = self._kernel(z)
         if kernel is not None:
