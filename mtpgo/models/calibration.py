@@ -14,20 +14,23 @@ grow more than large ones), :math:`g_k > 0` widens it; :math:`g_k = 0` is a plai
 are never touched and the temperature keeps the order of the weights, so the top component, and with
 it ADE, FDE and MR, are the same before and after.
 
-:func:`fit_calibration` fits in two stages on one split (the validation split after training):
-:math:`T` and a first :math:`s_k` by minimising the ANLL (:mod:`mtpgo.models.metrics`'s definition) of
-the raw predictions with L-BFGS over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`,
-then, with that :math:`T`, :math:`(s_k, g_k)` per step so that the mixture's 50 % and 95 %
-highest-density regions hold about 50 % and 95 % of the true positions, within bands, at the lowest
-ANLL that allows (:func:`mtpgo.models.coverage_fit.fit_coverage`). The second stage may spend at
-most half of the first stage's ANLL gain over the raw mixture: where it spends more, the result is
-the largest blend :math:`w` of the two, :math:`\log s_k = (1 - w) \log s^{(1)}_k + w \log s^{(2)}_k`,
-:math:`g_k = w g^{(2)}_k`, that keeps that budget (bisection on :math:`w`; :math:`w = 0` is the first
-stage); where the fit's agents come from several sites, the cost is judged at its one-sided 90 % bound
-over them (:data:`SITE_Z`). If the first stage does not beat the raw ANLL, the identity is the
-result. :math:`T` stays within :math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded
-fit of a weak model drives :math:`T` to :math:`10^7`, where float32 weights tie and the top component
-(so the ADE) could change.
+:func:`fit_calibration` fits in two stages on one split (the validation split after training): :math:`T`
+and a first :math:`s_k` by minimising the ANLL (:mod:`mtpgo.models.metrics`'s definition) of the raw
+predictions with L-BFGS over :math:`\log s_k` and :math:`\log T = \log(T_{max}) \tanh(\theta)`, then,
+with that :math:`T`, :math:`(s_k, g_k)` per step so that the mixture's 50 % and 95 % highest-density
+regions hold about 50 % and 95 % of the true positions, within bands, at the lowest ANLL that allows
+(:func:`mtpgo.models.coverage_fit.fit_coverage`). Where steps stay outside the 50 % band at that
+:math:`T`, the search is repeated at :math:`T` times (or divided by) :data:`TEMPERATURE_FACTORS` in
+turn, towards a flatter mixture where the 50 % regions hold too much (its tails are heavier for the same
+95 % region), and the fit with the most steps within both bands that keeps the ANLL budget below wins
+(then the lower ANLL). The second stage may spend at most half of the first stage's ANLL gain over the
+raw mixture: where it spends more, the result is the largest blend :math:`w` of the two, :math:`\log s_k
+= (1 - w) \log s^{(1)}_k + w \log s^{(2)}_k`, :math:`g_k = w g^{(2)}_k` (and :math:`\log T` alike), that
+keeps that budget (bisection on :math:`w`; :math:`w = 0` is the first stage); where the fit's agents
+come from several sites, the cost is judged at its one-sided 90 % bound over them (:data:`SITE_Z`). If
+the first stage does not beat the raw ANLL, the identity is the result. :math:`T` stays within
+:math:`[1/T_{max}, T_{max}]` (:data:`MAX_TEMPERATURE`): an unbounded fit of a weak model drives
+:math:`T` to :math:`10^7`, where float32 weights tie and the top component (so the ADE) could change.
 
 A checkpoint stores the result (:meth:`Calibration.to_dict`, plain types, versioned; version 1, the
 scale-only form of earlier checkpoints, reads with :math:`g_k = 0`); a checkpoint without it loads
@@ -36,15 +39,19 @@ with :meth:`Calibration.identity`.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import torch
 from torch import Tensor
 
 from mtpgo.models.losses import mixture_nll
+
+if TYPE_CHECKING:
+    from mtpgo.models.coverage_fit import CoverageFit
 
 __all__ = [
     "ANLL_METHOD",
@@ -71,6 +78,11 @@ BLEND_BISECTIONS: Final[int] = 10  # resolution 1/1024 of the blend between the 
 # standard error over sites): a few large errors make a model's ANLL move between site draws
 SITE_Z: Final[float] = 1.2816
 _MAX_RHO2: Final[float] = 1.0 - 1e-6  # correlation² a log-determinant is computed with at most
+# where the coverage stage at stage one's T leaves steps outside the 50 % band: factors on that T
+# tried in turn (towards a flatter mixture where the 50 % regions hold too much, a sharper one where
+# too little), each with a coverage search of its own
+TEMPERATURE_FACTORS: Final[tuple[float, ...]] = (1.5, 2.25, 3.375)
+_LOG_T_MAX: Final[float] = math.log(MAX_TEMPERATURE)
 
 
 @dataclass(frozen=True)
@@ -287,6 +299,63 @@ def _fit_anll(
     return (t_max * torch.tanh(theta)).detach(), log_s.detach()
 
 
+class _StageTwo:
+    """A coverage-stage fit at the temperature ``exp(log_t)``, blended towards stage one (weight w)."""
+
+    def __init__(
+        self,
+        log_t: Tensor,
+        fit: CoverageFit,
+        every: tuple[Tensor, Tensor, Tensor, Tensor, Tensor],
+        stage_one: tuple[Tensor, Tensor, Tensor],
+        site: Tensor | None,
+        allowed: float,
+    ) -> None:
+        self.log_t, self.fit, self.every, self.site, self.allowed = log_t, fit, every, site, allowed
+        self.one_log_t, self.one_log_s, self.one = stage_one  # the last: each agent's ANLL at stage one
+
+    def blend(self, weight: float) -> tuple[Tensor, Tensor, Tensor]:
+        """(log scale, size exponent, log T) at ``weight``: 0 is stage one, 1 this fit."""
+        scale = self.one_log_s + weight * (self.fit.log_scale - self.one_log_s)
+        return scale, weight * self.fit.size_exponent, self.one_log_t + weight * (self.log_t - self.one_log_t)
+
+    def agents(self, weight: float) -> Tensor:
+        """Each agent's ANLL at blend ``weight``."""
+        pi, mean, cov, target, mask = self.every
+        scale, size, log_t = self.blend(weight)
+        with torch.no_grad():
+            new = transform_cov(cov, scale, size, self.fit.ref_log_det)
+            return agent_nll(temper(pi, log_t), mean, new, target, mask)
+
+    def within(self, weight: float) -> bool:
+        """Whether the cost over stage one at ``weight`` keeps the budget (at its bound over sites)."""
+        cost = self.agents(weight) - self.one
+        if not bool(torch.isfinite(cost).all()):
+            return False
+        return float(cost.mean()) + SITE_Z * site_error(cost, self.site) <= self.allowed
+
+    @functools.cached_property
+    def whole(self) -> tuple[bool, int, int, float]:
+        """(within the budget, steps within both bands, bands met in all, -ANLL) of the whole fit."""
+        met = [m for m in self.fit.facts.get("bands_met", ()) if m is not None]
+        return self.within(1.0), sum(m == 2 for m in met), sum(met), -float(self.agents(1.0).mean())
+
+    def direction(self) -> int:
+        """Which way to move T: +1 (flatter) where the 50 % region holds too much, -1 too little.
+
+        Counted over the steps within the 95 % band alone; 0 where none misses (or the fit does not say).
+        """
+        facts = self.fit.facts
+        pairs = zip(facts.get("bands_met", ()), facts.get("held_50", ()), strict=False)
+        signs = [1 if held > 0.5 else -1 for met, held in pairs if met == 1 and held is not None]
+        return (sum(signs) > 0) - (sum(signs) < 0)
+
+    def summary(self) -> dict[str, Any]:
+        within, both, _, anll = self.whole
+        temperature = float(self.log_t.exp())
+        return {"temperature": temperature, "both_bands": both, "within_budget": within, "anll": -anll}
+
+
 def fit_calibration(
     predictions: Iterable[tuple[Tensor, Tensor, Tensor, Tensor, Tensor]],
     facts: Mapping[str, Any] | None = None,
@@ -346,29 +415,33 @@ def fit_calibration(
     )
     if not coverage:
         return stage_one
-    fit = fit_coverage(tempered, *every[1:], log_s)
     _, mean, cov, target, mask = every
-    facts = dict(fit.facts)
-
     # the coverage stage may spend at most half of stage one's ANLL gain over raw: at the edge of the
     # raw ANLL on the fit's sites it can end up worse than raw on others
     allowed = 0.5 * (before - anll_fit)
+    one = agent_nll(tempered, mean, transform_cov(cov, log_s), target, mask)  # stage one, per agent
 
-    def blend(weight: float) -> tuple[Tensor, Tensor]:  # (log scale, size exponent): stage one -> two
-        return log_s + weight * (fit.log_scale - log_s), weight * fit.size_exponent
+    def stage_two(log_tc: Tensor) -> _StageTwo:
+        fit = fit_coverage(temper(every[0], log_tc), *every[1:], log_s)
+        return _StageTwo(log_tc, fit, every, (log_t, log_s, one), site, allowed)
 
-    def agents(weight: float) -> Tensor:  # each agent's ANLL at blend weight
-        with torch.no_grad():
-            scale, size = blend(weight)
-            return agent_nll(tempered, mean, transform_cov(cov, scale, size, fit.ref_log_det), target, mask)
-
-    one = agents(0.0)  # stage one
-
-    def within(weight: float) -> bool:
-        cost = agents(weight) - one
-        if not bool(torch.isfinite(cost).all()):
-            return False
-        return float(cost.mean()) + SITE_Z * site_error(cost, site) <= allowed
+    # stage one's T first; where steps miss the 50 % band at T, a T further in the direction that
+    # moves their 50 % region (a flatter mixture has heavier tails: its 50 % region holds less at the
+    # same 95 % region)
+    tried = [stage_two(log_t)]
+    direction = tried[0].direction()
+    for factor in TEMPERATURE_FACTORS if direction else ():
+        log_tc = (log_t + direction * math.log(factor)).clamp(-_LOG_T_MAX, _LOG_T_MAX)
+        if bool(log_tc == tried[-1].log_t):  # at the bound already
+            break
+        tried.append(stage_two(log_tc))
+        if tried[-1].direction() != direction:  # none misses any more, or past the best
+            break
+    chosen = max(tried, key=lambda t: t.whole)
+    fit, within, agents = chosen.fit, chosen.within, chosen.agents
+    facts = dict(fit.facts)
+    if len(tried) > 1:
+        facts["temperatures"] = [t.summary() for t in tried]
 
     weight = 1.0
     if not within(weight):
@@ -380,11 +453,11 @@ def fit_calibration(
     facts["blend"] = weight
     if site is not None:
         facts["sites"] = int(torch.unique(site).numel())
-    scale, size = blend(weight)
+    scale, size, log_tw = chosen.blend(weight)
     anll_cov = float(agents(weight).mean())
     if weight > 0.0:
         return Calibration(
-            tuple(float(v) for v in scale.exp()), temperature, CALIBRATION_METHOD,
+            tuple(float(v) for v in scale.exp()), float(log_tw.exp()), CALIBRATION_METHOD,
             record | {"anll_after": anll_cov, "anll_after_stage_one": anll_fit, "coverage_fit": facts},
             size_exponent=tuple(float(g) for g in size),
             ref_log_det=tuple(float(v) for v in fit.ref_log_det),

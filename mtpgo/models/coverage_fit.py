@@ -8,19 +8,20 @@ the lowest ANLL that allows. The HPD level of the truth is :func:`mtpgo.models.u
 (exact for one component, else its seeded Monte Carlo, with the same draws for every candidate, so the
 search is deterministic).
 
-Steps are independent (a step's coverage and its share of the ANLL depend on its own covariances
-only), so every step is searched at once. For each :math:`g_k` of a grid over [-1, 0.5], then about
-the best at ever finer steps: the ANLL-optimal :math:`\log s_k` (golden section); if a coverage lies
-outside its band there, a bisection moves :math:`\log s_k` towards the band (both coverages grow with
-:math:`s_k`) to the nearest point where the coverages that were too high (or too low) are back within
-it. Both points are candidates: one within both bands beats one within the 95 % band alone, and the
-lower ANLL share decides between two of a kind; a step that no candidate brings within the 95 % band
-keeps the ANLL stage's scale and :math:`g_k = 0` (the candidate nearest the bands can cost much:
-round/2xi-rk4's 50 % region at 0.2 s came no nearer than 0.10 to its band, at 0.25 of ANLL). A grid,
-not a bisection on :math:`g_k`: the 50 % coverage is not monotone in it (any error in the sizes' spread
-makes the pooled errors heavier-tailed than the mixture; a mixture heavier-tailed than the errors needs
-:math:`g_k < 0` too). A step with fewer than :data:`MIN_STEP_AGENTS` observed agents keeps the ANLL
-stage's scale and :math:`g_k = 0` as well.
+The weights' temperature is the caller's (:func:`~mtpgo.models.calibration.fit_calibration` tries
+several where a step's 50 % region stays outside its band). Steps are independent (a step's coverage and
+its share of the ANLL depend on its own covariances only), so every step is searched at once. For each
+:math:`g_k` of a grid over [-1, 0.5], then about the best at ever finer steps: the ANLL-optimal
+:math:`\log s_k` (golden section); if a coverage lies outside its band there, a bisection moves
+:math:`\log s_k` towards the band (both coverages grow with :math:`s_k`) to the nearest point where the
+coverages that were too high (or too low) are back within it. Both points are candidates: one within
+both bands beats one within the 95 % band alone, and the lower ANLL share decides between two of a kind;
+a step that no candidate brings within the 95 % band keeps the ANLL stage's scale and :math:`g_k = 0`
+(the candidate nearest the bands can cost much: round/2xi-rk4's 50 % region at 0.2 s came no nearer than
+0.10 to its band, at 0.25 of ANLL). A grid, not a bisection on :math:`g_k`: the 50 % coverage is not
+monotone in it (any error in the sizes' spread makes the pooled errors heavier-tailed than the mixture;
+a mixture heavier-tailed than the errors needs :math:`g_k < 0` too). A step with fewer than
+:data:`MIN_STEP_AGENTS` observed agents keeps the ANLL stage's scale and :math:`g_k = 0` as well.
 
 Why bands and not the levels themselves: the ANLL share of a step is about quadratic in
 :math:`\log s_k` near its optimum, so holding a level exactly where the optimum lies just outside its
@@ -53,9 +54,11 @@ COVERAGE_FIT_SEED: Final[int] = 0
 MIN_STEP_AGENTS: Final[int] = 100
 INNER_LEVEL, OUTER_LEVEL = 0.95, 0.5
 # the coverages the fit brings each step within: the issue's targets (92-98 %, 45-55 %) less a margin
-# for the shift between site draws (about 0.01-0.03 in docs/calibration.md)
+# for the shift between site draws (docs/calibration.md): the 50 % region's coverage has a standard
+# deviation of 0.06-0.08 over sites, so 40 fit sites against 20 others differ by about 0.02 (one
+# standard error); at 47-53 % the ANLL put round/uc-rk4 at 0.53 and its unseen sites held 0.55-0.58
 INNER_BAND: Final[tuple[float, float]] = (0.94, 0.96)
-OUTER_BAND: Final[tuple[float, float]] = (0.47, 0.53)
+OUTER_BAND: Final[tuple[float, float]] = (0.48, 0.52)
 COARSE_SIZES: Final[tuple[float, ...]] = tuple(i / 4 for i in range(-4, 3))  # g grid over [-1, 0.5], then
 FINE_STEPS: Final[tuple[float, ...]] = (0.125, 0.0625, 0.03125)  # best +- each in turn
 SCALE_RANGE: Final[float] = math.log(100.0)  # log s searched within the ANLL stage's +- this
@@ -190,4 +193,7 @@ def fit_coverage(
     size = torch.where(searched, best_g, torch.zeros_like(log_scale))
     log_s = torch.where(searched, best_s, log_scale)
     facts["bands_met"] = [int(v) if ok else None for v, ok in zip(best_met, searched, strict=True)]
+    held = coverages(log_s, size)
+    for name, values in zip(("held_50", "held_95"), held, strict=True):
+        facts[name] = [round(float(v), 4) if ok else None for v, ok in zip(values, searched, strict=True)]
     return CoverageFit(log_s, size, ref, facts)

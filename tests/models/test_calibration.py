@@ -312,3 +312,61 @@ def test_site_error_is_the_standard_error_of_site_means() -> None:
     values, site = means.repeat_interleave(7), torch.arange(5).repeat_interleave(7)
     assert site_error(values, site) == pytest.approx(float(means.std() / math.sqrt(5)))
     assert site_error(values, torch.zeros(35, dtype=torch.long)) == 0.0 and site_error(values, None) == 0.0
+
+
+def _temperature_stage(monkeypatch: pytest.MonkeyPatch, best: float) -> list[float]:
+    """A coverage stage whose 50 % regions are right only for weights as flat as temperature ``best``.
+
+    Stage one's scales, no size exponent; it reads the temperature of the weights it is given off their
+    top weight (two components, raw weights 0.9 / 0.1) and returns the list of those it saw.
+    """
+    import mtpgo.models.coverage_fit as coverage_fit
+
+    seen: list[float] = []
+
+    def fake(pi: torch.Tensor, *args: torch.Tensor) -> coverage_fit.CoverageFit:
+        log_s = args[-1]
+        top = float(pi[0].max())  # = 1 / (1 + (1/9)^(1/T))
+        seen.append(math.log(1 / 9) / math.log(1 / top - 1))
+        h, zeros = len(log_s), torch.zeros(len(log_s), dtype=log_s.dtype)
+        off = seen[-1] / best
+        met, held = (2, 0.5) if abs(math.log(off)) < 0.2 else (1, 0.5 + 0.05 * (1 if off < 1 else -1))
+        facts = {"bands_met": [met] * h, "held_50": [held] * h}
+        return coverage_fit.CoverageFit(log_s, zeros, zeros, facts)
+
+    monkeypatch.setattr(coverage_fit, "fit_coverage", fake)
+    return seen
+
+
+def _two_components(n: int, seed: int) -> _Batch:
+    gen = torch.Generator().manual_seed(seed)
+    pi = torch.tensor([[0.9, 0.1]]).expand(n, 2)
+    mean = torch.stack([torch.zeros(n, 2, 2), torch.full((n, 2, 2), 3.0)], 1)
+    cov = torch.eye(2).expand(n, 2, 2, 2, 2).clone()
+    pick = torch.rand(n, generator=gen) < 0.25
+    target = torch.randn(n, 2, 2, generator=gen) + torch.where(pick, 3.0, 0.0)[:, None, None]
+    return [(pi, mean, cov, target, torch.ones(n, 2, dtype=torch.bool))]
+
+
+@pytest.mark.parametrize("how", ["flatter", "sharper", "already"])
+def test_the_coverage_stage_moves_the_temperature_where_the_50_percent_region_misses(
+    monkeypatch: pytest.MonkeyPatch, how: str
+) -> None:
+    """Stage one's T first; then T x 1.5, 2.25, ... (or / them) until the 50 % regions are met."""
+    from mtpgo.models.calibration import TEMPERATURE_FACTORS
+
+    batch = _two_components(3000, seed=2)
+    one = fit_calibration(batch, coverage=False).temperature
+    factor = {"flatter": TEMPERATURE_FACTORS[1], "sharper": 1 / TEMPERATURE_FACTORS[0], "already": 1.0}[how]
+    seen = _temperature_stage(monkeypatch, one * factor)
+    cal = fit_calibration(batch)
+    assert seen[0] == pytest.approx(one, rel=1e-4)
+    assert cal.temperature == pytest.approx(one * factor, rel=1e-4)
+    tried = cal.fitted_on["coverage_fit"].get("temperatures")
+    if how == "already":
+        assert len(seen) == 1 and tried is None
+        return
+    expected = [one * f for f in ((1.0, 1.5, 2.25) if how == "flatter" else (1.0, 1 / 1.5))]
+    assert seen == pytest.approx(expected, rel=1e-4)
+    assert [t["temperature"] for t in tried] == pytest.approx(expected, rel=1e-4)
+    assert [t["both_bands"] for t in tried] == [0] * (len(expected) - 1) + [2]
