@@ -13,6 +13,9 @@ evaluation of a field's MLP (value and gradient, 3 -> 16 -> 16 -> 1) was about t
 (N M, 16) operands and as many elementwise kernels, forward and backward; the kernel computes a
 block of rows at a time with each hidden unit one SIMD vector over the rows.
 
+``transpose.cpp`` (:func:`transpose_op`) is a row-major copy of a matrix's transpose, 16 x 16 blocks
+through SIMD registers, for the first operand of :mod:`mtpgo.models.onednn`'s weight gradients.
+
 The ops ``torch.ops.mtpgo.gatv2_attend``, ``mtpgo.mlp_field`` and their backward ops are registered
 with PyTorch's dispatcher together with their shapes (a fake implementation) and the autograd formula,
 so they run eagerly and inside ``torch.compile``'d regions (inductor calls them as extern kernels).
@@ -42,12 +45,13 @@ from typing import Any, Final
 import torch
 from torch import Tensor
 
-__all__ = ["AttendOp", "FieldOp", "attend_op", "build_directory", "field_op"]
+__all__ = ["AttendOp", "FieldOp", "attend_op", "build_directory", "field_op", "transpose_op"]
 
 logger = logging.getLogger(__name__)
 
-# one extension: the attention (gatv2.cpp) and the NODE fields (fields.cpp)
-_SOURCES: Final[tuple[str, ...]] = ("gatv2.cpp", "fields.cpp")
+# one extension: the attention (gatv2.cpp), the NODE fields (fields.cpp) and a transposing copy
+# (transpose.cpp, for the oneDNN products' weight gradients)
+_SOURCES: Final[tuple[str, ...]] = ("gatv2.cpp", "fields.cpp", "transpose.cpp")
 # compiler flags per instruction set torch dispatches to (the attention's loops are vectorised over C;
 # the fields use at::vec, whose implementation the CPU_CAPABILITY macro picks, as in torch's kernels)
 _ISA_FLAGS: Final[dict[str, list[str]]] = {
@@ -91,6 +95,16 @@ def attend_op() -> AttendOp | None:
 def field_op() -> FieldOp | None:
     """The NODE fields' kernel, loaded with the attention's (:func:`attend_op`); ``None`` if that failed."""
     return _field if attend_op() is not None else None
+
+
+def transpose_op() -> Callable[[Tensor], Tensor] | None:
+    """A row-major copy of a float32 matrix's transpose, loaded with the attention's; ``None`` if not."""
+    return _transposed if attend_op() is not None else None
+
+
+def _transposed(x: Tensor) -> Tensor:
+    out: Tensor = torch.ops.mtpgo.transposed.default(x)
+    return out
 
 
 def build_directory() -> tuple[Path, list[str]]:
@@ -173,6 +187,10 @@ def _register() -> None:
     """Shapes and the autograd formulas of the ops."""
     _register_attention()
     _register_field()
+
+    @torch.library.register_fake("mtpgo::transposed")  # type: ignore[untyped-decorator]
+    def _transposed_fake(x: Tensor) -> Tensor:
+        return x.new_empty(x.shape[1], x.shape[0])
 
 
 def _register_field() -> None:

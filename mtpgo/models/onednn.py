@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from typing_extensions import override
 
+from mtpgo.models import native
 from mtpgo.models.compiled import kernels_apply
 
 __all__ = ["MIN_ROWS", "Linear", "available", "linear", "mm_nt"]
@@ -48,10 +49,23 @@ def _plain(t: Tensor) -> Tensor:
     return t.contiguous()
 
 
+def _row_major(t: Tensor) -> Tensor:
+    """``t`` as a row-major matrix, as oneDNN wants its first operand.
+
+    oneDNN would copy a column-major one with torch's strided copy; the C++ transpose
+    (:func:`mtpgo.models.native.transpose_op`) is faster.
+    """
+    rows, cols = t.shape
+    if t.stride() == (cols, 1):
+        return t
+    transpose = native.transpose_op() if t.stride() == (1, rows) else None
+    return t.contiguous() if transpose is None else transpose(t.t())
+
+
 @torch.library.custom_op("mtpgo::mm_nt", mutates_args=())
 def mm_nt(a: Tensor, b: Tensor) -> Tensor:
     """``a @ b.T`` of a (M, K) and b (N, K), float32 on CPU, by oneDNN: (M, N)."""
-    out: Tensor = torch.ops.mkldnn._linear_pointwise(_plain(a), _plain(b), None, "none", [], "")
+    out: Tensor = torch.ops.mkldnn._linear_pointwise(_row_major(a), _plain(b), None, "none", [], "")
     return out
 
 

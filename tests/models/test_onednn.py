@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 import torch
 from torch import Tensor, nn
 
-from mtpgo.models import onednn
+from mtpgo.models import native, onednn
 from mtpgo.models.compiled import COMPILE_ENV
 
 pytestmark = pytest.mark.skipif(not onednn.available(), reason="this torch has no oneDNN")
@@ -37,6 +39,35 @@ def test_product_and_gradients_equal_torch_for_any_strides(layout: str, outputs:
     want = torch.autograd.grad(a @ b.t(), (a, b), grad)
     for g, w in zip(got, want, strict=True):
         torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.skipif(shutil.which("c++") is None, reason="no C++ compiler")
+@pytest.mark.parametrize("shape", [(300, 24), (37, 5), (16, 16), (1, 40), (40, 1), (0, 3)])
+def test_the_transposing_copy_equals_torchs(shape: tuple[int, int]) -> None:
+    transpose = native.transpose_op()
+    assert transpose is not None
+    x = torch.randn(*shape)
+    assert torch.equal(transpose(x), x.t().contiguous())
+    strided = torch.randn(shape[0], 2 * shape[1])[:, ::2]  # rows of stride 2: copied first
+    assert torch.equal(transpose(strided), strided.t().contiguous())
+
+
+@pytest.mark.skipif(shutil.which("c++") is None, reason="no C++ compiler")
+def test_a_column_major_first_operand_is_transposed_by_the_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    transpose = native.transpose_op()
+    assert transpose is not None
+    seen: list[tuple[int, ...]] = []
+
+    def spy(x: Tensor) -> Tensor:
+        seen.append(tuple(x.shape))
+        return transpose(x)
+
+    monkeypatch.setattr(native, "transpose_op", lambda: spy)
+    a, b = operands(3)
+    torch.testing.assert_close(onednn.mm_nt(a, b), a @ b.t())
+    assert seen == []  # row-major: as it is
+    torch.testing.assert_close(onednn.mm_nt(a.t().contiguous().t(), b), a @ b.t())
+    assert seen == [(24, ROWS)]
 
 
 def _calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
