@@ -13,8 +13,8 @@ evaluation of a field's MLP (value and gradient, 3 -> 16 -> 16 -> 1) was about t
 (N M, 16) operands and as many elementwise kernels, forward and backward; the kernel computes a
 block of rows at a time with each hidden unit one SIMD vector over the rows.
 
-``transpose.cpp`` (:func:`transpose_op`) is a row-major copy of a matrix's transpose, 16 x 16 blocks
-through SIMD registers, for the first operand of :mod:`mtpgo.models.onednn`'s weight gradients.
+``onednn.cpp`` is :func:`mtpgo.models.onednn.mm_nt`'s product without Python per call, its first
+operand transposed in 16 x 16 blocks through SIMD registers where it is column-major.
 
 The ops ``torch.ops.mtpgo.gatv2_attend``, ``mtpgo.mlp_field`` and their backward ops are registered
 with PyTorch's dispatcher together with their shapes (a fake implementation) and the autograd formula,
@@ -45,13 +45,12 @@ from typing import Any, Final
 import torch
 from torch import Tensor
 
-__all__ = ["AttendOp", "FieldOp", "attend_op", "build_directory", "field_op", "transpose_op"]
+__all__ = ["AttendOp", "FieldOp", "attend_op", "build_directory", "field_op"]
 
 logger = logging.getLogger(__name__)
 
-# one extension: the attention (gatv2.cpp), the NODE fields (fields.cpp) and a transposing copy
-# (transpose.cpp, for the oneDNN products' weight gradients)
-_SOURCES: Final[tuple[str, ...]] = ("gatv2.cpp", "fields.cpp", "transpose.cpp")
+# one extension: the attention (gatv2.cpp), the NODE fields (fields.cpp), the oneDNN product (onednn.cpp)
+_SOURCES: Final[tuple[str, ...]] = ("gatv2.cpp", "fields.cpp", "onednn.cpp")
 # compiler flags per instruction set torch dispatches to (the attention's loops are vectorised over C;
 # the fields use at::vec, whose implementation the CPU_CAPABILITY macro picks, as in torch's kernels)
 _ISA_FLAGS: Final[dict[str, list[str]]] = {
@@ -95,16 +94,6 @@ def attend_op() -> AttendOp | None:
 def field_op() -> FieldOp | None:
     """The NODE fields' kernel, loaded with the attention's (:func:`attend_op`); ``None`` if that failed."""
     return _field if attend_op() is not None else None
-
-
-def transpose_op() -> Callable[[Tensor], Tensor] | None:
-    """A row-major copy of a float32 matrix's transpose, loaded with the attention's; ``None`` if not."""
-    return _transposed if attend_op() is not None else None
-
-
-def _transposed(x: Tensor) -> Tensor:
-    out: Tensor = torch.ops.mtpgo.transposed.default(x)
-    return out
 
 
 def build_directory() -> tuple[Path, list[str]]:
@@ -185,8 +174,11 @@ def _field(
 
 def _register() -> None:
     """Shapes and the autograd formulas of the ops."""
+    from mtpgo.models import onednn
+
     _register_attention()
     _register_field()
+    onednn.register_native()
 
     @torch.library.register_fake("mtpgo::transposed")  # type: ignore[untyped-decorator]
     def _transposed_fake(x: Tensor) -> Tensor:

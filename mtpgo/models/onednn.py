@@ -6,11 +6,11 @@ Intel's (the AMD EPYC of this project's machines among them); oneDNN, which torc
 86 -> 184 GFLOP/s (docs/speed.md). A oneDNN call costs about 20 us against MKL's 3 us, so only products
 of at least :data:`MIN_ROWS` rows take it.
 
-:class:`Linear` is ``nn.Linear`` (same parameters and checkpoints) whose product is
-``torch.ops.mtpgo.mm_nt``, an op with its autograd formula (both gradients are oneDNN products too)
-and its shapes for ``torch.compile``, where compilation is on (``MTPGO_COMPILE``), for float32 on
-CPU, when torch has oneDNN, and not while tracing: exported graphs and the test suite keep
-``F.linear``.
+:class:`Linear` is ``nn.Linear`` (same parameters and checkpoints) whose product is :func:`mm_nt`, an op
+with its autograd formula (both gradients are oneDNN products too) and its shapes for ``torch.compile``
+(in C++ where :mod:`mtpgo.models.native` builds its extension, else in Python), where compilation is on
+(``MTPGO_COMPILE``), for float32 on CPU, when torch has oneDNN, and not while tracing: exported graphs
+and the test suite keep ``F.linear``.
 """
 
 from __future__ import annotations
@@ -49,29 +49,29 @@ def _plain(t: Tensor) -> Tensor:
     return t.contiguous()
 
 
-def _row_major(t: Tensor) -> Tensor:
-    """``t`` as a row-major matrix, as oneDNN wants its first operand.
-
-    oneDNN would copy a column-major one with torch's strided copy; the C++ transpose
-    (:func:`mtpgo.models.native.transpose_op`) is faster.
-    """
-    rows, cols = t.shape
-    if t.stride() == (cols, 1):
-        return t
-    transpose = native.transpose_op() if t.stride() == (1, rows) else None
-    return t.contiguous() if transpose is None else transpose(t.t())
-
-
 @torch.library.custom_op("mtpgo::mm_nt", mutates_args=())
-def mm_nt(a: Tensor, b: Tensor) -> Tensor:
-    """``a @ b.T`` of a (M, K) and b (N, K), float32 on CPU, by oneDNN: (M, N)."""
-    out: Tensor = torch.ops.mkldnn._linear_pointwise(_row_major(a), _plain(b), None, "none", [], "")
+def _mm_nt_python(a: Tensor, b: Tensor) -> Tensor:
+    """:func:`mm_nt` where the C++ extension is not built: oneDNN copies a column-major ``a`` itself."""
+    out: Tensor = torch.ops.mkldnn._linear_pointwise(_plain(a), _plain(b), None, "none", [], "")
     return out
 
 
-@mm_nt.register_fake
+@_mm_nt_python.register_fake
 def _(a: Tensor, b: Tensor) -> Tensor:
     return a.new_empty((a.shape[0], b.shape[0]))
+
+
+def mm_nt(a: Tensor, b: Tensor) -> Tensor:
+    """``a @ b.T`` of a (M, K) and b (N, K), float32 on CPU, by oneDNN: (M, N).
+
+    The C++ op (``onednn.cpp``: no Python per call, a column-major ``a`` transposed by SIMD tiles)
+    where :mod:`mtpgo.models.native`'s extension is built, else the Python op.
+    """
+    if native.attend_op() is not None:
+        out: Tensor = torch.ops.mtpgo.mm_nt_onednn.default(a, b)
+        return out
+    fallback: Tensor = _mm_nt_python(a, b)
+    return fallback
 
 
 def _setup_context(ctx: Any, inputs: tuple[Tensor, Tensor], output: Tensor) -> None:  # noqa: ARG001
@@ -88,9 +88,9 @@ def _backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
 def _weight_grad(grad: Tensor, a: Tensor) -> Tensor:
     """``grad.T @ a`` of a (M, N) and a (M, K): (N, K).
 
-    oneDNN copies its first operand to row-major, which a transposed (M, x) operand is not; the product
+    The first operand is copied to row-major, which a transposed (M, x) operand is not; the product
     is taken in whichever order copies the narrower of the two (a transposed copy of a (1200, 192)
-    gradient took 125 us, as long as the product itself).
+    gradient took 125 us, as long as the product itself, before the C++ transpose).
     """
     if a.shape[1] < grad.shape[1]:
         product: Tensor = mm_nt(a.t(), grad.t())
@@ -99,7 +99,17 @@ def _weight_grad(grad: Tensor, a: Tensor) -> Tensor:
     return out
 
 
-mm_nt.register_autograd(_backward, setup_context=_setup_context)
+_mm_nt_python.register_autograd(_backward, setup_context=_setup_context)
+
+
+def register_native() -> None:
+    """Shapes and the autograd formula of the C++ op (:mod:`mtpgo.models.native` calls it on loading)."""
+
+    @torch.library.register_fake("mtpgo::mm_nt_onednn")  # type: ignore[untyped-decorator]
+    def _native_fake(a: Tensor, b: Tensor) -> Tensor:
+        return a.new_empty((a.shape[0], b.shape[0]))
+
+    torch.library.register_autograd("mtpgo::mm_nt_onednn", _backward, setup_context=_setup_context)
 
 
 def _applies(x: Tensor, weight: Tensor) -> bool:

@@ -20,10 +20,20 @@ def operands(seed: int, outputs: int = 40) -> tuple[Tensor, Tensor]:
     return torch.randn(ROWS, 24, generator=gen), torch.randn(outputs, 24, generator=gen)
 
 
-# 40 outputs: the weight's gradient is taken transposed (the inputs are narrower), 16: as it is
+# 40 outputs: the weight's gradient is taken transposed (the inputs are narrower), 16: as it is;
+# the C++ op (where the extension is built) and the Python op
+@pytest.mark.parametrize("product", ["cpp", "python"])
 @pytest.mark.parametrize("outputs", [40, 16])
 @pytest.mark.parametrize("layout", ["rows", "columns", "sliced", "expanded"])
-def test_product_and_gradients_equal_torch_for_any_strides(layout: str, outputs: int) -> None:
+def test_product_and_gradients_equal_torch_for_any_strides(
+    layout: str, outputs: int, product: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if product == "python":
+        monkeypatch.setattr(native, "attend_op", lambda: None)
+    elif shutil.which("c++") is None:
+        pytest.skip("no C++ compiler")
+    else:
+        assert native.attend_op() is not None
     a, b = operands(0, outputs)
     if layout == "columns":
         a = a.t().contiguous().t()
@@ -44,30 +54,30 @@ def test_product_and_gradients_equal_torch_for_any_strides(layout: str, outputs:
 @pytest.mark.skipif(shutil.which("c++") is None, reason="no C++ compiler")
 @pytest.mark.parametrize("shape", [(300, 24), (37, 5), (16, 16), (1, 40), (40, 1), (0, 3)])
 def test_the_transposing_copy_equals_torchs(shape: tuple[int, int]) -> None:
-    transpose = native.transpose_op()
-    assert transpose is not None
+    assert native.attend_op() is not None  # the extension, built
     x = torch.randn(*shape)
-    assert torch.equal(transpose(x), x.t().contiguous())
+    assert torch.equal(torch.ops.mtpgo.transposed(x), x.t().contiguous())
     strided = torch.randn(shape[0], 2 * shape[1])[:, ::2]  # rows of stride 2: copied first
-    assert torch.equal(transpose(strided), strided.t().contiguous())
+    assert torch.equal(torch.ops.mtpgo.transposed(strided), strided.t().contiguous())
 
 
 @pytest.mark.skipif(shutil.which("c++") is None, reason="no C++ compiler")
-def test_a_column_major_first_operand_is_transposed_by_the_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
-    transpose = native.transpose_op()
-    assert transpose is not None
-    seen: list[tuple[int, ...]] = []
+def test_the_product_is_the_cpp_op_where_the_extension_is_built(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[int] = []
+    python_op = onednn._mm_nt_python
 
-    def spy(x: Tensor) -> Tensor:
-        seen.append(tuple(x.shape))
-        return transpose(x)
+    def spy(a: Tensor, b: Tensor) -> Tensor:
+        calls.append(a.shape[0])
+        return python_op(a, b)
 
-    monkeypatch.setattr(native, "transpose_op", lambda: spy)
+    monkeypatch.setattr(onednn, "_mm_nt_python", spy)
     a, b = operands(3)
+    assert native.attend_op() is not None
     torch.testing.assert_close(onednn.mm_nt(a, b), a @ b.t())
-    assert seen == []  # row-major: as it is
-    torch.testing.assert_close(onednn.mm_nt(a.t().contiguous().t(), b), a @ b.t())
-    assert seen == [(24, ROWS)]
+    assert calls == []
+    monkeypatch.setattr(native, "attend_op", lambda: None)  # not built: the Python op
+    torch.testing.assert_close(onednn.mm_nt(a, b), a @ b.t())
+    assert calls == [ROWS]
 
 
 def _calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
