@@ -327,9 +327,12 @@ class _StageTwo:
             new = transform_cov(cov, scale, size, self.fit.ref_log_det)
             return agent_nll(temper(pi, log_t), mean, new, target, mask)
 
-    def within(self, weight: float) -> bool:
-        """Whether the cost over stage one at ``weight`` keeps the budget (at its bound over sites)."""
-        cost = self.agents(weight) - self.one
+    def within(self, weight: float, agents: Tensor | None = None) -> bool:
+        """Whether the cost over stage one at ``weight`` keeps the budget (at its bound over sites).
+
+        ``agents``: each agent's ANLL at ``weight`` where the caller has it already.
+        """
+        cost = (self.agents(weight) if agents is None else agents) - self.one
         if not bool(torch.isfinite(cost).all()):
             return False
         return float(cost.mean()) + SITE_Z * site_error(cost, self.site) <= self.allowed
@@ -338,7 +341,8 @@ class _StageTwo:
     def whole(self) -> tuple[bool, int, int, float]:
         """(within the budget, steps within both bands, bands met in all, -ANLL) of the whole fit."""
         met = [m for m in self.fit.facts.get("bands_met", ()) if m is not None]
-        return self.within(1.0), sum(m == 2 for m in met), sum(met), -float(self.agents(1.0).mean())
+        agents = self.agents(1.0)
+        return self.within(1.0, agents), sum(m == 2 for m in met), sum(met), -float(agents.mean())
 
     def direction(self) -> int:
         """Which way to move T: +1 (flatter) where the 50 % region holds too much, -1 too little.

@@ -35,13 +35,14 @@ models' 50 % regions holding 0.58-0.60 at 1 s and 0.33-0.39 at 5 s with the 95 %
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final
 
 import torch
 from torch import Tensor
 
-from mtpgo.models.calibration import _even_share, log_det, step_nll, transform_cov
+from mtpgo.models.calibration import _even_share, log_det, transform_cov
 from mtpgo.models.uncertainty import HPD_SAMPLES, hpd_levels
 
 __all__ = ["COVERAGE_FIT_AGENTS", "COVERAGE_FIT_DRAWS", "CoverageFit", "fit_coverage"]
@@ -77,6 +78,31 @@ class CoverageFit:
     facts: dict[str, Any]
 
 
+def _step_nll(
+    pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor, ref: Tensor
+) -> Callable[[Tensor, Tensor], Tensor]:
+    """``(log s, g) -> step_nll(pi, mean, transform_cov(cov, log s, g, ref), target, mask)`` (H,).
+
+    :math:`P' = fP` has :math:`|P'| = f^2|P|` and Mahalanobis distance :math:`d^2 / f`, so both are
+    computed once for the raw covariances and a candidate costs one exp and one logsumexp (the golden
+    sections evaluate about a thousand; float64, as :func:`~mtpgo.models.calibration.step_nll`).
+    """
+    d = target[:, None] - mean  # (N, M, H, 2)
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    det = a * c - b * b
+    maha = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+    base = torch.log(pi.clamp_min(1e-30))[..., None] - math.log(2.0 * math.pi) - 0.5 * torch.log(det)
+    centred = log_det(cov) - ref  # what the size exponent multiplies (transform_cov)
+    share = mask / mask.sum(1, keepdim=True).clamp_min(1)  # each observed step's share of its agent
+
+    def nll(log_s: Tensor, size: Tensor) -> Tensor:
+        log_f = log_s + 0.5 * size * centred  # (N, M, H)
+        step = -torch.logsumexp(base - log_f - 0.5 * maha * torch.exp(-log_f), dim=1)  # (N, H)
+        return torch.where(mask, step * share, torch.zeros((), dtype=step.dtype)).mean(0)
+
+    return nll
+
+
 def _coverage(levels: Tensor, mask: Tensor, level: float) -> Tensor:
     """Per step (H,): the share of observed agents whose truth lies in the ``level`` HPD region."""
     return ((levels <= level) & mask).double().sum(0) / mask.double().sum(0).clamp_min(1)
@@ -95,8 +121,9 @@ def fit_coverage(
 ) -> CoverageFit:
     """Per-step ``(log s, g)`` within the 50 % and 95 % bands at the lowest ANLL (module docstring).
 
-    The search costs (7 + 6) x 11 Monte Carlo passes at most over ``agents`` x ``draws`` (about 5 min for a
-    25-step, 8-component model on one CPU thread).
+    The search costs (7 + 6) x 11 Monte Carlo passes at most over ``agents`` x ``draws`` (10 where the
+    bisection brings every moved step back; about 1.5 min for a 25-step, 8-component model on one CPU
+    thread).
 
     Args:
         pi: the tempered weights (N, M).
@@ -131,8 +158,7 @@ def fit_coverage(
         lam = hpd_levels(floats[0], floats[1], calibrated, floats[2], gen, draws)
         return _coverage(lam, mask, OUTER_LEVEL), _coverage(lam, mask, INNER_LEVEL)
 
-    def nll(log_s: Tensor, size: Tensor) -> Tensor:  # each step's ANLL share (H,)
-        return step_nll(pi, mean, transform_cov(cov, log_s, size, ref), target, mask)
+    nll = _step_nll(pi, mean, cov, target, mask, ref)  # each step's ANLL share (H,)
 
     def optimum(size: Tensor) -> Tensor:  # the ANLL-optimal log s per step (golden section)
         lo, hi = log_scale - SCALE_RANGE, log_scale + SCALE_RANGE
@@ -156,6 +182,7 @@ def fit_coverage(
         move = (wide ^ narrow) & searched  # one is too high and the other too low: s cannot fix it
         if move.any():
             near, far = start, start + torch.where(wide, -SCALE_RANGE, SCALE_RANGE)
+            at_far = torch.full_like(c50, math.nan), torch.full_like(c95, math.nan)  # coverages at far
             for _ in range(SCALE_STEPS):
                 mid = (near + far) / 2
                 m50, m95 = coverages(mid, size)
@@ -164,8 +191,15 @@ def fit_coverage(
                     (m50 >= OUTER_BAND[0]) & (m95 >= INNER_BAND[0]),
                 )  # fmt: skip
                 near, far = torch.where(back, near, mid), torch.where(back, mid, far)
+                at_far = torch.where(back, m50, at_far[0]), torch.where(back, m95, at_far[1])
             moved = torch.where(move, far, start)
-            found.append((moved, torch.where(move, met(*coverages(moved, size)), 0)))
+            if bool((move & at_far[0].isnan()).any()):  # never back: far is still the range's end
+                end50, end95 = coverages(moved, size)
+                at_far = (
+                    torch.where(at_far[0].isnan(), end50, at_far[0]),
+                    torch.where(at_far[1].isnan(), end95, at_far[1]),
+                )
+            found.append((moved, torch.where(move, met(*at_far), 0)))
         return found
 
     # the ANLL stage's scale (g = 0) unless a candidate meets the 95 % band, or both

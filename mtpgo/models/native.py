@@ -21,10 +21,11 @@ with PyTorch's dispatcher together with their shapes (a fake implementation) and
 so they run eagerly and inside ``torch.compile``'d regions (inductor calls them as extern kernels).
 :func:`attend_op` builds the extension with ``torch.utils.cpp_extension`` (a C++ compiler and ninja)
 into torch's extension folder (``TORCH_EXTENSIONS_DIR``; by default under the user's cache), once per
-source, CPU instruction set, torch and Python version (about 40 s), and loads it; where that fails it
-logs once and returns ``None``, and the GAT+ layers and the fields keep their tensor formulas.
-Builders take turns under an ``flock`` (released by the system when a process dies), so the lock
-file that a killed build leaves behind, on which torch would wait forever, is removed.
+source, CPU instruction set, torch and Python version (about 40 s; from copies of the sources in that
+folder, so that every checkout shares one build), and loads it; where that fails it logs once and
+returns ``None``, and the GAT+ layers and the fields keep their tensor formulas. Builders take turns
+under an ``flock`` (released by the system when a process dies), so the lock file that a killed build
+leaves behind, on which torch would wait forever, is removed.
 """
 
 from __future__ import annotations
@@ -128,21 +129,35 @@ def _load() -> None:
 
         os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
     build.mkdir(parents=True, exist_ok=True)
-    with contextlib.ExitStack() as stack:
-        paths = [stack.enter_context(resources.as_file(source)) for source in _sources()]
-        stack.enter_context(_exclusive(build / "mtpgo.lock"))
+    with _exclusive(build / "mtpgo.lock"):
         # torch's own lock file is left behind by a build that was killed, and torch then waits for it
         # forever; every build holds the lock above, so holding it means that file is stale
         (build / "lock").unlink(missing_ok=True)
         cpp_extension.load(
             name=build.name,
-            sources=[str(Path(path)) for path in paths],
+            sources=[str(path) for path in _copied_sources(build / "src")],
             extra_cflags=flags,
             build_directory=str(build),
             is_python_module=False,
         )
     _register()
     _State.op = _attend
+
+
+def _copied_sources(folder: Path) -> list[Path]:
+    """The sources copied into ``folder`` (rewritten only where they differ).
+
+    torch's build file names its sources by path: built from each checkout's own files, two checkouts
+    (a git worktree, an installed copy) rebuilt the shared folder for each other (~2 min each time).
+    """
+    folder.mkdir(exist_ok=True)
+    paths = []
+    for source in _sources():
+        path, text = folder / source.name, source.read_bytes()
+        if not path.is_file() or path.read_bytes() != text:
+            path.write_bytes(text)
+        paths.append(path)
+    return paths
 
 
 @contextlib.contextmanager

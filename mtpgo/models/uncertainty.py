@@ -101,19 +101,21 @@ def coverage_summary(uncertainty: dict[str, Any]) -> dict[str, float]:
 def _mc_levels(
     pi: Tensor, mean: Tensor, cov: Tensor, target: Tensor, generator: torch.Generator, samples: int
 ) -> Tensor:
-    """:func:`hpd_levels` of one chunk of agents: draws, then every component's density at each draw.
+    r""":func:`hpd_levels` of one chunk of agents: draws, then every component's density at each draw.
 
-    The per-component constants (inverse covariance, log normaliser plus log weight) are computed once
-    in float64; the (n, M, H, S) quadratic forms run in float32 (they only feed comparisons).
+    Each component's log density (log weight included) is a quadratic form in the point,
+    :math:`w \cdot (x^2, xy, y^2, x, y, 1)`, so all of them at all draws (and the truth) are one batched
+    product of (M, 6) coefficients and (6, S + 1) features per agent and step: one product instead of a
+    dozen (n, M, H, S) element-wise passes. The coefficients are computed in float64 about the mixture's
+    mean (small coordinates, so that float32 features lose nothing a comparison would feel); the
+    product and the densities run in float32 (they only feed comparisons).
     """
-    n = mean.shape[0]
+    n, m, h = mean.shape[:3]
     cov64 = cov.double()
     a, b, c = cov64[..., 0, 0], cov64[..., 0, 1], cov64[..., 1, 1]  # (n, M, H)
     det = a * c - b * b
-    log_norm = (
-        -_LOG_2PI - 0.5 * torch.log(det) + torch.log(pi.double().clamp_min(1e-300))[..., None]
-    ).float()
-    i11, i12, i22 = (c / det).float(), (-b / det).float(), (a / det).float()
+    log_norm = -_LOG_2PI - 0.5 * torch.log(det) + torch.log(pi.double().clamp_min(1e-300))[..., None]
+    i11, i12, i22 = c / det, -b / det, a / det
     l11 = a.sqrt()
     l21 = b / l11
     l22 = (c - l21 * l21).clamp_min(0).sqrt()
@@ -124,18 +126,26 @@ def _mc_levels(
     def pick(t: Tensor) -> Tensor:  # (n, M, H) -> (n, H, S) at the drawn components
         return t[rows, comp].transpose(1, 2)
 
-    mu = mean.double()
-    px = (pick(mu[..., 0]) + pick(l11) * z[:, None, :, 0]).float()  # (n, H, S)
-    py = (pick(mu[..., 1]) + pick(l21) * z[:, None, :, 0] + pick(l22) * z[:, None, :, 1]).float()
-    mx, my = mean[..., 0].float(), mean[..., 1].float()  # (n, M, H)
-
-    def log_density(x: Tensor, y: Tensor) -> Tensor:  # points (n, H, K) -> (n, H, K)
-        dx, dy = x[:, None] - mx[..., None], y[:, None] - my[..., None]  # (n, M, H, K)
-        quad = i11[..., None] * dx * dx + 2.0 * i12[..., None] * dx * dy + i22[..., None] * dy * dy
-        return torch.logsumexp(log_norm[..., None] - 0.5 * quad, dim=1)
-
-    tx, ty = target[..., 0:1].float(), target[..., 1:2].float()  # (n, H, 1)
-    return (log_density(px, py) > log_density(tx, ty)).double().mean(-1)
+    mu64 = mean.double()
+    centre = (pi.double()[..., None, None] * mu64).sum(1)  # (n, H, 2)
+    mu = mu64 - centre[:, None]
+    mx, my = mu[..., 0], mu[..., 1]
+    px = pick(mx) + pick(l11) * z[:, None, :, 0]  # (n, H, S)
+    py = pick(my) + pick(l21) * z[:, None, :, 0] + pick(l22) * z[:, None, :, 1]
+    # log N(p | mu, P) + log pi = w . (x^2, xy, y^2, x, y, 1), P^-1 = [[i11, i12], [i12, i22]]
+    gx, gy = i11 * mx + i12 * my, i12 * mx + i22 * my
+    coef = (-0.5 * i11, -i12, -0.5 * i22, gx, gy, log_norm - 0.5 * (mx * gx + my * gy))
+    w = torch.stack(coef, -1).permute(0, 2, 1, 3).reshape(n * h, m, 6).float()
+    truth = target.double() - centre
+    x = torch.cat([px, truth[..., 0:1]], -1).float()  # (n, H, S + 1): the draws, then the truth
+    y = torch.cat([py, truth[..., 1:2]], -1).float()
+    features = torch.stack([x * x, x * y, y * y, x, y, torch.ones_like(x)], 2)  # (n, H, 6, S + 1)
+    exponent = torch.bmm(w, features.reshape(n * h, 6, samples + 1))  # (n H, M, S + 1)
+    # densities relative to the truth's largest term: the truth's sum lies in [1, M]; a draw's may
+    # overflow to inf (far denser than the truth) or underflow to 0 (far less), both compare right
+    shift = exponent[..., -1:].amax(1, keepdim=True)
+    density = (exponent - shift).exp_().sum(1).reshape(n, h, samples + 1)
+    return (density[..., :-1] > density[..., -1:]).double().mean(-1)
 
 
 class UncertaintyAccumulator:

@@ -39,7 +39,7 @@ from mtpgo.data.cache import load_split
 from mtpgo.models.build import load_checkpoint
 from mtpgo.models.config import ModelConfig
 from mtpgo.paths import DEFAULT_STORE
-from mtpgo.training.calibrate import fit_model_calibration
+from mtpgo.training.calibrate import CALIBRATION_SCENES, fit_model_calibration
 from mtpgo.training.config import TrainConfig
 from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_evaluation
 from mtpgo.training.generalisation import evaluate_test_sets
@@ -73,6 +73,7 @@ class ReproduceOptions:
     epoch_scenes: int = 1024
     val_scenes: int = 256
     max_steps: int | None = None  # for tests: cap each training run
+    calibration_scenes: int | None = CALIBRATION_SCENES  # scenes each calibration is fitted on at most
     input_offset: bool = True  # ModelConfig.input_offset of the trainings
     epochs: int = 100  # epochs of epoch_scenes scenes each training plans at most (the budget may cut it)
     corpus: Path | None = None  # score each entry on this corpus's unseen and out-of-range test sets
@@ -248,7 +249,7 @@ def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) ->
     torch.set_num_threads(1)
     cache, split, label = data.calibration(entry.dataset)
     scenes = load_split(cache, entry.dataset, split, model.config.reads_context)
-    model.calibration = fit_model_calibration(model, scenes, label)
+    model.calibration = fit_model_calibration(model, scenes, label, max_scenes=opts.calibration_scenes)
     result = full_evaluation(model, data.test, "test", timing_scenes=opts.timing_scenes)
     if opts.corpus is not None:
         result["test_sets"] = evaluate_test_sets(model, opts.corpus, data.corpus, known=_known(data, result))

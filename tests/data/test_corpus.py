@@ -149,6 +149,7 @@ def test_tiny_corpus_end_to_end(
         val_scenes=16,
         epoch_scenes=32,
         timing_scenes=0,
+        calibration_scenes=64,  # the whole fit, on fewer agents
     )
     assert reproduce(opts) == 0
     for model_id in opts.entries:

@@ -125,3 +125,12 @@ def test_a_lock_left_by_a_killed_build_does_not_hang_the_next(
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert not (build / "lock").exists()
+
+
+def test_every_checkout_builds_from_the_same_copies_of_the_sources() -> None:
+    # torch's build file names its sources by path: a checkout's own paths made others rebuild
+    assert native.attend_op() is not None
+    build, _ = native.build_directory()
+    rules = (build / "build.ninja").read_text()
+    assert str(build / "src" / "gatv2.cpp") in rules
+    assert str(Path(native.__file__).parent) not in rules

@@ -61,16 +61,22 @@ def test_the_transposing_copy_equals_torchs(shape: tuple[int, int]) -> None:
     assert torch.equal(torch.ops.mtpgo.transposed(strided), strided.t().contiguous())
 
 
-@pytest.mark.skipif(shutil.which("c++") is None, reason="no C++ compiler")
-def test_the_product_is_the_cpp_op_where_the_extension_is_built(monkeypatch: pytest.MonkeyPatch) -> None:
+def _calls(monkeypatch: pytest.MonkeyPatch, name: str = "mm_nt") -> list[int]:
+    """The row counts of the calls of ``onednn.<name>`` from now on (the function still runs)."""
     calls: list[int] = []
-    python_op = onednn._mm_nt_python
+    product = getattr(onednn, name)
 
     def spy(a: Tensor, b: Tensor) -> Tensor:
         calls.append(a.shape[0])
-        return python_op(a, b)
+        return product(a, b)
 
-    monkeypatch.setattr(onednn, "_mm_nt_python", spy)
+    monkeypatch.setattr(onednn, name, spy)
+    return calls
+
+
+@pytest.mark.skipif(shutil.which("c++") is None, reason="no C++ compiler")
+def test_the_product_is_the_cpp_op_where_the_extension_is_built(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = _calls(monkeypatch, "_mm_nt_python")
     a, b = operands(3)
     assert native.attend_op() is not None
     torch.testing.assert_close(onednn.mm_nt(a, b), a @ b.t())
@@ -78,18 +84,6 @@ def test_the_product_is_the_cpp_op_where_the_extension_is_built(monkeypatch: pyt
     monkeypatch.setattr(native, "attend_op", lambda: None)  # not built: the Python op
     torch.testing.assert_close(onednn.mm_nt(a, b), a @ b.t())
     assert calls == [ROWS]
-
-
-def _calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    calls: list[int] = []
-    product = onednn.mm_nt
-
-    def spy(a: Tensor, b: Tensor) -> Tensor:
-        calls.append(a.shape[0])
-        return product(a, b)
-
-    monkeypatch.setattr(onednn, "mm_nt", spy)
-    return calls
 
 
 def test_linear_takes_onednn_only_where_it_applies(monkeypatch: pytest.MonkeyPatch) -> None:

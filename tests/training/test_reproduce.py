@@ -35,6 +35,7 @@ def test_reproduce_trains_evaluates_stores_and_reports(tmp_path: Path) -> None:
         epochs=2,
         max_steps=3,
         timing_scenes=3,
+        calibration_scenes=64,  # the whole fit, on fewer agents
         input_offset=False,
     )
     assert reproduce(opts) == 0
@@ -42,6 +43,7 @@ def test_reproduce_trains_evaluates_stores_and_reports(tmp_path: Path) -> None:
     assert learned["training"]["steps"] == 3 and learned["training"]["recipe"]["epochs"] == 2
     assert learned["training"]["train_config"]["model"]["input_offset"] is False
     assert learned["metrics"]["ade"] > 0 and learned["inference"]["scenes"] == 3
+    assert learned["calibration"]["fitted_on"]["scenes"] == 64
     assert (store / "round" / "cv-rk4.json").is_file() and (store / "round" / "2xi-rk4.pt").is_file()
     assert json.loads((store / "round" / "st-rk4.json").read_text())["training"]["steps"] == 3
     report = (docs / "results.md").read_text()
