@@ -93,7 +93,7 @@ def _step_nll(
     maha = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
     base = torch.log(pi.clamp_min(1e-30))[..., None] - math.log(2.0 * math.pi) - 0.5 * torch.log(det)
     centred = log_det(cov) - ref  # what the size exponent multiplies (transform_cov)
-    share = mask / mask.sum(1, keepdim=True).clamp_min(1)  # each observed step's share of its agent
+    share = mask.to(cov.dtype) / mask.sum(1, keepdim=True).clamp_min(1)  # a step's share of its agent
 
     def nll(log_s: Tensor, size: Tensor) -> Tensor:
         log_f = log_s + 0.5 * size * centred  # (N, M, H)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from mtpgo.models import coverage_fit
 from mtpgo.models.build import CheckpointError, build_model, load_checkpoint, save_checkpoint
 from mtpgo.models.calibration import (
     ANLL_METHOD,
@@ -16,6 +17,8 @@ from mtpgo.models.calibration import (
     apply_calibration,
     fit_calibration,
     log_det,
+    step_nll,
+    transform_cov,
 )
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.uncertainty import hpd_levels
@@ -185,7 +188,6 @@ def _unit_batch(n: int, stds: tuple[float, ...], seed: int) -> list[_Batch]:
 
 def _coverage_stage(monkeypatch: pytest.MonkeyPatch, shift: list[float], size: list[float]) -> None:
     """Replace the coverage stage by stage one's log scales + ``shift`` and size exponents ``size``."""
-    import mtpgo.models.coverage_fit as coverage_fit
 
     def fixed(*args: torch.Tensor) -> coverage_fit.CoverageFit:
         log_s = args[-1]
@@ -254,7 +256,6 @@ def _heavy_tailed(n: int, h: int, seed: int) -> _Batch:
 def test_the_coverage_stage_stops_at_its_bands_where_the_levels_cost_anll(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import mtpgo.models.coverage_fit as coverage_fit
     from mtpgo.models.calibration import step_nll, transform_cov
 
     pi, mean, cov, y, mask = _heavy_tailed(1000, 2, seed=7)
@@ -281,7 +282,6 @@ def test_the_coverage_stage_stops_at_its_bands_where_the_levels_cost_anll(
 
 
 def test_a_step_already_within_its_bands_keeps_the_anll_optimum() -> None:
-    import mtpgo.models.coverage_fit as coverage_fit
 
     batch = _unit_batch(2500, (1.0, 2.0), seed=6)  # the raw Gaussians are right: s = 1, 4 is optimal
     pi, mean, cov, y, mask = (t.double() if t.is_floating_point() else t for t in batch[0])
@@ -320,7 +320,6 @@ def _temperature_stage(monkeypatch: pytest.MonkeyPatch, best: float) -> list[flo
     Stage one's scales, no size exponent; it reads the temperature of the weights it is given off their
     top weight (two components, raw weights 0.9 / 0.1) and returns the list of those it saw.
     """
-    import mtpgo.models.coverage_fit as coverage_fit
 
     seen: list[float] = []
 
@@ -370,3 +369,20 @@ def test_the_coverage_stage_moves_the_temperature_where_the_50_percent_region_mi
     assert seen == pytest.approx(expected, rel=1e-4)
     assert [t["temperature"] for t in tried] == pytest.approx(expected, rel=1e-4)
     assert [t["both_bands"] for t in tried] == [0] * (len(expected) - 1) + [2]
+
+
+def test_the_coverage_stage_anll_shares_are_those_of_the_transformed_covariances() -> None:
+    # the golden sections' ANLL shares come from distances and determinants computed once
+    gen = torch.Generator().manual_seed(4)
+    pi = torch.softmax(torch.randn(300, 3, generator=gen, dtype=torch.float64), -1)
+    mean = torch.randn(300, 3, 5, 2, generator=gen, dtype=torch.float64)
+    root = torch.randn(300, 3, 5, 2, 2, generator=gen, dtype=torch.float64)
+    cov = root @ root.transpose(-1, -2) + 0.05 * torch.eye(2, dtype=torch.float64)
+    target = mean[:, 0] + torch.randn(300, 5, 2, generator=gen, dtype=torch.float64)
+    mask = torch.rand(300, 5, generator=gen) > 0.3
+    ref = log_det(cov).mean((0, 1))
+    shares = coverage_fit._step_nll(pi, mean, cov, target, mask, ref)
+    for log_s, size in ((0.0, 0.0), (1.5, -0.75), (-2.0, 0.5)):
+        ls, g = torch.full((5,), log_s, dtype=torch.float64), torch.full((5,), size, dtype=torch.float64)
+        want = step_nll(pi, mean, transform_cov(cov, ls, g, ref), target, mask)
+        torch.testing.assert_close(shares(ls, g), want, rtol=1e-12, atol=1e-12)

@@ -58,6 +58,22 @@ def test_one_component_level_is_exact() -> None:
     assert float(level) == pytest.approx(1 - math.exp(-2.0))
 
 
+def test_monte_carlo_level_matches_the_exact_one_far_from_the_origin() -> None:
+    # four equal components are one Gaussian, whose level is exact; 5 km from the origin with 5 cm of
+    # spread, where float32 coordinates would lose the draws' offsets
+    n, h = 400, 3
+    gen = torch.Generator().manual_seed(3)
+    cov = torch.tensor([[0.0025, 0.001], [0.001, 0.004]]).expand(n, 4, h, 2, 2)
+    centre = torch.tensor([5000.0, -3000.0])
+    mean = centre.expand(n, 4, h, 2)
+    target = centre + 0.15 * torch.randn(n, h, 2, generator=gen)
+    pi = torch.softmax(torch.randn(n, 4, generator=gen), -1)
+    mc = hpd_levels(pi, mean, cov, target, torch.Generator().manual_seed(0))
+    exact = hpd_levels(torch.ones(n, 1), mean[:, :1], cov[:, :1], target, torch.Generator())
+    assert float((mc - exact).abs().mean()) < 0.03  # 256 draws: a standard error of at most 0.031
+    assert float((mc - exact).abs().max()) < 0.15
+
+
 def test_monte_carlo_is_seeded() -> None:
     pi, mean, cov, gen = _random_mixture(100, 3, 2, seed=2)
     truth = _draw(pi, mean, cov, gen)
