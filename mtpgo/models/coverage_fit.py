@@ -122,8 +122,8 @@ def fit_coverage(
     """Per-step ``(log s, g)`` within the 50 % and 95 % bands at the lowest ANLL (module docstring).
 
     The search costs (7 + 6) x 11 Monte Carlo passes at most over ``agents`` x ``draws`` (10 where the
-    bisection brings every moved step back; about 1.5 min for a 25-step, 8-component model on one CPU
-    thread).
+    bisection brings every moved step back; about 2.5 min for a 25-step, 8-component model on one CPU
+    thread beside another job: ``docs/calibration.md``, "What a fit costs").
 
     Args:
         pi: the tempered weights (N, M).

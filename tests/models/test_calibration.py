@@ -256,8 +256,6 @@ def _heavy_tailed(n: int, h: int, seed: int) -> _Batch:
 def test_the_coverage_stage_stops_at_its_bands_where_the_levels_cost_anll(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from mtpgo.models.calibration import step_nll, transform_cov
-
     pi, mean, cov, y, mask = _heavy_tailed(1000, 2, seed=7)
 
     def fit_and_score() -> tuple[torch.Tensor, list[float]]:
@@ -282,7 +280,6 @@ def test_the_coverage_stage_stops_at_its_bands_where_the_levels_cost_anll(
 
 
 def test_a_step_already_within_its_bands_keeps_the_anll_optimum() -> None:
-
     batch = _unit_batch(2500, (1.0, 2.0), seed=6)  # the raw Gaussians are right: s = 1, 4 is optimal
     pi, mean, cov, y, mask = (t.double() if t.is_floating_point() else t for t in batch[0])
     stage_one = fit_calibration(batch, coverage=False)
@@ -320,7 +317,6 @@ def _temperature_stage(monkeypatch: pytest.MonkeyPatch, best: float) -> list[flo
     Stage one's scales, no size exponent; it reads the temperature of the weights it is given off their
     top weight (two components, raw weights 0.9 / 0.1) and returns the list of those it saw.
     """
-
     seen: list[float] = []
 
     def fake(pi: torch.Tensor, *args: torch.Tensor) -> coverage_fit.CoverageFit:
