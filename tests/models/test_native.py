@@ -35,26 +35,47 @@ def _graph(seed: int, dtype: torch.dtype) -> DenseGraph:
     return DenseGraph(slots.node, slots.slot, dense_mask(slots, present), dense_sq_dist(slots, pos))
 
 
-def _layer_outputs(compile_on: str, heads: int, monkeypatch: pytest.MonkeyPatch) -> list[torch.Tensor]:
+def _layer_outputs(
+    compile_on: str,
+    heads: int,
+    channels: int,
+    monkeypatch: pytest.MonkeyPatch,
+    dtype: torch.dtype = torch.float64,
+) -> list[torch.Tensor]:
     monkeypatch.setenv(COMPILE_ENV, compile_on)  # on: the C++ kernel (eager calls); off: the formulas
-    graph = _graph(heads, torch.float64)
+    graph = _graph(heads, dtype)
     torch.manual_seed(heads)
-    layer = GATPlus(6, 5, heads=heads).double()
-    x = torch.randn(graph.slot.numel(), 6, dtype=torch.float64, requires_grad=True)
+    layer = GATPlus(6, channels, heads=heads).to(dtype)
+    x = torch.randn(graph.slot.numel(), 6, dtype=dtype, requires_grad=True)
     out = layer(x, graph)
-    out.backward(torch.randn(out.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(9)))
+    out.backward(torch.randn(out.shape, dtype=dtype, generator=torch.Generator().manual_seed(9)))
     assert x.grad is not None
     return [out.detach(), x.grad, *(p.grad for p in layer.parameters() if p.grad is not None)]
 
 
-@pytest.mark.parametrize("heads", [1, 2])
-def test_kernel_gives_the_formulas_values_and_gradients(heads: int, monkeypatch: pytest.MonkeyPatch) -> None:
+# channels: less than one SIMD vector, and two whole float64 vectors of 8 (or one of 16) plus a tail
+@pytest.mark.parametrize(("heads", "channels"), [(1, 5), (2, 5), (1, 19), (2, 19)])
+def test_kernel_gives_the_formulas_values_and_gradients(
+    heads: int, channels: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     assert native.attend_op() is not None, "the extension did not build (see the warning logged)"
-    fused = _layer_outputs("1", heads, monkeypatch)
-    plain = _layer_outputs("0", heads, monkeypatch)
+    fused = _layer_outputs("1", heads, channels, monkeypatch)
+    plain = _layer_outputs("0", heads, channels, monkeypatch)
     assert len(fused) == len(plain) == 8  # the output; x, lin_l, lin_r, att, lin_edge, lin, the bandwidth
     for got, want in zip(fused, plain, strict=True):
         torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+
+
+# the models' width (12 whole float32 vectors of 16), and two vectors plus a tail
+@pytest.mark.parametrize(("heads", "channels"), [(1, 192), (2, 37)])
+def test_kernel_in_float32_gives_the_formulas_values_and_gradients(
+    heads: int, channels: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert native.attend_op() is not None
+    fused = _layer_outputs("1", heads, channels, monkeypatch, torch.float32)
+    plain = _layer_outputs("0", heads, channels, monkeypatch, torch.float32)
+    for got, want in zip(fused, plain, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
 
 
 def test_kernel_gradients_pass_gradcheck() -> None:
