@@ -217,6 +217,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         init_from_store=args.init_from_store,
         init_lr=args.init_lr,
         retrain=args.retrain,
+        calibration_scenes=args.calibration_scenes or None,
     )
     return reproduce(options)
 
@@ -299,24 +300,35 @@ def _add_evaluate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 
 
 def _add_reproduce(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from mtpgo.paths import DEFAULT_STORE
-    from mtpgo.training.standard import DEFAULT_ROOT
+    from mtpgo.training.reproduce import ReproduceOptions
 
+    defaults = ReproduceOptions()  # the flags' defaults are the options' own
     p = sub.add_parser(
         "reproduce", help="train/evaluate the paper's grid into the store; write docs/results.md"
     )
-    p.add_argument("--budget", type=float, default=10.0, help="training minutes per model")
+    p.add_argument("--budget", type=float, default=defaults.budget_minutes, help="training minutes per model")
     p.add_argument(
-        "--epochs", type=int, default=100, help="epochs each training plans at most (the budget may cut it)"
+        "--epochs",
+        type=int,
+        default=defaults.epochs,
+        help="epochs each training plans at most (the budget may cut it)",
     )
     p.add_argument("--only", choices=("table2", "table3"), default=None)
     p.add_argument("--resume", action="store_true", help="resume partial runs in --runs")
-    p.add_argument("--store", default=str(DEFAULT_STORE))
-    p.add_argument("--data-root", default=str(DEFAULT_ROOT), help="standard data sets folder")
-    p.add_argument("--runs", default="runs/reproduce", help="run folders (git-ignored)")
-    p.add_argument("--jobs", type=int, default=1, help="trainings in parallel (one thread each)")
-    p.add_argument("--batch-size", type=int, default=32, help="scenes per step under the budget")
-    p.add_argument("--lr", type=float, default=1e-3, help="learning rate under the budget")
+    p.add_argument("--store", default=str(defaults.store))
+    p.add_argument("--data-root", default=str(defaults.data_root), help="standard data sets folder")
+    p.add_argument("--runs", default=str(defaults.runs), help="run folders (git-ignored)")
+    p.add_argument("--jobs", type=int, default=defaults.jobs, help="trainings in parallel (one thread each)")
+    p.add_argument(
+        "--batch-size", type=int, default=defaults.batch_size, help="scenes per step under the budget"
+    )
+    p.add_argument("--lr", type=float, default=defaults.lr, help="learning rate under the budget")
+    p.add_argument(
+        "--calibration-scenes",
+        type=int,
+        default=defaults.calibration_scenes,
+        help="scenes each entry's calibration is fitted on at most (0: all; fewer: a faster, noisier fit)",
+    )
     p.add_argument("--report-only", action="store_true", help="only rewrite docs/results.md and plots")
     p.add_argument(
         "--corpus",
@@ -339,7 +351,10 @@ def _add_reproduce(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         help="start each learned entry from its checkpoint in --store (fine-tuning; the sidecar says so)",
     )
     p.add_argument(
-        "--init-lr", type=float, default=3e-4, help="learning rate of the --init-from-store trainings"
+        "--init-lr",
+        type=float,
+        default=defaults.init_lr,
+        help="learning rate of the --init-from-store trainings",
     )
     p.add_argument(
         "--retrain", action="store_true", help="train the selected entries even when the store has them"
@@ -349,7 +364,7 @@ def _add_reproduce(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     p.add_argument(
         "--input-offset",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=defaults.input_offset,
         help="train with ModelConfig.input_offset (inputs relative to those the t0 state implies)",
     )
     p.set_defaults(func=_reproduce)

@@ -45,7 +45,7 @@ from mtpgo.training.evaluate import baseline_model, fit_baseline_noise, full_eva
 from mtpgo.training.generalisation import evaluate_test_sets
 from mtpgo.training.paper import GridEntry, grid
 from mtpgo.training.report import write_report
-from mtpgo.training.standard import cache_dir, ensure_standard
+from mtpgo.training.standard import DEFAULT_ROOT, cache_dir, ensure_standard
 from mtpgo.training.store import entry_paths, read_entry, trained_on_corpus, write_entry
 
 __all__ = ["ReproduceOptions", "reproduce"]
@@ -61,11 +61,11 @@ class ReproduceOptions:
     only: str | None = None
     resume: bool = False
     store: Path = DEFAULT_STORE
-    data_root: Path = Path("data_cache/standard")
+    data_root: Path = DEFAULT_ROOT
     runs: Path = Path("runs/reproduce")
-    jobs: int = 1
-    batch_size: int = 32
-    lr: float = 1e-3
+    jobs: int = 1  # trainings in parallel, one thread each
+    batch_size: int = 32  # scenes per step under the budget
+    lr: float = 1e-3  # learning rate under the budget
     report_only: bool = False
     entries: tuple[str, ...] = ()
     docs: Path = Path("docs")
