@@ -1,4 +1,7 @@
-"""Checked CSV reading: every problem is a :class:`DataFormatError` naming the file, column and line."""
+"""CSV tables: checked reading, and the writing of one recording's tables.
+
+Every reading problem is a :class:`DataFormatError` naming the file, column and line.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ from numpy.typing import NDArray
 from mtpgo.data.errors import DataFormatError
 from mtpgo.data.formats import ColumnType
 
-__all__ = ["check_frames_in_order", "parse_floats", "read_table"]
+__all__ = ["check_frames_in_order", "parse_floats", "read_table", "write_recording_tables"]
 
 _HEADER_LINES = 1  # CSV line of data row i (0-based) is i + 2
 
@@ -109,3 +112,20 @@ def check_frames_in_order(
             column="frame",
             line=_line(row),
         )
+
+
+def write_recording_tables(
+    tables: Mapping[str, pd.DataFrame], data_dir: Path, recording_id: int, float_format: str
+) -> list[Path]:
+    """Write each table as ``NN_<suffix>.csv`` into ``data_dir`` (``tables``: suffix -> table, in order).
+
+    Floats are written with ``float_format`` and lines end in a line feed on every platform, so that
+    the same tables always give the same bytes.
+    """
+    data_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for suffix, table in tables.items():
+        path = data_dir / f"{recording_id:02d}_{suffix}.csv"
+        table.to_csv(path, index=False, float_format=float_format, lineterminator="\n")
+        paths.append(path)
+    return paths

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mtpgo.data.csvio import write_recording_tables
 from mtpgo.data.synth.kinematics import crop_tracks
 from mtpgo.data.synth.neighbours import NEIGHBOUR_COLUMNS, neighbours
 from mtpgo.data.synth.ramps import ROADS, aux_lanes
@@ -289,14 +290,5 @@ def _recording_meta(
 
 def write_highd(rec: HighdRecording, data_dir: Path, recording_id: int) -> list[Path]:
     """Write ``NN_tracks.csv``, ``NN_tracksMeta.csv`` and ``NN_recordingMeta.csv`` into ``data_dir``."""
-    data_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for suffix, table in (
-        ("tracks", rec.tracks),
-        ("tracksMeta", rec.tracks_meta),
-        ("recordingMeta", rec.recording_meta),
-    ):
-        path = data_dir / f"{recording_id:02d}_{suffix}.csv"
-        table.to_csv(path, index=False, float_format="%.3f", lineterminator="\n")
-        paths.append(path)
-    return paths
+    tables = {"tracks": rec.tracks, "tracksMeta": rec.tracks_meta, "recordingMeta": rec.recording_meta}
+    return write_recording_tables(tables, data_dir, recording_id, "%.3f")

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mtpgo.data.csvio import write_recording_tables
 from mtpgo.data.synth.kinematics import crop_tracks
 from mtpgo.data.synth.scenarios import RoundaboutScenario
 
@@ -147,14 +148,5 @@ def round_recording(
 
 def write_round(rec: RoundRecording, data_dir: Path, recording_id: int) -> list[Path]:
     """Write ``NN_tracks.csv``, ``NN_tracksMeta.csv`` and ``NN_recordingMeta.csv`` into ``data_dir``."""
-    data_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for suffix, table in (
-        ("tracks", rec.tracks),
-        ("tracksMeta", rec.tracks_meta),
-        ("recordingMeta", rec.recording_meta),
-    ):
-        path = data_dir / f"{recording_id:02d}_{suffix}.csv"
-        table.to_csv(path, index=False, float_format="%.5f", lineterminator="\n")
-        paths.append(path)
-    return paths
+    tables = {"tracks": rec.tracks, "tracksMeta": rec.tracks_meta, "recordingMeta": rec.recording_meta}
+    return write_recording_tables(tables, data_dir, recording_id, "%.5f")
