@@ -43,6 +43,7 @@ import torch
 from torch import Tensor
 
 from mtpgo.models.calibration import _even_share, log_det, transform_cov
+from mtpgo.models.losses import mahalanobis_2d
 from mtpgo.models.uncertainty import HPD_SAMPLES, hpd_levels
 
 __all__ = ["COVERAGE_FIT_AGENTS", "COVERAGE_FIT_DRAWS", "CoverageFit", "fit_coverage"]
@@ -87,10 +88,7 @@ def _step_nll(
     computed once for the raw covariances and a candidate costs one exp and one logsumexp (the golden
     sections evaluate about a thousand; float64, as :func:`~mtpgo.models.calibration.step_nll`).
     """
-    d = target[:, None] - mean  # (N, M, H, 2)
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    det = a * c - b * b
-    maha = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+    maha, det = mahalanobis_2d(target[:, None] - mean, cov)  # (N, M, H)
     base = torch.log(pi.clamp_min(1e-30))[..., None] - math.log(2.0 * math.pi) - 0.5 * torch.log(det)
     centred = log_det(cov) - ref  # what the size exponent multiplies (transform_cov)
     share = mask.to(cov.dtype) / mask.sum(1, keepdim=True).clamp_min(1)  # a step's share of its agent

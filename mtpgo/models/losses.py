@@ -35,6 +35,7 @@ __all__ = [
     "ewta_loss",
     "gaussian_log_prob",
     "kinematics_loss",
+    "mahalanobis_2d",
     "masked_step_sum",
     "mixture_nll",
     "nll_loss",
@@ -43,6 +44,21 @@ __all__ = [
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+
+def mahalanobis_2d(d: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
+    r"""Squared Mahalanobis distances and determinants of bivariate normals, closed form.
+
+    Args:
+        d: (..., 2) offsets from the means.
+        cov: (..., 2, 2) symmetric positive-definite covariances, broadcastable against ``d``.
+
+    Returns:
+        (...) :math:`d^\top P^{-1} d` and (...) :math:`|P|`.
+    """
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    det = a * c - b * b
+    return (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det, det
 
 
 def gaussian_log_prob(mean: Tensor, cov: Tensor, value: Tensor) -> Tensor:
@@ -60,10 +76,7 @@ def gaussian_log_prob(mean: Tensor, cov: Tensor, value: Tensor) -> Tensor:
     Returns:
         (...) log-densities.
     """
-    d = value - mean
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    det = a * c - b * b
-    maha = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+    maha, det = mahalanobis_2d(value - mean, cov)
     return -_LOG_2PI - 0.5 * torch.log(det) - 0.5 * maha
 
 

@@ -19,24 +19,16 @@ from mtpgo.models.entries import Entry, Matrix, Vector
 from mtpgo.models.motion._tensor import safe_hypot, wrap_angle
 from mtpgo.models.motion.base import MotionModel
 from mtpgo.models.motion.implied import Implied
-from mtpgo.models.motion.integrators import DoubleIntegrator, TripleIntegrator
+from mtpgo.models.motion.integrators import DoubleIntegrator, IntegratorModel, TripleIntegrator
 
 __all__ = ["ConstantAcceleration", "ConstantTurnRate", "ConstantVelocity", "TurnRateAcceleration"]
 
 
-class ConstantVelocity(DoubleIntegrator):
-    r"""CV: the 2XI model with zero input; the inputs are ignored and bounded to 0.
+class _ZeroInput(IntegratorModel):
+    """An integrator rolled out with zero input: the inputs are ignored, bounded to 0, implied by nothing."""
 
-    .. math::
-        \dot x = v_x, \quad \dot y = v_y, \quad \dot v_x = 0, \quad \dot v_y = 0
-
-    Process noise (if a caller gives one) enters ``vx, vy``: a white-noise-acceleration model.
-    """
-
-    name = "cv"
     learnable = False
     default_bounds = (0.0, 0.0)
-    offset_kinematics = None
 
     @classmethod
     @override
@@ -49,7 +41,20 @@ class ConstantVelocity(DoubleIntegrator):
         return torch.zeros_like(u)
 
 
-class ConstantAcceleration(TripleIntegrator):
+class ConstantVelocity(_ZeroInput, DoubleIntegrator):
+    r"""CV: the 2XI model with zero input; the inputs are ignored and bounded to 0.
+
+    .. math::
+        \dot x = v_x, \quad \dot y = v_y, \quad \dot v_x = 0, \quad \dot v_y = 0
+
+    Process noise (if a caller gives one) enters ``vx, vy``: a white-noise-acceleration model.
+    """
+
+    name = "cv"
+    offset_kinematics = None
+
+
+class ConstantAcceleration(_ZeroInput, TripleIntegrator):
     r"""CA: the 3XI model with zero input; the inputs are ignored and bounded to 0.
 
     .. math::
@@ -60,18 +65,6 @@ class ConstantAcceleration(TripleIntegrator):
     """
 
     name = "ca"
-    learnable = False
-    default_bounds = (0.0, 0.0)
-
-    @classmethod
-    @override
-    def implied_inputs(cls, a: Tensor, b: Tensor, length: Tensor) -> Implied | None:
-        """None: the inputs are ignored."""
-        return None
-
-    @override
-    def _inputs(self, state: Tensor, u: Tensor) -> Tensor:
-        return torch.zeros_like(u)
 
 
 class TurnRateAcceleration(MotionModel):
