@@ -122,9 +122,9 @@ class GATPlus(nn.Module):
         With :math:`x^l = \Theta_l x`, :math:`x^r = \Theta_r x` gathered into (S, A, heads, C) slots,
         :math:`e_{sij} = x^l_{sj} + x^r_{si} + \Theta_e w_{sij}` and :math:`s_{sij} = a^\top
         \operatorname{LeakyReLU}(e_{sij})`, the attention is PyG's masked softmax over the neighbours j
-        of i, :math:`\alpha_{sij} = e^{s_{sij} - m_{si}} / (\sum_{j'} e^{s_{sij'} - m_{si}} + 10^{-16})`
-        (``m`` the detached maximum over the neighbours; a node without neighbours gets zero
-        attention, as in PyG), followed by the head mean.
+        of i, :math:`\alpha_{sij} = e^{s_{sij}} / \sum_{j'} e^{s_{sij'}}` (a node without neighbours
+        gets zero attention, as in PyG; PyG's 1e-16 in the denominator, which the C++ kernel keeps, is
+        below float32's resolution there, as the sum is at least 1), followed by the head mean.
 
         Args:
             x: (K, in_channels) node features (flat rows).
@@ -137,7 +137,8 @@ class GATPlus(nn.Module):
         heads, out_ch = gat.heads, gat.out_channels
         x_l = gat.lin_l(x).view(-1, heads, out_ch)[graph.node]  # (S, A, heads, C): gathered into the slots
         x_r = gat.lin_r(x).view(-1, heads, out_ch)[graph.node]
-        weight = torch.exp(-graph.sq_dist * torch.exp(-2.0 * self.log_bandwidth))  # (S, A, A)
+        # (S, A, A); the bandwidth's factor negated, so that an exported graph folds it into a constant
+        weight = torch.exp(graph.sq_dist * -torch.exp(-2.0 * self.log_bandwidth))
         w_edge, att = gat.lin_edge.weight.view(heads, out_ch), gat.att.view(heads, out_ch)
         attend = _native_attention()
         if attend is not None:  # the same formulas in one C++ kernel (mtpgo.models.native)
@@ -145,10 +146,13 @@ class GATPlus(nn.Module):
         else:
             score = gatv2_scores(x_l, x_r, weight, w_edge, att, NEGATIVE_SLOPE)  # (S, A, A, heads)
             mask = graph.mask[..., None]
-            top = score.detach().masked_fill(~mask, torch.finfo(score.dtype).min).amax(2, keepdim=True)
-            expo = torch.exp((score - top).masked_fill(~mask, -math.inf))
-            alpha = expo / (expo.sum(2, keepdim=True) + 1e-16)
-            agg = (alpha.permute(0, 3, 1, 2) @ x_l.permute(0, 2, 1, 3)).mean(1)  # (S, A, C): heads averaged
+            # the softmax over the neighbours; a row without any is all -inf (NaN), and gets zeros
+            alpha = torch.softmax(score.masked_fill(~mask, -math.inf), dim=2)
+            alpha = torch.where(mask, alpha, torch.zeros((), dtype=alpha.dtype))
+            if heads == 1:  # no head axis to average (fewer exported operations)
+                agg = alpha[..., 0] @ x_l[:, :, 0]  # (S, A, C); indices: squeeze exports shape checks
+            else:
+                agg = (alpha.permute(0, 3, 1, 2) @ x_l.permute(0, 2, 1, 3)).mean(1)  # heads averaged
         out: Tensor = self.lin(x) + agg.flatten(0, 1)[graph.slot]
         return out
 

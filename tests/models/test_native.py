@@ -103,7 +103,7 @@ def test_tracing_for_export_sees_the_formulas(monkeypatch: pytest.MonkeyPatch) -
     with torch.no_grad():
         traced = torch.jit.trace(lambda t: layer(t, graph), (x,), check_trace=False)
         kinds = {node.kind() for node in traced.graph.nodes()}
-        assert "aten::amax" in kinds and not any(k.startswith("mtpgo::") for k in kinds), kinds
+        assert "aten::softmax" in kinds and not any(k.startswith("mtpgo::") for k in kinds), kinds
         torch.testing.assert_close(traced(x), layer(x, graph))
 
 
