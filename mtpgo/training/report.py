@@ -21,6 +21,7 @@ from mtpgo.models.motion import LEARNED_MOTION_MODELS, build_motion_model
 from mtpgo.scene import DATASETS, dataset_spec
 from mtpgo.training.calibration_report import calibration_figures, calibration_section
 from mtpgo.training.generalisation import counted, generalisation_section
+from mtpgo.training.manoeuvres import manoeuvre_section
 from mtpgo.training.paper import (
     BASELINES,
     PAPER_TABLE2,
@@ -256,8 +257,8 @@ def _training_section(entries: dict[str, dict[str, Any]], store: Path) -> list[s
     return ["## Training runs", "", *_table(header, rows), "", note, ""]
 
 
-def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
-    """The whole ``results.md`` text."""
+def results_markdown(store: Path, root: Path, figures: list[str], corpus: Path | None = None) -> str:
+    """The whole ``results.md`` text; ``corpus`` is where the highD error breakdown's test sites are."""
     entries = read_entries(store)
     wanted = [e.id for e in grid()]
     missing = [m for m in wanted if m not in entries]
@@ -300,6 +301,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
     if any(tested_on_unseen(e) for e in entries.values() if e["dataset"] == "round"):
         lines += [_UNSEEN_NOTE, ""]
     lines += phase_section(entries, Path(store), Path(root))
+    lines += manoeuvre_section(entries, Path(store), corpus)
     lines += _training_section(entries, Path(store))
     lines += calibration_section(entries)
     lines += ["## Figures", ""] + [f"![{f}](img/{f})" for f in figures] + [""]
@@ -308,7 +310,7 @@ def results_markdown(store: Path, root: Path, figures: list[str]) -> str:
     return "\n".join(lines)
 
 
-def write_report(store: Path, docs: Path, root: Path) -> Path:
+def write_report(store: Path, docs: Path, root: Path, corpus: Path | None = None) -> Path:
     """Write ``docs/results.md`` and the figures under ``docs/img/`` (see :mod:`mtpgo.training.plots`)."""
     from mtpgo.training.plots import write_figures
 
@@ -317,5 +319,5 @@ def write_report(store: Path, docs: Path, root: Path) -> Path:
     entries = read_entries(store)
     figures = write_figures(entries, store, root, img) + calibration_figures(entries, img)
     path = Path(docs) / "results.md"
-    path.write_text(results_markdown(store, root, figures))
+    path.write_text(results_markdown(store, root, figures, corpus))
     return path

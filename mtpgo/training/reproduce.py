@@ -273,10 +273,17 @@ def _finish(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) ->
     return True
 
 
+def _report(opts: ReproduceOptions) -> None:
+    """Rewrite the results; the highD breakdown reads the given corpus, else the default one if built."""
+    from mtpgo.data.corpus import DEFAULT_CORPUS_ROOT
+
+    write_report(opts.store, opts.docs, opts.data_root, opts.corpus or DEFAULT_CORPUS_ROOT)
+
+
 def reproduce(opts: ReproduceOptions) -> int:
     """Run the grid (see the module docstring); returns 0 when every selected entry is in the store."""
     if opts.report_only:
-        write_report(opts.store, opts.docs, opts.data_root)
+        _report(opts)
         return 0
     if opts.train_corpus:
         if opts.corpus is None:
@@ -295,7 +302,7 @@ def reproduce(opts: ReproduceOptions) -> int:
         _add_baseline(entry, opts, data)
     queue = [e for e in todo if e.learned]
     if baselines or not queue:  # else written after each training (it evaluates checkpoints: ~1 min)
-        write_report(opts.store, opts.docs, opts.data_root)
+        _report(opts)
     # (entry, the poll of its process: its exit code once it has ended, run, evaluating)
     running: list[tuple[GridEntry, Callable[[], int | None], Path, bool]] = []
     failed = 0
@@ -334,7 +341,7 @@ def reproduce(opts: ReproduceOptions) -> int:
                 log.error(
                     "%s failed (%s exit %s)", entry.id, "evaluation" if evaluating else "training", code
                 )
-            write_report(opts.store, opts.docs, opts.data_root)
+            _report(opts)
     return 1 if failed else 0
 
 
