@@ -29,3 +29,13 @@ def test_a_named_subcommand_does_not_load_torch_while_parsing(command: str) -> N
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str([command])
+
+
+def test_help_shows_valued_defaults_but_not_switches_or_none() -> None:
+    parser = build_parser(["data"])
+    sub = next(a for a in parser._actions if a.dest == "command").choices["data"]  # type: ignore[index]
+    synth = next(a for a in sub._actions if isinstance(a.choices, dict)).choices["synth"]
+    text = synth.format_help()
+    assert "(default: 4)" in text  # --recordings, from argparse's own default
+    assert "(default 4)" not in text  # no second copy in the help string
+    assert "(default: None)" not in text and "(default: False)" not in text

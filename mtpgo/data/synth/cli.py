@@ -115,7 +115,7 @@ def register_synth(data_sub: argparse._SubParsersAction[argparse.ArgumentParser]
     p.add_argument("--minutes", type=float, required=True, help="total recorded minutes over all recordings")
     p.add_argument("--seed", type=int, default=0, help="master seed (same seed: identical files)")
     p.add_argument("--out", required=True, help="output directory (files go to OUT/data)")
-    p.add_argument("--recordings", type=int, default=4, help="number of recordings of --scenario (default 4)")
+    p.add_argument("--recordings", type=int, default=4, help="number of recordings of --scenario")
     p.add_argument(
         "--workers", type=int, default=None, help="parallel processes (default: min(recordings, CPUs))"
     )
