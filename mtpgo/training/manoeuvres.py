@@ -12,27 +12,23 @@ Every agent of every scene is put in one class by its observed future (``y``) ag
 - ``cruises``: keeps its lane and its speed within ``SPEED_BAND`` of the t0 speed: what a constant
   velocity model gets right.
 
-The ADE is the paper's (:func:`mtpgo.models.metrics.agent_metrics`: the component with the largest
-weight), per agent over its observed future steps, then averaged over the agents of a class; a class's
-*contribution* is its ADE times its share of the agents, so the contributions add up to the overall
-ADE. ``best component`` is the same ADE of the mixture component closest to the truth: the gap to it is
-what a better choice among the components would gain.
+The ADE, best-component ADE and contributions per class are :func:`mtpgo.training.breakdown.class_ade`'s.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Final
 
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset, Subset
-from torch_geometric.data import Data
+from torch_geometric.data import Batch, Data
 
-from mtpgo.data.dataset import make_loader
-from mtpgo.models.metrics import agent_metrics
+from mtpgo.data.dataset import spread
 from mtpgo.models.predictor import MTPGO
+from mtpgo.training.breakdown import class_ade
 from mtpgo.training.paper import BASELINES
 
 __all__ = [
@@ -70,56 +66,20 @@ def classify_manoeuvres(v0: Tensor, speed: Tensor, lateral: Tensor, fut_mask: Te
     return torch.where(fut_mask.any(1), out, -1)
 
 
-def _best_component_ade(mean: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-    """(N,) ADE of the component closest to the truth; ``mean`` (N, M, H, 2), ``target`` (N, H, 2)."""
-    m = mask.to(mean.dtype)
-    err = torch.linalg.vector_norm(mean - target[:, None], dim=-1)  # (N, M, H)
-    ade: Tensor = (err * m[:, None]).sum(-1) / m.sum(1).clamp_min(1.0)[:, None]
-    return ade.amin(1)
+def _classify(batch: Batch) -> Tensor:
+    """:func:`classify_manoeuvres` of a batch of highD-format scenes (lanes along x)."""
+    last = batch.x[:, -1].double()
+    v0 = torch.linalg.vector_norm(last[:, 2:4], dim=-1)
+    speed = torch.linalg.vector_norm(batch.y[..., 2:4].double(), dim=-1)
+    lateral = batch.y[..., 1].double() - last[:, 1:2]
+    return classify_manoeuvres(v0, speed, lateral, batch.fut_mask)
 
 
-@torch.no_grad()
 def manoeuvre_ade(
     model: MTPGO, dataset: Dataset[Data] | Iterable[Data], batch_size: int = 128
 ) -> dict[str, dict[str, float]]:
-    """``{class: {"share", "ade", "contribution", "agents", "best_component"}}`` over every agent.
-
-    ``dataset`` holds highD-format scenes (lanes along x).
-    """
-    model.eval()
-    n = len(MANOEUVRES)
-    sums, best, counts = (torch.zeros(n, dtype=torch.float64) for _ in range(3))
-    for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):  # type: ignore[arg-type]
-        pred = model(batch)
-        fut, mask = batch.y[..., :2], batch.fut_mask
-        ade = agent_metrics(pred.pi, pred.mean, pred.cov, fut, mask).ade.double()
-        closest = _best_component_ade(pred.mean.double(), fut.double(), mask)
-        last = batch.x[:, -1].double()
-        v0 = torch.linalg.vector_norm(last[:, 2:4], dim=-1)
-        speed = torch.linalg.vector_norm(batch.y[..., 2:4].double(), dim=-1)
-        label = classify_manoeuvres(v0, speed, fut[..., 1].double() - last[:, 1:2], mask)
-        seen = label >= 0
-        sums.index_add_(0, label[seen], ade[seen])
-        best.index_add_(0, label[seen], closest[seen])
-        counts.index_add_(0, label[seen], torch.ones_like(ade[seen]))
-    total = float(counts.sum())
-    out: dict[str, dict[str, float]] = {}
-    for i, name in enumerate(MANOEUVRES):
-        k = float(counts[i])
-        out[name] = {
-            "share": k / total if total else float("nan"),
-            "ade": float(sums[i]) / k if k else float("nan"),
-            "best_component": float(best[i]) / k if k else float("nan"),
-            "contribution": float(sums[i]) / total if total else 0.0,
-            "agents": k,
-        }
-    return out
-
-
-def _spread(size: int, count: int) -> Sequence[int]:
-    """``count`` indices evenly spread over ``range(size)`` (all of them when there are fewer)."""
-    step = max(1, size // count)
-    return range(0, size, step)[:count]
+    """:func:`~mtpgo.training.breakdown.class_ade` by :data:`MANOEUVRES` (highD-format scenes)."""
+    return class_ade(model, dataset, MANOEUVRES, _classify, batch_size)
 
 
 def manoeuvre_section(entries: dict[str, dict[str, Any]], store: Path, corpus: Path | None) -> list[str]:
@@ -156,7 +116,7 @@ def manoeuvre_section(entries: dict[str, dict[str, Any]], store: Path, corpus: P
         data = load_split(corpus_cache(corpus, "unseen"), "highd", "test", entry_context(entries[top]))
     except (OSError, ValueError) as exc:
         return [*head, f"Not available: the corpus's unseen highD sites could not be read ({exc}).", ""]
-    part = Subset(data, list(_spread(len(data), SCENES)))
+    part = Subset(data, spread(len(data), SCENES))
     results = {i: manoeuvre_ade(load_checkpoint(store / f"{i}.pt")[0], part) for i in ids}
     names = [*(entries[i]["motion"].upper() for i in ids[:-1]), top]
     rows = [

@@ -10,10 +10,7 @@ observed future (``y``) and at t0 (the ``r`` feature), with the ring taken to en
 - ``on ring``: on the ring at t0 and at the end (it may pass exits without taking them);
 - ``leaves ring``: on the ring at some future step, off it at the end (it took an exit).
 
-The ADE is the paper's (:func:`mtpgo.models.metrics.agent_metrics`: the component with the largest
-weight), per agent over its observed future steps, then averaged over the agents of a phase; a
-phase's *contribution* is its ADE times its share of the agents, so the contributions add up to the
-overall ADE.
+The ADE and contributions per phase are :func:`mtpgo.training.breakdown.class_ade`'s.
 """
 
 from __future__ import annotations
@@ -25,12 +22,11 @@ from typing import Any, Final
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset
-from torch_geometric.data import Data
+from torch_geometric.data import Batch, Data
 
-from mtpgo.data.dataset import make_loader
-from mtpgo.models.metrics import agent_metrics
 from mtpgo.models.predictor import MTPGO
 from mtpgo.scene import FEATURES
+from mtpgo.training.breakdown import class_ade
 from mtpgo.training.paper import BASELINES
 from mtpgo.training.store import entry_context
 
@@ -67,37 +63,22 @@ def classify_phases(r0: Tensor, r_future: Tensor, fut_mask: Tensor, ring_edge: f
     return torch.where(last >= 0, phase, -1)
 
 
-@torch.no_grad()
 def phase_ade(
     model: MTPGO, dataset: Dataset[Data] | Iterable[Data], ring_edge: float, batch_size: int = 128
 ) -> dict[str, dict[str, float]]:
-    """``{phase: {"share", "ade", "contribution", "agents"}}`` of ``model`` over every agent of ``dataset``.
+    """:func:`~mtpgo.training.breakdown.class_ade` by :data:`PHASES`.
 
     ``dataset`` holds rounD scenes (features ``r``, ``theta`` about the roundabout centre).
     """
-    model.eval()
-    sums = torch.zeros(len(PHASES), dtype=torch.float64)
-    counts = torch.zeros(len(PHASES), dtype=torch.float64)
-    for batch in make_loader(dataset, batch_size=batch_size, shuffle=False):  # type: ignore[arg-type]
-        pred = model(batch)
-        fut, mask = batch.y[..., :2], batch.fut_mask
-        agent_ade = agent_metrics(pred.pi, pred.mean, pred.cov, fut, mask).ade.double()
+
+    def classify(batch: Batch) -> Tensor:
         last = batch.x[:, -1].double()
         r0, theta0 = last[:, _R], last[:, _THETA]
         centre = last[:, :2] - torch.stack([r0 * torch.cos(theta0), r0 * torch.sin(theta0)], dim=-1)
-        phase = classify_phases(r0, (fut.double() - centre[:, None]).norm(dim=-1), mask, ring_edge)
-        seen = phase >= 0
-        sums.index_add_(0, phase[seen], agent_ade[seen])
-        counts.index_add_(0, phase[seen], torch.ones_like(agent_ade[seen]))
-    total = float(counts.sum())
-    out: dict[str, dict[str, float]] = {}
-    for i, name in enumerate(PHASES):
-        n = float(counts[i])
-        ade = float(sums[i]) / n if n else float("nan")
-        share = n / total if total else float("nan")
-        contribution = float(sums[i]) / total if total else 0.0
-        out[name] = {"share": share, "ade": ade, "contribution": contribution, "agents": n}
-    return out
+        r_future = (batch.y[..., :2].double() - centre[:, None]).norm(dim=-1)
+        return classify_phases(r0, r_future, batch.fut_mask, ring_edge)
+
+    return class_ade(model, dataset, PHASES, classify, batch_size)
 
 
 def phase_section(entries: dict[str, dict[str, Any]], store: Path, root: Path) -> list[str]:
