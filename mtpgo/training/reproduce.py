@@ -20,15 +20,19 @@ even when the store already holds them as this run would.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import logging
 import multiprocessing
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -303,60 +307,120 @@ def reproduce(opts: ReproduceOptions) -> int:
     queue = [e for e in todo if e.learned]
     if baselines or not queue:  # else written after each training (it evaluates checkpoints: ~1 min)
         _report(opts)
-    # (entry, the poll of its process: its exit code once it has ended, run, evaluating)
-    running: list[tuple[GridEntry, Callable[[], int | None], Path, bool]] = []
+    with _sigterm_as_exit():
+        return _run_queue(queue, opts, data, started)
+
+
+@dataclass(frozen=True)
+class _Child:
+    """A training subprocess or an evaluation process of one entry."""
+
+    entry: GridEntry
+    run: Path
+    evaluating: bool
+    pid: int | None
+    poll: Callable[[], int | None]  # None while it runs, then its exit code
+    stop: Callable[[], None]  # terminate it and wait for it
+
+
+STOP_WAIT_S = 10.0  # after SIGTERM, how long a child may take before it is killed
+
+
+def _stop_popen(proc: subprocess.Popen[bytes]) -> None:
+    proc.terminate()
+    try:
+        proc.wait(STOP_WAIT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+@contextlib.contextmanager
+def _sigterm_as_exit() -> Iterator[None]:
+    """Turn SIGTERM into ``SystemExit`` in the main thread, so that ``finally`` blocks stop the children.
+
+    Without it ``kill PID`` ends ``mtpgo reproduce`` at once and leaves its trainings running.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def leave(signum: int, frame: object) -> None:  # noqa: ARG001
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one must not cut the clean-up short
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, leave)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run_queue(queue: list[GridEntry], opts: ReproduceOptions, data: _Data, started: float) -> int:
+    """Train and evaluate ``queue``, ``opts.jobs`` at a time; whatever ends this stops the children."""
+    running: list[_Child] = []
     failed = 0
-    while queue or running:
-        while queue and len(running) < max(1, opts.jobs):
-            entry = queue.pop(0)
-            run = opts.runs / entry.dataset / f"{entry.motion}-{entry.solver}"
-            run.mkdir(parents=True, exist_ok=True)
-            if (
-                (not opts.retrain and data.done(opts.store, entry.id))
-                or _stored_since(opts.store, entry.id, started)
-                or not _claim(run)
-            ):
-                log.info("%s: in the store or claimed by another reproduce process; skipped", entry.id)
-                continue
-            if opts.init_from_store:
-                _take_init(entry, opts, run)
-            with (run / "train.log").open("ab") as logf:
-                proc = subprocess.Popen(
-                    _train_command(entry, opts, data.train, run), stdout=logf, stderr=subprocess.STDOUT
-                )
-            log.info("training %s (pid %d, budget %.1f min)", entry.id, proc.pid, opts.budget_minutes)
-            running.append((entry, proc.poll, run, False))
-        time.sleep(2.0)
-        for item in list(running):
-            entry, poll, run, evaluating = item
-            code = poll()
-            if code is None:
-                continue
-            running.remove(item)
-            if not evaluating and code == 0:  # the evaluation takes over the training's slot
-                running.append((entry, _evaluation(entry, opts, data, run), run, True))
-                continue
-            if code != 0:
-                failed += 1
-                log.error(
-                    "%s failed (%s exit %s)", entry.id, "evaluation" if evaluating else "training", code
-                )
-            _report(opts)
+    try:
+        while queue or running:
+            while queue and len(running) < max(1, opts.jobs):
+                entry = queue.pop(0)
+                run = opts.runs / entry.dataset / f"{entry.motion}-{entry.solver}"
+                run.mkdir(parents=True, exist_ok=True)
+                if (
+                    (not opts.retrain and data.done(opts.store, entry.id))
+                    or _stored_since(opts.store, entry.id, started)
+                    or not _claim(run)
+                ):
+                    log.info("%s: in the store or claimed by another reproduce process; skipped", entry.id)
+                    continue
+                if opts.init_from_store:
+                    _take_init(entry, opts, run)
+                with (run / "train.log").open("ab") as logf:
+                    cmd = _train_command(entry, opts, data.train, run)
+                    proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+                    running.append(
+                        _Child(entry, run, False, proc.pid, proc.poll, functools.partial(_stop_popen, proc))
+                    )
+                log.info("training %s (pid %d, budget %.1f min)", entry.id, proc.pid, opts.budget_minutes)
+            time.sleep(2.0)
+            for child in list(running):
+                code = child.poll()
+                if code is None:
+                    continue
+                running.remove(child)
+                if not child.evaluating and code == 0:  # the evaluation takes over the training's slot
+                    running.append(_evaluation(child.entry, opts, data, child.run))
+                    log.info("evaluating %s (pid %s)", child.entry.id, running[-1].pid)
+                    continue
+                if code != 0:
+                    failed += 1
+                    what = "evaluation" if child.evaluating else "training"
+                    log.error("%s failed (%s exit %s)", child.entry.id, what, code)
+                _report(opts)
+    finally:
+        for child in running:
+            what = "evaluation" if child.evaluating else "training"
+            log.warning("reproduce stops: ending the %s of %s", what, child.entry.id)
+            child.stop()
     return 1 if failed else 0
 
 
-def _evaluation(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) -> Callable[[], int | None]:
-    """Start :func:`_finish` of ``entry`` in a fresh (spawned) process, which logs as this one does.
-
-    Returns its poll: ``None`` while it runs, then its exit code.
-    """
+def _evaluation(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path) -> _Child:
+    """Start :func:`_finish` of ``entry`` in a fresh (spawned) process, which logs as this one does."""
     level = logging.getLogger().getEffectiveLevel()
     proc = multiprocessing.get_context("spawn").Process(
         target=_finish_child, args=(entry, opts, data, run, level), name=f"evaluate {entry.id}"
     )
     proc.start()
-    log.info("evaluating %s (pid %s)", entry.id, proc.pid)
-    return lambda: proc.exitcode
+
+    def stop() -> None:
+        proc.terminate()
+        proc.join(STOP_WAIT_S)
+        if proc.exitcode is None:
+            proc.kill()
+            proc.join()
+
+    return _Child(entry, run, True, proc.pid, lambda: proc.exitcode, stop)
 
 
 def _finish_child(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path, level: int) -> None:

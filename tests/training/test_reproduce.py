@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +25,47 @@ def test_stored_since_sees_only_entries_written_after_the_start(tmp_path: Path) 
     assert _stored_since(tmp_path, "round/2xi-rk4", since=written - 1.0)
     assert not _stored_since(tmp_path, "round/2xi-rk4", since=written + 1.0)
     assert not _stored_since(tmp_path, "round/st-rk4", since=0.0)
+
+
+# reproduce with a training that only sleeps (and no standard data to build), logging to stderr
+_SLEEPING_REPRODUCE = """
+import logging, sys
+from pathlib import Path
+import mtpgo.training.reproduce as r
+logging.basicConfig(level=logging.INFO)
+r.ensure_standard = lambda root: {}
+r._train_command = lambda entry, opts, cache, run: [sys.executable, "-c", "import time; time.sleep(300)"]
+root = Path(sys.argv[1])
+opts = r.ReproduceOptions(
+    entries=("round/2xi-rk4",), store=root / "store", data_root=root / "std", runs=root / "runs",
+    docs=root / "docs",
+)
+sys.exit(r.reproduce(opts))
+"""
+
+
+def test_a_terminated_reproduce_stops_its_trainings(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SLEEPING_REPRODUCE, str(tmp_path)], stderr=subprocess.PIPE, text=True
+    )
+    assert proc.stderr is not None
+    try:
+        deadline, child = time.monotonic() + 120, None
+        while child is None and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            assert line, "reproduce ended before it started the training"
+            found = re.search(r"training round/2xi-rk4 \(pid (\d+)", line)
+            child = int(found.group(1)) if found else None
+        assert child is not None
+        os.kill(child, 0)  # it runs
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 128 + signal.SIGTERM
+        rest = proc.stderr.read()
+    finally:
+        proc.kill()
+    assert "ending the training of round/2xi-rk4" in rest
+    with pytest.raises(ProcessLookupError):  # stopped and reaped, not left training
+        os.kill(child, 0)
 
 
 @pytest.mark.slow
