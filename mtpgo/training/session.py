@@ -37,7 +37,7 @@ class Progress:
         best_val_ade: the best validation ADE so far (the selection criterion of ``best.pt``).
         best_epoch: the (fractional) epoch of ``best.pt``; -1 before the first validation.
         history: the ``metrics.csv`` rows.
-        skipped_steps: steps whose loss was not finite (no update).
+        skipped_steps: steps whose loss or gradient was not finite (no update).
     """
 
     planned_epochs: int
@@ -77,7 +77,8 @@ class Session:
         writer: the TensorBoard writer, if any.
         started: ``time.perf_counter()`` at the session start.
         last_save: ``time.perf_counter()`` of the last ``last.pt``.
-        stop_reason: ``""`` while running, else ``max_steps``, ``budget`` or ``interrupted``.
+        stop_reason: ``""`` while running, else ``max_steps``, ``budget``, ``non_finite`` or ``interrupted``.
+        skipped_in_a_row: optimizer steps skipped in a row (non-finite loss or gradient).
     """
 
     cfg: TrainConfig
@@ -95,6 +96,7 @@ class Session:
     started: float
     last_save: float
     stop_reason: str = ""
+    skipped_in_a_row: int = 0
 
     @property
     def out(self) -> Path:

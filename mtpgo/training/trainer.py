@@ -49,6 +49,7 @@ from mtpgo.training.session import EpochResult, Progress, Session
 
 __all__ = [
     "CSV_COLUMNS",
+    "MAX_SKIPPED_IN_A_ROW",
     "TrainResult",
     "end_epoch",
     "finish",
@@ -58,6 +59,8 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+MAX_SKIPPED_IN_A_ROW = 50  # skipped steps in a row after which a run stops (``non_finite``)
 
 CSV_COLUMNS = (
     "epoch", "steps", "wall_s", "lr", "ewta_k", "teacher_forcing", "train_loss", "train_ewta", "train_nll",
@@ -213,7 +216,13 @@ def start_session(cfg: TrainConfig, resume: bool = False) -> Session:
 
 
 def _over(session: Session) -> str:
-    """The reason to stop now (``max_steps`` or ``budget``), agreed over the ranks; ``""``: go on."""
+    """Why to stop now (``max_steps``, ``budget``, ``non_finite``), agreed over the ranks; ``""``: go on.
+
+    ``non_finite``: the last :data:`MAX_SKIPPED_IN_A_ROW` steps were all skipped (every batch's loss
+    or gradient not finite), so the rest of the budget would change nothing.
+    """
+    if session.skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:  # the same on every rank (reduced gradients)
+        return "non_finite"
     cfg, steps = session.cfg, session.progress.steps
     hit_steps = cfg.max_steps is not None and steps >= cfg.max_steps
     budget = cfg.max_minutes * 60.0 if cfg.max_minutes is not None else math.inf
@@ -247,13 +256,19 @@ def train_epoch(session: Session) -> EpochResult:
         pred = session.net(batch, teacher_forcing=weights.teacher_forcing)
         loss, parts = training_loss(pred.pi, pred.mean, pred.cov, pred.kin, batch.y, batch.fut_mask, weights)
         session.opt.zero_grad(set_to_none=True)
-        if torch.isfinite(loss):
+        bad = "loss" if not torch.isfinite(loss) else ""
+        if not bad:
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(session.model.parameters(), cfg.grad_clip)
-            session.opt.step()
-        else:
+            norm = torch.nn.utils.clip_grad_norm_(session.model.parameters(), cfg.grad_clip)
+            # a non-finite gradient clipped is still non-finite: one such step makes every weight NaN
+            bad = "" if torch.isfinite(norm) else "gradient"
+        if bad:
             progress.skipped_steps += 1
-            log.warning("non-finite loss at step %d: skipped", progress.steps)
+            session.skipped_in_a_row += 1
+            log.warning("non-finite %s at step %d: skipped", bad, progress.steps)
+        else:
+            session.opt.step()
+            session.skipped_in_a_row = 0
         progress.steps += 1
         progress.step_in_epoch += 1
         result.batches += 1

@@ -165,3 +165,23 @@ def test_fine_tuning_refuses_an_init_of_another_motion_model(
     wrong = dataclasses.replace(tiny_config, model=other, out=str(tmp_path / "st"), init=str(first.best))
     with pytest.raises(ValueError, match=r"'2xi' model, the training wants motion 'st'"):
         train(wrong)
+
+
+def test_steps_with_a_non_finite_gradient_are_skipped_and_stop_the_run(
+    tiny_config: TrainConfig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mtpgo.models.losses import training_loss as real
+    from mtpgo.training import trainer
+
+    def nan_gradient(pi: torch.Tensor, *args: object) -> tuple[torch.Tensor, dict[str, float]]:
+        loss, parts = real(pi, *args)  # type: ignore[arg-type]
+        total = pi.sum()
+        # 0 * sqrt(0): the loss stays finite, its gradient is 0 * inf = NaN in every weight
+        return loss + 0.0 * torch.sqrt(total - total.detach()), parts
+
+    monkeypatch.setattr(trainer, "training_loss", nan_gradient)
+    monkeypatch.setattr(trainer, "MAX_SKIPPED_IN_A_ROW", 3)
+    result = train(tiny_config)
+    assert result.summary["stopped"] == "non_finite" and result.summary["skipped_steps"] == 3
+    state = torch.load(tiny_config.out_dir / "last.pt", weights_only=True)["model"]
+    assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
