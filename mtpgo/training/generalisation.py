@@ -25,6 +25,7 @@ __all__ = [
     "generalisation_section",
     "generalisation_targets",
     "score_store",
+    "test_set_metric",
 ]
 
 log = logging.getLogger(__name__)
@@ -126,7 +127,8 @@ def _fmt(value: float) -> str:
     return "—" if not math.isfinite(value) else f"{value:.2f}"
 
 
-def _metric(entry: dict[str, Any] | None, test_set: str, key: str) -> float:
+def test_set_metric(entry: dict[str, Any] | None, test_set: str, key: str) -> float:
+    """Metric ``key`` (all agents) of a sidecar on one of its corpus test sets; NaN where not scored."""
     block = (entry or {}).get("test_sets", {}).get(test_set) if entry else None
     return math.nan if not block else float(block["metrics"][key])
 
@@ -147,7 +149,7 @@ def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
             m: e for m, e in learned.items() if e is not None and "unseen" in (e.get("test_sets") or {})
         }
         base = {b: entries.get(f"{ds}/{b}-rk4") for b in ("cv", "ca", "ctra")}
-        if not scored or any(math.isnan(_metric(b, "unseen", "ade")) for b in base.values()):
+        if not scored or any(math.isnan(test_set_metric(b, "unseen", "ade")) for b in base.values()):
             lines.append(
                 f"- {ds}: not checkable yet (leave-site-out results of the baselines or models missing)"
             )
@@ -158,12 +160,12 @@ def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
         checks = (("unseen", ("ctra",)), ("ood", ("cv", "ca")))
         for test_set, against in checks:
             bad = [
-                f"{m.upper()} {k.upper()} {_metric(e, test_set, k):.2f} ≥ "
-                f"{b.upper()} {_metric(base[b], test_set, k):.2f}"
+                f"{m.upper()} {k.upper()} {test_set_metric(e, test_set, k):.2f} ≥ "
+                f"{b.upper()} {test_set_metric(base[b], test_set, k):.2f}"
                 for m, e in scored.items()
                 for b in against
                 for k in ("ade", "fde", "mr")
-                if not _metric(e, test_set, k) < _metric(base[b], test_set, k)
+                if not test_set_metric(e, test_set, k) < test_set_metric(base[b], test_set, k)
             ]
             names = " and ".join(b.upper() for b in against)
             verdict = "met" if not bad else "NOT met: " + "; ".join(bad)
@@ -171,8 +173,8 @@ def generalisation_targets(entries: dict[str, dict[str, Any]]) -> list[str]:
                 f"- {ds}, {TEST_SETS[test_set]}: every scored learned RK4 model beats {names} "
                 f"on ADE, FDE, MR: {verdict}{tail}"
             )
-        best = min(scored, key=lambda m: _metric(scored[m], "unseen", "ade"))
-        ade, cv = _metric(scored[best], "unseen", "ade"), _metric(base["cv"], "unseen", "ade")
+        best = min(scored, key=lambda m: test_set_metric(scored[m], "unseen", "ade"))
+        ade, cv = test_set_metric(scored[best], "unseen", "ade"), test_set_metric(base["cv"], "unseen", "ade")
         lines.append(
             f"- {ds}, unseen sites: best learned ADE {ade:.3f} ({best.upper()}) vs CV {cv:.3f} (ratio "
             f"{ade / cv:.3f}, target ≤ 0.333): {'met' if ade <= cv / 3.0 else 'NOT met'}"
@@ -211,7 +213,8 @@ def generalisation_section(entries: dict[str, dict[str, Any]]) -> list[str]:
         if trained_on_corpus(e) and (e.get("training") or {}).get("init"):
             where = "corpus, fine-tuned"  # from an earlier checkpoint (training table: from what)
         triple = {
-            s: " / ".join(_fmt(_metric(e, s, k)) for k in ("ade", "fde", "mr")) for s in ("unseen", "ood")
+            s: " / ".join(_fmt(test_set_metric(e, s, k)) for k in ("ade", "fde", "mr"))
+            for s in ("unseen", "ood")
         }
         rows.append(
             f"| {mid} | {where} | {_fmt(held)} | {triple['unseen']} | {_fmt(gap)} | {triple['ood']} |"

@@ -17,6 +17,7 @@ The ADE, best-component ADE and contributions per class are :func:`mtpgo.trainin
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Final
@@ -29,6 +30,7 @@ from torch_geometric.data import Batch, Data
 from mtpgo.data.dataset import spread
 from mtpgo.models.predictor import MTPGO
 from mtpgo.training.breakdown import class_ade
+from mtpgo.training.generalisation import test_set_metric
 from mtpgo.training.paper import BASELINES
 
 __all__ = [
@@ -94,23 +96,19 @@ def manoeuvre_section(entries: dict[str, dict[str, Any]], store: Path, corpus: P
 
     head = ["## highD (synthetic): where the error lies on unseen sites", ""]
 
-    def unseen_ade(entry: dict[str, Any]) -> float:
-        block = (entry.get("test_sets") or {}).get("unseen") or {}
-        return float((block.get("metrics") or {}).get("ade", float("inf")))
-
     learned = {
         k: v
         for k, v in entries.items()
         if v["dataset"] == "highd" and v["motion"] not in BASELINES and k.endswith("-rk4")
     }
-    scored = {k: v for k, v in learned.items() if unseen_ade(v) < float("inf")}
+    scored = {k: v for k, v in learned.items() if math.isfinite(test_set_metric(v, "unseen", "ade"))}
     ids = [f"highd/{b}-rk4" for b in BASELINES if f"highd/{b}-rk4" in entries]
     if corpus is None:
         return [*head, "Not available: no corpus given (`mtpgo reproduce --corpus`).", ""]
     if not scored or not ids:
         why = "the store lacks highD baselines or learned models scored on unseen sites"
         return [*head, f"Not available: {why}.", ""]
-    top = min(scored, key=lambda k: unseen_ade(scored[k]))
+    top = min(scored, key=lambda k: test_set_metric(scored[k], "unseen", "ade"))
     ids.append(top)
     try:
         data = load_split(corpus_cache(corpus, "unseen"), "highd", "test", entry_context(entries[top]))

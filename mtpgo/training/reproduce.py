@@ -21,7 +21,6 @@ even when the store already holds them as this run would.
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import logging
 import multiprocessing
@@ -32,7 +31,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -311,6 +310,9 @@ def reproduce(opts: ReproduceOptions) -> int:
         return _run_queue(queue, opts, data, started)
 
 
+STOP_WAIT_S = 10.0  # after SIGTERM, how long a child may take before it is killed
+
+
 @dataclass(frozen=True)
 class _Child:
     """A training subprocess or an evaluation process of one entry."""
@@ -318,21 +320,29 @@ class _Child:
     entry: GridEntry
     run: Path
     evaluating: bool
-    pid: int | None
-    poll: Callable[[], int | None]  # None while it runs, then its exit code
-    stop: Callable[[], None]  # terminate it and wait for it
+    proc: subprocess.Popen[bytes] | multiprocessing.process.BaseProcess
 
+    def poll(self) -> int | None:
+        """``None`` while it runs, then its exit code."""
+        return self.proc.poll() if isinstance(self.proc, subprocess.Popen) else self.proc.exitcode
 
-STOP_WAIT_S = 10.0  # after SIGTERM, how long a child may take before it is killed
+    def _wait(self, timeout: float | None) -> bool:
+        """Whether it ended within ``timeout`` seconds (``None``: wait for it)."""
+        if isinstance(self.proc, subprocess.Popen):
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                return False
+            return True
+        self.proc.join(timeout)
+        return self.proc.exitcode is not None
 
-
-def _stop_popen(proc: subprocess.Popen[bytes]) -> None:
-    proc.terminate()
-    try:
-        proc.wait(STOP_WAIT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    def stop(self) -> None:
+        """Terminate it (killed after :data:`STOP_WAIT_S`) and reap it."""
+        self.proc.terminate()
+        if not self._wait(STOP_WAIT_S):
+            self.proc.kill()
+            self._wait(None)
 
 
 @contextlib.contextmanager
@@ -378,9 +388,7 @@ def _run_queue(queue: list[GridEntry], opts: ReproduceOptions, data: _Data, star
                 with (run / "train.log").open("ab") as logf:
                     cmd = _train_command(entry, opts, data.train, run)
                     proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
-                    running.append(
-                        _Child(entry, run, False, proc.pid, proc.poll, functools.partial(_stop_popen, proc))
-                    )
+                    running.append(_Child(entry, run, False, proc))
                 log.info("training %s (pid %d, budget %.1f min)", entry.id, proc.pid, opts.budget_minutes)
             time.sleep(2.0)
             for child in list(running):
@@ -390,7 +398,7 @@ def _run_queue(queue: list[GridEntry], opts: ReproduceOptions, data: _Data, star
                 running.remove(child)
                 if not child.evaluating and code == 0:  # the evaluation takes over the training's slot
                     running.append(_evaluation(child.entry, opts, data, child.run))
-                    log.info("evaluating %s (pid %s)", child.entry.id, running[-1].pid)
+                    log.info("evaluating %s (pid %s)", child.entry.id, running[-1].proc.pid)
                     continue
                 if code != 0:
                     failed += 1
@@ -412,15 +420,7 @@ def _evaluation(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path
         target=_finish_child, args=(entry, opts, data, run, level), name=f"evaluate {entry.id}"
     )
     proc.start()
-
-    def stop() -> None:
-        proc.terminate()
-        proc.join(STOP_WAIT_S)
-        if proc.exitcode is None:
-            proc.kill()
-            proc.join()
-
-    return _Child(entry, run, True, proc.pid, lambda: proc.exitcode, stop)
+    return _Child(entry, run, True, proc)
 
 
 def _finish_child(entry: GridEntry, opts: ReproduceOptions, data: _Data, run: Path, level: int) -> None:
