@@ -56,9 +56,12 @@ def mahalanobis_2d(d: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
     Returns:
         (...) :math:`d^\top P^{-1} d` and (...) :math:`|P|`.
     """
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    # unbind, not indexing: its backward stacks the entries' gradients in one pass, where each index
+    # would zero-fill a full-size gradient and copy its entry in (5 per call in a training step's loss)
+    a, b, _, c = cov.flatten(-2).unbind(-1)
+    dx, dy = d.unbind(-1)
     det = a * c - b * b
-    return (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det, det
+    return (c * dx**2 - 2.0 * b * dx * dy + a * dy**2) / det, det
 
 
 def gaussian_log_prob(mean: Tensor, cov: Tensor, value: Tensor) -> Tensor:

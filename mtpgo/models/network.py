@@ -119,7 +119,7 @@ class GATPlus(nn.Module):
     def forward(self, x: Tensor, graph: DenseGraph) -> Tensor:
         r"""The layer over dense padded graphs: every edge of ``graph.mask``, no scatter.
 
-        With :math:`x^l = \Theta_l x`, :math:`x^r = \Theta_r x` gathered into (S, A, heads, C) slots,
+        With :math:`x^l = \Theta_l x`, :math:`x^r = \Theta_r x` in (S, A, heads, C) slots,
         :math:`e_{sij} = x^l_{sj} + x^r_{si} + \Theta_e w_{sij}` and :math:`s_{sij} = a^\top
         \operatorname{LeakyReLU}(e_{sij})`, the attention is PyG's masked softmax over the neighbours j
         of i, :math:`\alpha_{sij} = e^{s_{sij}} / \sum_{j'} e^{s_{sij'}}` (a node without neighbours
@@ -135,8 +135,11 @@ class GATPlus(nn.Module):
         """
         gat = self.gat
         heads, out_ch = gat.heads, gat.out_channels
-        x_l = gat.lin_l(x).view(-1, heads, out_ch)[graph.node]  # (S, A, heads, C): gathered into the slots
-        x_r = gat.lin_r(x).view(-1, heads, out_ch)[graph.node]
+        # the input gathered into the slots, then mapped: the gather (and its backward's scatter) moves
+        # in_channels per slot, not 2 * heads * C (the encoder's stacked steps: 9 against 384)
+        xs = x[graph.node]  # (S, A, in_channels)
+        x_l = gat.lin_l(xs).view(*graph.node.shape, heads, out_ch)  # (S, A, heads, C)
+        x_r = gat.lin_r(xs).view(*graph.node.shape, heads, out_ch)
         # (S, A, A); the bandwidth's factor negated, so that an exported graph folds it into a constant
         weight = torch.exp(graph.sq_dist * -torch.exp(-2.0 * self.log_bandwidth))
         w_edge, att = gat.lin_edge.weight.view(heads, out_ch), gat.att.view(heads, out_ch)
@@ -256,32 +259,32 @@ def _gru_update(gx: Tensor, gh: Tensor, h: Tensor) -> Tensor:
     return (1.0 - z) * cand + z * h
 
 
-def _attention(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor, scale: float) -> Tensor:
-    score = (keys @ query.unsqueeze(-1)).squeeze(-1) * scale  # (N, T)
+def _attention(query: Tensor, values: Tensor, mask: Tensor, scale: float) -> Tensor:
+    score = (values @ query.unsqueeze(-1)).squeeze(-1) * scale  # (N, T)
     score = score.masked_fill(~mask, torch.finfo(score.dtype).min)
     return (torch.softmax(score, dim=-1).unsqueeze(1) @ values).squeeze(1)
 
 
 @functools.cache
-def _attention_kernel(scale: float) -> Compiled[[Tensor, Tensor, Tensor, Tensor], Tensor]:
+def _attention_kernel(scale: float) -> Compiled[[Tensor, Tensor, Tensor], Tensor]:
     """:func:`_attention` compiled with ``scale`` a constant (not a per-call 0-d tensor input)."""
 
-    def attend(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor) -> Tensor:
-        return _attention(query, keys, values, mask, scale)
+    def attend(query: Tensor, values: Tensor, mask: Tensor) -> Tensor:
+        return _attention(query, values, mask, scale)
 
     return Compiled(attend, min_numel=4096)  # query of 64 agents
 
 
-def temporal_attention(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor, scale: float) -> Tensor:
-    """Scaled dot-product attention of every agent over its own time steps.
+def temporal_attention(query: Tensor, values: Tensor, mask: Tensor, scale: float) -> Tensor:
+    """Scaled dot-product attention of every agent over its own time steps, the values as keys.
 
-    Compiled where :mod:`mtpgo.models.compiled` applies: the per-agent products are (T, C) by (C, 1)
-    matrices, which a batched matrix product runs one tiny product at a time (forward and backward).
+    The decoder folds its key projection into ``query`` (``Decoder._cell_input``). Compiled where
+    :mod:`mtpgo.models.compiled` applies: the per-agent products are (T, C) by (C, 1) matrices, which
+    a batched matrix product runs one tiny product at a time (forward and backward).
 
     Args:
         query: (N, C).
-        keys: (N, T, C).
-        values: (N, T, C).
+        values: (N, T, C), also the keys.
         mask: (N, T) bool, the steps that may be attended (at least one per agent).
         scale: factor of the logits (``1 / sqrt(C)``).
 
@@ -289,5 +292,5 @@ def temporal_attention(query: Tensor, keys: Tensor, values: Tensor, mask: Tensor
         (N, C) the attended values.
     """
     if torch.compiler.is_compiling():  # inside a compiled region
-        return _attention(query, keys, values, mask, scale)
-    return _attention_kernel(scale)(query, keys, values, mask)
+        return _attention(query, values, mask, scale)
+    return _attention_kernel(scale)(query, values, mask)

@@ -38,7 +38,7 @@ from mtpgo.models.compiled import Compiled
 from mtpgo.models.config import ModelConfig
 from mtpgo.models.dense import DenseGraph, DenseSlots, dense_mask, dense_slots, dense_sq_dist
 from mtpgo.models.ekf import process_noise
-from mtpgo.models.motion import motion_model_class
+from mtpgo.models.motion import MotionModel, motion_model_class
 from mtpgo.models.network import GraphGRUCell, temporal_attention
 from mtpgo.models.onednn import Linear
 from mtpgo.models.solvers import get_solver
@@ -116,9 +116,8 @@ class Decoder(nn.Module):
     """One decoder step: embedding + temporal attention -> graph-GRU -> inputs and process noise.
 
     Shapes (:meth:`step`):
-        kin (N, M, 7) scaled previous kinematics, h (N, hidden), enc (N, T, hidden), keys (N, T, hidden)
-        (:meth:`keys`), hist_mask (N, T), graph (the scenes' graph of the agents present at t0) ->
-        h (N, hidden),
+        kin (N, M, 7) scaled previous kinematics, h (N, hidden), enc (N, T, hidden), hist_mask (N, T),
+        graph (the scenes' graph of the agents present at t0) -> h (N, hidden),
         u (N, M, 2) unclamped, sigma (N, M, 2), rho (N, M).
     """
 
@@ -129,30 +128,31 @@ class Decoder(nn.Module):
         self.att_scale = 1.0 / math.sqrt(hid)
         self.embed = Linear(_NUM_KIN * m, hid)
         self.query = Linear(2 * hid, hid)
-        self.key = Linear(hid, hid)
+        self.key = Linear(hid, hid, bias=False)  # a key bias would drop out of the softmax: none
         self.combine = Linear(2 * hid, hid)
         self.cell = GraphGRUCell(hid, hid, config.gnn_layers, config.heads, config.bandwidth)
         self.trunk = Linear(hid, hid)
         self.head = Linear(hid, 5 * m)  # u1, u2, sigma1, sigma2, rho per component: separate units
         self.dropout = nn.Dropout(config.dropout)
-
-    def keys(self, enc: Tensor) -> Tensor:
-        """Attention keys of the encoder states, computed once per rollout: (N, T, hidden)."""
-        out: Tensor = self.key(enc)
-        return out
+        self.register_load_state_dict_pre_hook(_drop_key_bias)  # type: ignore[no-untyped-call]
 
     def step(
-        self, kin: Tensor, h: Tensor, enc: Tensor, keys: Tensor, hist_mask: Tensor, graph: DenseGraph
+        self, kin: Tensor, h: Tensor, enc: Tensor, hist_mask: Tensor, graph: DenseGraph
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One decoder step: ``(h, u, sigma, rho)`` (shapes in the class docstring)."""
-        h = self.cell(self._cell_input(kin, h, enc, keys, hist_mask), h, graph)
+        h = self.cell(self._cell_input(kin, h, enc, hist_mask), h, graph)
         return self._outputs(h)
 
-    def _cell_input(self, kin: Tensor, h: Tensor, enc: Tensor, keys: Tensor, hist_mask: Tensor) -> Tensor:
-        """The graph-GRU input ``f`` (N, hidden): embedding and temporal attention."""
+    def _cell_input(self, kin: Tensor, h: Tensor, enc: Tensor, hist_mask: Tensor) -> Tensor:
+        """The graph-GRU input ``f`` (N, hidden): embedding and temporal attention.
+
+        The attention's logit of step t is ``key(enc_t) . q = enc_t . (W_k^T q)``: the key projection
+        is folded into the query, so the steps attend over ``enc`` itself, and a training step's
+        backward accumulates one (N, T, hidden) gradient per decoder step instead of two.
+        """
         emb = self.dropout(F.elu(self.embed(kin.flatten(1))))  # (N, hidden)
-        query = self.query(torch.cat([emb, h], dim=-1))  # (N, hidden)
-        context = temporal_attention(query, keys, enc, hist_mask, self.att_scale)  # (N, hidden)
+        query = self.query(torch.cat([emb, h], dim=-1)) @ self.key.weight  # (N, hidden)
+        context = temporal_attention(query, enc, hist_mask, self.att_scale)  # (N, hidden)
         return F.leaky_relu(self.combine(torch.cat([emb, context], dim=-1)), 0.2)
 
     def _outputs(self, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -162,6 +162,15 @@ class Decoder(nn.Module):
         sigma = F.softplus(out[:, 2:4]).transpose(1, 2)  # (N, M, 2)
         rho = F.softsign(out[:, 4])  # (N, M)
         return h, u, sigma, rho
+
+
+def _drop_key_bias(_module: nn.Module, state_dict: dict[str, Tensor], prefix: str, *_: object) -> None:
+    """Checkpoints written before the decoder's key projection lost its bias still hold it.
+
+    The bias added the same ``b_k . q`` to every step's attention logit, which the softmax removes:
+    the checkpoints' predictions do not depend on it.
+    """
+    state_dict.pop(prefix + "key.bias", None)
 
 
 class MTPGO(nn.Module):
@@ -279,9 +288,9 @@ class MTPGO(nn.Module):
         means, covs, kins = [], [], []
         motion.prepare(self.solver, cfg.dt)
 
-        def keep(state: Tensor, cov: Tensor, kin: Tensor) -> None:
-            means.append(motion.positions(state))
-            covs.append(cov[..., :2, :2])
+        def keep(mean: Tensor, pos_cov: Tensor, kin: Tensor) -> None:
+            means.append(mean)
+            covs.append(pos_cov)
             kins.append(kin)
 
         if self.encoder is None or self.decoder is None:  # baselines: fixed inputs and noise
@@ -289,11 +298,10 @@ class MTPGO(nn.Module):
             u, q = x.new_zeros(n, 1, 2), self.baseline_q.expand(n, 1, 2, 2)
             for _ in range(cfg.horizon):
                 state, cov = motion.propagate(state, cov, u, q, static, self.solver, cfg.dt, cfg.jacobian)
-                keep(state, cov, motion.kinematics(state, static))
+                keep(*_position_moments(motion, state, cov), motion.kinematics(state, static))
         else:
             slots = dense_slots(batch)
             enc, pi = self.encoder(x / self.feature_scale.to(x.dtype), hist_mask, x[..., :2], slots)
-            keys = self.decoder.keys(enc)
             graph = DenseGraph(slots.node, slots.slot, dense_mask(slots, hist_mask[:, -1]), x.new_empty(0))
             h = enc[:, -1]
             offset = motion.input_offset(kin0) if cfg.input_offset else None  # (N, 2) or None
@@ -303,10 +311,10 @@ class MTPGO(nn.Module):
             whole = _whole_steps(n) and self.solver.exportable and cfg.jacobian == "closed"
             decode = _decode_step if whole else _decode
             for k in range(cfg.horizon):
-                h, state, cov, kin = decode(
-                    self, kin_in, h, state, cov, weights, enc, keys, hist_mask, slots, graph, static, offset
+                h, state, cov, kin, mean, pos_cov = decode(
+                    self, kin_in, h, state, cov, weights, enc, hist_mask, slots, graph, static, offset
                 )
-                keep(state, cov, kin)
+                keep(mean, pos_cov, kin)
                 kin_in = kin.detach()
                 if y is not None and fut_mask is not None and teacher_forcing > 0:
                     use = fut_mask[:, k] & (torch.rand(n, device=x.device) < teacher_forcing)
@@ -329,20 +337,19 @@ def _decode(
     cov: Tensor,
     weights: Tensor,
     enc: Tensor,
-    keys: Tensor,
     hist_mask: Tensor,
     slots: DenseSlots,
     graph: DenseGraph,
     static: Tensor,
     offset: Tensor | None,
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """One decoder step and rollout step: ``(h, state, cov, kin)`` after it."""
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """One decoder step and rollout step: ``(h, state, cov, kin)`` after it and its position moments."""
     cfg, motion, dec = model.config, model.motion, model.decoder
     assert dec is not None
     scale = model.feature_scale.to(kin_in.dtype)[:_NUM_KIN]
     pos = (weights * kin_in[..., :2]).sum(1)  # (N, 2) mixture-mean position
     g = graph._replace(sq_dist=dense_sq_dist(slots, pos))
-    h, u, sigma, rho = dec.step(kin_in / scale, h, enc, keys, hist_mask, g)
+    h, u, sigma, rho = dec.step(kin_in / scale, h, enc, hist_mask, g)
     if cfg.scale_inputs:
         u = u * motion.bounds.to(u.dtype)
     if offset is not None:
@@ -350,7 +357,17 @@ def _decode(
     state, cov = motion.propagate(
         state, cov, motion.clamp(u), process_noise(sigma, rho), static, model.solver, cfg.dt, cfg.jacobian
     )
-    return h, state, cov, motion.kinematics(state, static)
+    return h, state, cov, motion.kinematics(state, static), *_position_moments(motion, state, cov)
+
+
+def _position_moments(motion: MotionModel, state: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
+    """The position means (..., 2) and covariances (..., 2, 2) of a rollout step, as copies.
+
+    Inside a compiled step they are outputs of their own, so the step's fused backward adds their
+    gradients into the state's and the covariance's; views of those outputs would each cost a
+    slice backward per step outside it (a zero-filled full-size tensor and a copy).
+    """
+    return motion.positions(state).clone(), cov[..., :2, :2].clone()
 
 
 # Each step runs as one compiled graph (the GAT+ cell, the heads, the solver step with its Jacobian

@@ -113,6 +113,24 @@ def test_checkpoint_round_trip_is_bit_exact(motion: str, tmp_path: Path) -> None
             assert torch.equal(a, b)
 
 
+def test_a_checkpoint_with_a_decoder_key_bias_loads_without_it(tmp_path: Path) -> None:
+    # the store's checkpoints were written while the key projection had a bias (it cancels in the
+    # attention's softmax, so the predictions are those of the model without it)
+    torch.manual_seed(2)
+    model = build_model({"motion": "2xi", **TINY}).eval()
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, model, {})
+    raw = torch.load(path, weights_only=True)
+    raw["state_dict"]["decoder.key.bias"] = torch.randn(model.config.hidden)
+    torch.save(raw, path)
+    loaded, _ = load_checkpoint(path)
+    assert "decoder.key.bias" not in loaded.state_dict()
+    batch = random_batch(0)
+    with torch.no_grad():
+        for a, b in zip(model(batch), loaded(batch), strict=True):
+            assert torch.equal(a, b)
+
+
 def test_checkpoint_is_plain_and_loads_with_weights_only(tmp_path: Path) -> None:
     model = build_model({"motion": "st", "input_bounds": (0.5, 6.0), **TINY})
     path = tmp_path / "m.pt"

@@ -10,7 +10,7 @@ import torch.nn.functional as F
 from _pyg_reference import dense_edges, edge_sq_dist, present_edges, scene_edges, scene_graph
 
 from mtpgo.models.dense import DenseGraph, dense_mask, dense_slots
-from mtpgo.models.network import GATPlus, GraphGRUCell
+from mtpgo.models.network import GATPlus, GraphGRUCell, temporal_attention
 
 torch.set_num_threads(1)
 
@@ -119,3 +119,19 @@ def test_gnn_stack_depth() -> None:
     assert [(g.in_channels, g.out_channels) for g in cell.gnn_x.layers] == [(3, 4), (4, 4), (4, 12)]
     out = cell(torch.randn(4, 3), torch.zeros(4, 4), _complete(torch.zeros(4, dtype=torch.long)))
     assert out.shape == (4, 4) and torch.isfinite(out).all()
+
+
+def test_temporal_attention_with_the_key_projection_folded_into_the_query() -> None:
+    # the decoder attends with query W_k^T q over the encoder states: the attention over keys
+    # W_k enc_t + b_k, whose bias adds the same b_k . q to every step's logit
+    torch.manual_seed(3)
+    n, t, c = 6, 5, 4
+    enc, query = torch.randn(n, t, c), torch.randn(n, c)
+    weight, bias = torch.randn(c, c), torch.randn(c)
+    mask = torch.rand(n, t) < 0.7
+    mask[:, -1] = True
+    keys = enc @ weight.T + bias
+    logits = (keys @ query[:, :, None])[..., 0] * 0.5
+    alpha = torch.softmax(logits.masked_fill(~mask, -torch.inf), dim=-1)
+    expected = (alpha[:, :, None] * enc).sum(1)
+    torch.testing.assert_close(temporal_attention(query @ weight, enc, mask, 0.5), expected)
