@@ -361,13 +361,17 @@ def _decode(
 
 
 def _position_moments(motion: MotionModel, state: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
-    """The position means (..., 2) and covariances (..., 2, 2) of a rollout step, as copies.
+    """The position means (..., 2) and covariances (..., 2, 2) of a rollout step.
 
-    Inside a compiled step they are outputs of their own, so the step's fused backward adds their
-    gradients into the state's and the covariance's; views of those outputs would each cost a
-    slice backward per step outside it (a zero-filled full-size tensor and a copy).
+    Inside a compiled step they are copies, outputs of their own, so the step's fused backward adds
+    their gradients into the state's and the covariance's; views of those outputs would each cost a
+    slice backward per step outside it (a zero-filled full-size tensor and a copy). Elsewhere
+    (eager steps, the baselines, tracing for export) a copy would gain nothing: views.
     """
-    return motion.positions(state).clone(), cov[..., :2, :2].clone()
+    mean, pos_cov = motion.positions(state), cov[..., :2, :2]
+    if torch.compiler.is_compiling():
+        return mean.clone(), pos_cov.clone()
+    return mean, pos_cov
 
 
 # Each step runs as one compiled graph (the GAT+ cell, the heads, the solver step with its Jacobian
