@@ -38,6 +38,7 @@ __all__ = [
     "mahalanobis_2d",
     "masked_step_sum",
     "mixture_nll",
+    "mode_loss",
     "nll_loss",
     "training_loss",
     "wrap_angle",
@@ -192,6 +193,32 @@ def kinematics_loss(kin: Tensor, mean: Tensor, target_kin: Tensor, mask: Tensor)
     return masked_step_sum(per_step, mask)
 
 
+def mode_loss(pi: Tensor, mean: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Cross-entropy of the mixture weights against each agent's best component.
+
+    The metrics (ADE, FDE, MR) score the component of largest weight; the NLL alone trains the
+    weights towards the components' responsibilities, where a broad component takes weight from a
+    closer, narrower one. This term (as in MultiPath, Chai et al., CoRL 2019) names the component
+    with the smallest average displacement error (selection without gradient) as the class to
+    predict; only the weights get its gradient.
+
+    Args:
+        pi: (N, M) mixture weights.
+        mean: (N, M, H, 2) component means (for the selection).
+        target: (N, H, 2) ground-truth positions.
+        mask: (N, H) bool.
+
+    Returns:
+        Scalar mean of ``-log pi[best]`` over the agents with at least one observed step.
+    """
+    with torch.no_grad():
+        best = component_errors(mean, target, mask).argmin(1)  # (N,)
+    log_pi = torch.log(pi.clamp_min(1e-30))
+    nll = -log_pi.gather(1, best[:, None])[:, 0]
+    observed = mask.any(1).to(nll.dtype)
+    return (nll * observed).sum() / observed.sum().clamp_min(1.0)
+
+
 @dataclass(frozen=True)
 class LossWeights:
     """What to optimise in one epoch (returned by :meth:`LossSchedule.at`).
@@ -201,6 +228,7 @@ class LossWeights:
         ewta_weight: weight of the EWTA term.
         nll_weight: weight of the mixture NLL.
         kinematics_weight: weight of the speed/yaw supervision.
+        mode_weight: weight of the mixture weights' cross-entropy against the best component.
         teacher_forcing: probability of feeding ground-truth kinematics to the decoder.
     """
 
@@ -209,6 +237,7 @@ class LossWeights:
     nll_weight: float
     kinematics_weight: float
     teacher_forcing: float
+    mode_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -224,8 +253,9 @@ class LossSchedule:
        0 and 1);
     3. afterwards: NLL only.
 
-    The speed/yaw term (weight ``kinematics_weight``) is added whenever the NLL is on, and the
-    teacher-forcing probability decays linearly from ``teacher_forcing`` at epoch 0 to 0 at
+    The speed/yaw term (weight ``kinematics_weight``) and the weights' cross-entropy against the best
+    component (``mode_weight``, :func:`mode_loss`; 0 in the paper) are added whenever the NLL is on;
+    the teacher-forcing probability decays linearly from ``teacher_forcing`` at epoch 0 to 0 at
     ``teacher_forcing_epochs``. Defaults (``None``): ``ewta_epochs = E // 8``, ``blend_epochs = E // 4``,
     ``teacher_forcing_epochs = E // 2``, as in the original.
     """
@@ -237,12 +267,15 @@ class LossSchedule:
     teacher_forcing: float = 0.0
     teacher_forcing_epochs: int | None = None
     kinematics_weight: float = 0.0
+    mode_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.components < 1:
             raise ValueError(f"epochs and components must be positive, got {self.epochs}, {self.components}")
         if not 0.0 <= self.teacher_forcing <= 1.0:
             raise ValueError(f"teacher_forcing must lie in [0, 1], got {self.teacher_forcing}")
+        if self.mode_weight < 0:
+            raise ValueError(f"mode_weight must not be negative, got {self.mode_weight}")
         if self.ewta_end > self.blend_end:
             raise ValueError(f"ewta_epochs {self.ewta_end} must not exceed blend_epochs {self.blend_end}")
 
@@ -267,8 +300,8 @@ class LossSchedule:
             return LossWeights(k, 1.0, 0.0, 0.0, tf)
         if epoch < e_b:
             w = 1.0 - (epoch - e_w + 1) / (e_b - e_w + 1)
-            return LossWeights(1, w, 1.0 - w, self.kinematics_weight, tf)
-        return LossWeights(None, 0.0, 1.0, self.kinematics_weight, tf)
+            return LossWeights(1, w, 1.0 - w, self.kinematics_weight, tf, self.mode_weight)
+        return LossWeights(None, 0.0, 1.0, self.kinematics_weight, tf, self.mode_weight)
 
 
 def training_loss(
@@ -294,4 +327,8 @@ def training_loss(
         term = kinematics_loss(kin, mean, target_kin, mask)
         loss = loss + weights.kinematics_weight * term
         parts["kinematics"] = float(term.detach())
+    if weights.mode_weight > 0:
+        term = mode_loss(pi, mean, target, mask)
+        loss = loss + weights.mode_weight * term
+        parts["mode"] = float(term.detach())
     return loss, parts

@@ -216,6 +216,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         train_corpus=args.train_corpus,
         init_from_store=args.init_from_store,
         init_lr=args.init_lr,
+        mode_weight=args.mode_weight,
         retrain=args.retrain,
         calibration_scenes=args.calibration_scenes or None,
     )
@@ -355,6 +356,12 @@ def _add_reproduce(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         type=float,
         default=defaults.init_lr,
         help="learning rate of the --init-from-store trainings",
+    )
+    p.add_argument(
+        "--mode-weight",
+        type=float,
+        default=defaults.mode_weight,
+        help="weight of the mixture weights' cross-entropy against the best component (0: the paper)",
     )
     p.add_argument(
         "--retrain", action="store_true", help="train the selected entries even when the store has them"

@@ -48,6 +48,8 @@ class TrainConfig:
         teacher_forcing: initial teacher-forcing probability (decays linearly to 0 over the first
             quarter of the planned epochs).
         kinematics_weight: weight of the speed/yaw supervision (models whose state has a velocity).
+        mode_weight: weight of the mixture weights' cross-entropy against each agent's best
+            component (:func:`mtpgo.models.losses.mode_loss`; 0, the paper, leaves it out).
         bound_percentile: percentile of the implied inputs that sets the input bounds.
         val_scenes: validate on the first ``val_scenes`` validation scenes (``None``: all).
         epoch_scenes: scenes per epoch (a fresh seeded random subset each epoch; ``None``: the whole
@@ -76,6 +78,7 @@ class TrainConfig:
     workers: int = 0
     teacher_forcing: float = 0.5
     kinematics_weight: float = 0.5
+    mode_weight: float = 0.0
     bound_percentile: float = DEFAULT_PERCENTILE
     val_scenes: int | None = 1024
     epoch_scenes: int | None = None
@@ -124,6 +127,7 @@ class TrainConfig:
                 blend_epochs=0,
                 teacher_forcing_epochs=0,
                 kinematics_weight=self.kinematics_weight,
+                mode_weight=self.mode_weight,
             )
         ewta = max(1, epochs // 8) if epochs >= 3 else 0
         blend = max(ewta + 1, epochs // 4) if epochs >= 3 else 0
@@ -135,6 +139,7 @@ class TrainConfig:
             teacher_forcing=self.teacher_forcing,
             teacher_forcing_epochs=max(1, epochs // 4),
             kinematics_weight=self.kinematics_weight,
+            mode_weight=self.mode_weight,
         )
 
     def fit_plan(self, planned: int, epoch_ends_s: Sequence[float]) -> int:

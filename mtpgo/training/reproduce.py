@@ -83,6 +83,7 @@ class ReproduceOptions:
     train_corpus: bool = False  # train on the corpus's training sites; test on its unseen sites
     init_from_store: bool = False  # start each learned entry from its checkpoint in the store
     init_lr: float = 3e-4  # learning rate of a training that starts from the store's checkpoint
+    mode_weight: float = 0.0  # TrainConfig.mode_weight of the trainings (0: the paper's losses)
     retrain: bool = False  # train the selected entries even when the store has them
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -145,7 +146,8 @@ def _known(data: _Data, result: dict[str, Any]) -> dict[str, dict[str, Any]]:
 def _recipe(opts: ReproduceOptions, fine_tuned: bool) -> dict[str, Any]:
     """The run's training recipe; a fine-tuning (a run with ``init.pt``) trains at ``init_lr``."""
     keys = ("budget_minutes", "epochs", "batch_size", "epoch_scenes", "val_scenes")
-    return {k: getattr(opts, k) for k in keys} | {"lr": opts.init_lr if fine_tuned else opts.lr}
+    recipe = {k: getattr(opts, k) for k in keys} | {"lr": opts.init_lr if fine_tuned else opts.lr}
+    return recipe | ({"mode_weight": opts.mode_weight} if opts.mode_weight else {})
 
 
 def _add_baseline(entry: GridEntry, opts: ReproduceOptions, data: _Data) -> None:
@@ -200,6 +202,7 @@ def _train_config(entry: GridEntry, opts: ReproduceOptions, cache: Path, run: Pa
         epochs=opts.epochs,
         batch_size=opts.batch_size,
         lr=_recipe(opts, (run / "init.pt").is_file())["lr"],
+        mode_weight=opts.mode_weight,
         val_scenes=opts.val_scenes,
         epoch_scenes=opts.epoch_scenes,
         max_steps=opts.max_steps,

@@ -64,7 +64,7 @@ MAX_SKIPPED_IN_A_ROW = 50  # skipped steps in a row after which a run stops (``n
 
 CSV_COLUMNS = (
     "epoch", "steps", "wall_s", "lr", "ewta_k", "teacher_forcing", "train_loss", "train_ewta", "train_nll",
-    "train_kinematics", "val_ade", "val_fde", "val_mr", "val_apde", "val_anll", "val_fnll",
+    "train_kinematics", "train_mode", "val_ade", "val_fde", "val_mr", "val_apde", "val_anll", "val_fnll",
 )  # fmt: skip
 
 
@@ -302,6 +302,7 @@ def end_epoch(session: Session, result: EpochResult) -> None:
         "train_ewta": sums.get("ewta", math.nan) / steps_here,
         "train_nll": sums.get("nll", math.nan) / steps_here,
         "train_kinematics": sums.get("kinematics", math.nan) / steps_here,
+        "train_mode": sums.get("mode", math.nan) / steps_here,
     }  # fmt: skip
     if world.main:
         val = evaluate_model(session.model, session.val_ds)["all"]

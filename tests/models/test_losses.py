@@ -18,6 +18,7 @@ from mtpgo.models.losses import (
     kinematics_loss,
     masked_step_sum,
     mixture_nll,
+    mode_loss,
     nll_loss,
     training_loss,
     wrap_angle,
@@ -177,3 +178,37 @@ def test_training_loss_combines_terms() -> None:
     )
     assert loss.item() == pytest.approx(expected.item())
     assert set(parts) == {"ewta", "nll", "kinematics"}
+
+
+def test_mode_loss_is_the_cross_entropy_of_the_best_component() -> None:
+    # agent 0's closest component is 1, agent 1's is 0; agent 2 has no observed step
+    target = torch.zeros(3, 2, 2)
+    mean = torch.stack([torch.full((3, 2, 2), 3.0), torch.full((3, 2, 2), 1.0)], dim=1)
+    mean[1, 0] = 0.5
+    pi = torch.tensor([[0.8, 0.2], [0.6, 0.4], [0.5, 0.5]], requires_grad=True)
+    mask = torch.tensor([[True, True], [True, False], [False, False]])
+    loss = mode_loss(pi, mean, target, mask)
+    assert loss.item() == pytest.approx(-(math.log(0.2) + math.log(0.6)) / 2)
+    loss.backward()
+    assert pi.grad is not None and torch.equal(pi.grad[2], torch.zeros(2))  # unobserved: no gradient
+    assert pi.grad[0, 1] < 0 and pi.grad[0, 0] == 0  # only the best component's weight is pushed up
+
+
+def test_training_loss_adds_the_mode_term_with_its_weight() -> None:
+    pi, mean, cov, target = _random_mixture(torch.Generator().manual_seed(5), n=4, m=3, h=3)
+    kin = torch.cat([mean, torch.zeros(*mean.shape[:-1], 5, dtype=mean.dtype)], dim=-1)
+    target_kin = torch.cat([target, torch.zeros(*target.shape[:-1], 5, dtype=target.dtype)], dim=-1)
+    mask = torch.ones(4, 3, dtype=torch.bool)
+    weights = LossWeights(None, 0.0, 1.0, 0.0, 0.0, mode_weight=2.0)
+    loss, parts = training_loss(pi, mean, cov, kin, target_kin, mask, weights)
+    expected = nll_loss(pi, mean, cov, target, mask) + 2.0 * mode_loss(pi, mean, target, mask)
+    assert loss.item() == pytest.approx(expected.item())
+    assert set(parts) == {"nll", "mode"}
+
+
+def test_schedule_adds_the_mode_term_with_the_nll() -> None:
+    sched = LossSchedule(epochs=16, mode_weight=1.5)
+    assert sched.at(0).mode_weight == 0.0 and sched.at(15).mode_weight == 1.5  # EWTA first, then on
+    assert LossSchedule(epochs=16).at(15).mode_weight == 0.0  # the paper's losses by default
+    with pytest.raises(ValueError, match="mode_weight"):
+        LossSchedule(epochs=16, mode_weight=-1.0)
