@@ -36,7 +36,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from mtpgo_client import Client, PredictRequest, RoundaboutRoad, SceneInput, scene_from_arrays
+from mtpgo_client import (
+    APITimeoutError,
+    Client,
+    PredictRequest,
+    RoundaboutRoad,
+    SceneInput,
+    scene_from_arrays,
+)
 
 from mtpgo.models.build import build_model, save_checkpoint
 from mtpgo.models.config import ModelConfig
@@ -63,13 +70,16 @@ def scene(agents: int = AGENTS, seed: int = 0) -> SceneInput:
 
 
 def write_store(root: Path, jacobian: str) -> Path:
-    """A store holding MODEL (seeded weights) with the given EKF Jacobian; the same weights every call."""
-    torch.manual_seed(0)
-    config = dataclasses.replace(MODEL, jacobian=jacobian)
+    """A store holding MODEL (seeded weights) with the given EKF Jacobian; the same weights every call.
+
+    Its highD counterpart is stored too (the service is ready only with a model for each road type);
+    the benchmark's scenes are roundabout scenes, so only MODEL answers them.
+    """
     store = root / f"store-{jacobian}"
-    save_checkpoint(
-        store / f"{MODEL.dataset}-{MODEL.motion}-{MODEL.solver}.pt", build_model(config), {"bench": True}
-    )
+    for model in (MODEL, dataclasses.replace(MODEL, dataset="highd")):
+        torch.manual_seed(0)
+        path = store / f"{model.dataset}-{model.motion}-{model.solver}.pt"
+        save_checkpoint(path, build_model(dataclasses.replace(model, jacobian=jacobian)), {"bench": True})
     return store
 
 
@@ -95,6 +105,25 @@ def peak_rss_mb(pid: int) -> float:
     return math.nan
 
 
+def _wait_ready(client: Client, proc: subprocess.Popen[bytes], log: Path, timeout_s: float = 900.0) -> None:
+    """Wait until the server is ready; stop at once, with its reason, if it exits or stays not ready.
+
+    A service whose loading has ended but that is not ready (e.g. no model for a road type) stays so.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"mtpgo serve exited with {proc.returncode} before it was ready; log: {log}")
+        try:
+            client.wait_until_ready(timeout=5.0)
+            return
+        except APITimeoutError as exc:
+            # still starting: no connection yet, or the models are loading (the message says which)
+            starting = "no connection" in str(exc) or "loading" in str(exc)
+            if not starting or time.monotonic() > deadline:
+                raise RuntimeError(f"mtpgo serve not ready: {exc}; log: {log}") from exc
+
+
 @contextmanager
 def server(store: Path, cache: Path, backend: str, batching: bool, log: Path) -> Iterator[str]:
     """A running ``mtpgo serve`` on loopback; yields its URL once ready."""
@@ -116,7 +145,7 @@ def server(store: Path, cache: Path, backend: str, batching: bool, log: Path) ->
     url = f"http://127.0.0.1:{port}"
     try:
         with Client(url, max_retries=0) as client:
-            client.wait_until_ready(timeout=900)
+            _wait_ready(client, proc, log)
         yield url
     finally:
         PEAK_RSS.append(

@@ -150,10 +150,13 @@ def test_wait_until_ready_polls_until_ready() -> None:
 
 
 def test_wait_until_ready_times_out() -> None:
-    body = {"status": "not_ready", "ready": False}
+    body = {"status": "not_ready", "ready": False, "reason": "no model loaded for highway scenes"}
     with _mock(lambda _r: httpx.Response(503, json=body)) as client:
         client._sleep = lambda _s: None
-        with pytest.raises(mtpgo_client.APITimeoutError, match=r"not ready after 0\.0 s"):
+        # the service's last reason travels with the error
+        with pytest.raises(
+            mtpgo_client.APITimeoutError, match=r"not ready after 0\.0 s: no model loaded for highway scenes"
+        ):
             client.wait_until_ready(timeout=0.0)
 
 

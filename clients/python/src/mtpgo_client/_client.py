@@ -24,6 +24,13 @@ from mtpgo_client.types import AgentId, HealthStatus, ModelInfo, ModelList, Pred
 __all__ = ["AsyncClient", "Client"]
 
 _READY_POLL_S = 0.25
+
+
+def _not_ready(url: str, timeout: float, last: str) -> APITimeoutError:
+    """The error of a wait for readiness that timed out, with what the service said last."""
+    return APITimeoutError(httpx.Request("GET", url), f"service not ready after {timeout} s: {last}")
+
+
 _NOT_READY = frozenset({503})  # /health/ready answers 503 with a HealthStatus body until ready
 
 
@@ -109,17 +116,17 @@ class Client(BaseClient):
             APITimeoutError: not ready within ``timeout`` seconds.
         """
         deadline = time.monotonic() + timeout
+        last = "no answer"
         while True:
             try:
                 status = self.ready()
                 if status.ready:
                     return status
-            except APIConnectionError:
-                pass
+                last = status.reason or "not ready"
+            except APIConnectionError as exc:
+                last = f"no connection ({exc})"
             if time.monotonic() >= deadline:
-                raise APITimeoutError(
-                    httpx.Request("GET", self._url("/health/ready")), f"service not ready after {timeout} s"
-                )
+                raise _not_ready(self._url("/health/ready"), timeout, last)
             self._sleep(_READY_POLL_S)
 
     def _request(
@@ -234,17 +241,17 @@ class AsyncClient(BaseClient):
     async def wait_until_ready(self, timeout: float = 60.0) -> HealthStatus:
         """Poll :meth:`ready` until the service is ready; :class:`APITimeoutError` after ``timeout`` s."""
         deadline = time.monotonic() + timeout
+        last = "no answer"
         while True:
             try:
                 status = await self.ready()
                 if status.ready:
                     return status
-            except APIConnectionError:
-                pass
+                last = status.reason or "not ready"
+            except APIConnectionError as exc:
+                last = f"no connection ({exc})"
             if time.monotonic() >= deadline:
-                raise APITimeoutError(
-                    httpx.Request("GET", self._url("/health/ready")), f"service not ready after {timeout} s"
-                )
+                raise _not_ready(self._url("/health/ready"), timeout, last)
             await self._sleep(_READY_POLL_S)
 
     async def _request(
