@@ -36,7 +36,7 @@ from mtpgo.scene import DT, KINEMATICS
 from mtpgo.service.errors import InvalidInput, Loc, detail
 from mtpgo.service.schemas import MAX_ACCELERATION, MAX_SPEED, State
 
-__all__ = ["MIN_HEADING_SPEED", "RATE_TOLERANCE", "T0_TOLERANCE", "resample_history"]
+__all__ = ["MIN_HEADING_SPEED", "RATE_TOLERANCE", "T0_TOLERANCE", "resample_histories", "resample_history"]
 
 MIN_HEADING_SPEED: Final[float] = 0.5  # m/s below which the velocity direction is not trusted as heading
 RATE_TOLERANCE: Final[float] = 0.05  # relative jitter of a uniform sampling interval still accepted
@@ -229,3 +229,89 @@ def resample_history(
             out[present, j] = np.interp(tg, t, raw[:, j])
     out[present, 6] = wrap_angle(out[present, 6])
     return out, present
+
+
+_FIELDS: Final = ("t", "x", "y", "vx", "vy", "ax", "ay", "heading")
+_GROUPS: Final = (
+    (3, 5),
+    (5, 7),
+    (7, 8),
+)  # columns of _FIELDS given together: velocity, acceleration, heading
+
+
+def resample_histories(
+    histories: Sequence[Sequence[State]],
+    t0: float,
+    steps: int,
+    *,
+    y_sign: float = 1.0,
+    fallback_heading: float = 0.0,
+) -> list[tuple[NDArray[np.float64], NDArray[np.bool_]]] | None:
+    """:func:`resample_history` of every agent of a scene at once, where their histories share time stamps.
+
+    The common case (every agent sent at the same instants, each optional field in every state of
+    every agent or in none) is one pass of array operations over all agents instead of one per agent,
+    with the same results to the bit: every operation is element-wise per agent or along its own time
+    axis. Returns ``None`` where that case does not apply or any check fails; the caller then takes
+    :func:`resample_history` per agent, which names each problem.
+    """
+    n = len(histories[0]) if histories else 0
+    if n < 3 or any(len(h) != n for h in histories):
+        return None
+    rows = np.array([[getattr(s, f) for f in _FIELDS] for h in histories for s in h], dtype=object)
+    missing = np.asarray(rows == None).reshape(len(histories), n, len(_FIELDS))  # noqa: E711 (element-wise)
+    groups = []
+    for lo, hi in _GROUPS:
+        gap = missing[..., lo:hi]
+        if gap.any() and not gap.all():
+            return None
+        groups.append(not gap.any())
+    a = len(histories)
+    t_all = rows[:, 0].astype(np.float64).reshape(a, n)
+    t = t_all[0]
+    if not (t_all == t).all():
+        return None
+    try:
+        _check_times(t, t0, ())
+    except InvalidInput:
+        return None
+    values = rows[:, 1:].astype(np.float64) if all(groups) else None
+
+    def columns(lo: int, hi: int, sign: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(n, a * width) values of fields lo:hi (agent-major columns), mirrored by ``sign``."""
+        block = rows[:, lo:hi] if values is None else values[:, lo - 1 : hi - 1]
+        width = hi - lo
+        return block.astype(np.float64).reshape(a, n, width).transpose(1, 0, 2).reshape(n, a * width) * sign
+
+    mirror = np.tile(np.array([1.0, y_sign]), a)
+    pos = columns(1, 3, mirror)
+    vel = columns(3, 5, mirror) if groups[0] else _gradient(pos, t)
+    if not groups[0] and not (np.abs(vel) <= MAX_SPEED).all():
+        return None
+    acc = columns(5, 7, mirror) if groups[1] else _gradient(vel, t)
+    if not groups[1] and not (np.abs(acc) <= MAX_ACCELERATION).all():
+        return None
+    if groups[2]:
+        psi = columns(7, 8, np.array([y_sign]))
+    else:
+        v = vel.reshape(n, a, 2)
+        psi = np.stack([_heading_from_velocity(v[:, i], fallback_heading) for i in range(a)], axis=1)
+    psi = np.unwrap(psi, axis=0)
+
+    grid = t0 - DT * np.arange(steps - 1, -1, -1, dtype=np.float64)
+    present = grid >= t[0] - T0_TOLERANCE
+    present[-1] = True
+    raw = np.concatenate(
+        [pos.reshape(n, a, 2), vel.reshape(n, a, 2), acc.reshape(n, a, 2), psi[..., None]], 2
+    )
+    out = np.zeros((a, steps, _K))
+    tg = np.clip(grid[present], t[0], t[-1])
+    m = len(tg)
+    if m <= n and np.abs(tg - t[n - m :]).max() <= 1e-9:
+        out[:, present] = raw[n - m :].transpose(1, 0, 2)
+    else:
+        for i in range(a):
+            for j in range(_K):
+                out[i, present, j] = np.interp(tg, t, raw[:, i, j])
+    out[:, present, 6] = wrap_angle(out[:, present, 6])
+    return [(out[i], present.copy()) for i in range(a)]

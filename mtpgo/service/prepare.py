@@ -27,7 +27,7 @@ from mtpgo.data import AgentHistory, Road, SceneFrame, build_scene
 from mtpgo.datasets import LiveMapping, per_dataset
 from mtpgo.scene import DT, dataset_spec
 from mtpgo.service.errors import InvalidInput, detail
-from mtpgo.service.history import resample_history
+from mtpgo.service.history import resample_histories, resample_history
 from mtpgo.service.schemas import AgentId, ErrorDetail, PredictOptions, SceneInput
 
 __all__ = [
@@ -129,7 +129,13 @@ def prepare_scene(
     fallback = road.fallback_heading
     t0 = max(a.history[-1].t for a in scene.agents)
     histories: list[AgentHistory] = []
+    shared = resample_histories(
+        [a.history for a in scene.agents], t0, steps, y_sign=y_sign, fallback_heading=fallback
+    )
     for j, agent in enumerate(scene.agents):
+        if shared is not None:  # every agent at the same time stamps: resampled at once
+            histories.append(AgentHistory(*shared[j], agent.length, agent.width, agent.agent_class, j))
+            continue
         try:
             states, present = resample_history(
                 agent.history,

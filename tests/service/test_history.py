@@ -9,7 +9,7 @@ import pytest
 
 from mtpgo.scene import DT
 from mtpgo.service.errors import InvalidInput
-from mtpgo.service.history import _gradient, resample_history
+from mtpgo.service.history import _gradient, resample_histories, resample_history
 from mtpgo.service.schemas import State
 
 
@@ -144,3 +144,54 @@ def test_gradient_is_numpys_on_uneven_spacing(n: int) -> None:
     values = rng.normal(size=(n, 2)) * 10
     expected = np.gradient(values, t, axis=0, edge_order=2 if n >= 3 else 1)
     np.testing.assert_allclose(_gradient(values, t), expected, rtol=1e-12, atol=1e-12)
+
+
+def _random_agents(rng: np.random.Generator, agents: int, rate_hz: float, given: dict[str, bool]) -> list:
+    """Agents observed at the same instants: random curves, some standing still, some turning."""
+    n = round(rng.uniform(0.6, 3.5) * rate_hz) + 1
+    tau = (np.arange(n) - n + 1) / rate_hz
+    out = []
+    for _ in range(agents):
+        still = rng.random() < 0.2
+        p0, v0, acc = rng.normal(0, 30, 2), rng.normal(0, 0 if still else 12, 2), rng.normal(0, 1.5, 2)
+        turn = rng.normal(0, 0.4)
+        states = []
+        for s in tau:
+            c, sn = math.cos(turn * s), math.sin(turn * s)
+            v = np.array([c * v0[0] - sn * v0[1], sn * v0[0] + c * v0[1]]) + acc * s
+            p = p0 + v0 * s + 0.5 * acc * s**2
+            fields = {"vx": v[0], "vy": v[1], "ax": acc[0], "ay": acc[1], "heading": math.atan2(v[1], v[0])}
+            picked = {k: float(fields[k]) for k in fields if given[k[:1] if k != "heading" else "h"]}
+            states.append(State(t=50.0 + float(s), x=float(p[0]), y=float(p[1]), **picked))
+        out.append(states)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_scene_resampled_at_once_equals_each_agent_resampled(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    rate = [5.0, 10.0, 25.0, 30.0, 12.5][seed % 5]  # 30 and 12.5 Hz interpolate between samples
+    given = {k: bool(rng.random() < 0.5) for k in ("v", "a", "h")}
+    agents = _random_agents(rng, int(rng.integers(1, 12)), rate, given)
+    y_sign = -1.0 if seed % 3 == 0 else 1.0
+    shared = resample_histories(agents, 50.0, 16, y_sign=y_sign, fallback_heading=0.7)
+    assert shared is not None
+    for history, (states, present) in zip(agents, shared, strict=True):
+        one, one_present = resample_history(history, 50.0, 16, y_sign=y_sign, fallback_heading=0.7)
+        assert np.array_equal(states, one) and np.array_equal(present, one_present)  # to the bit
+
+
+def test_scenes_outside_the_shared_case_go_agent_by_agent() -> None:
+    rng = np.random.default_rng(0)
+    both = {"v": True, "a": False, "h": False}
+    a, b = _random_agents(rng, 2, 10.0, both)
+    assert resample_histories([a, b[1:]], 50.0, 16) is None  # other lengths
+    shifted = [s.model_copy(update={"t": s.t + 0.01}) for s in b]
+    assert resample_histories([a, shifted], 50.0, 16) is None  # other instants (and not at t0)
+    bare = [State(t=s.t, x=s.x, y=s.y) for s in b]
+    assert resample_histories([a, bare], 50.0, 16) is None  # velocity given by one agent only
+    jump = [*a[:-1], a[-1].model_copy(update={"x": a[-1].x + 500.0})]
+    assert resample_histories([bare, [State(t=s.t, x=s.x, y=s.y) for s in jump]], 50.0, 16) is None
+    with pytest.raises(InvalidInput, match="velocity vx="):  # the agent-by-agent path names it
+        resample_history([State(t=s.t, x=s.x, y=s.y) for s in jump], 50.0, 16)
+    assert resample_histories([a[:2], b[:2]], 50.0, 16) is None  # under 3 states
