@@ -101,6 +101,8 @@ class TrainConfig:
         for name in ("lr", "grad_clip", "checkpoint_minutes"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not self.mode_weight >= 0:
+            raise ValueError(f"mode_weight must not be negative, got {self.mode_weight!r}")
         if self.max_minutes is not None and not (math.isfinite(self.max_minutes) and self.max_minutes > 0):
             raise ValueError(f"max_minutes must be positive, got {self.max_minutes!r}")
         if not 0.0 < self.lr_final <= 1.0:

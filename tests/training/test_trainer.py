@@ -103,6 +103,8 @@ def test_train_config_round_trips_and_reads_the_flat_stored_form(tiny_config: Tr
         TrainConfig.from_dict({**data, "colour": 1})
     with pytest.raises(ValueError, match="unknown learned motion model 'cv'"):
         dataclasses.replace(tiny_config, model=ModelConfig(motion="cv"))
+    with pytest.raises(ValueError, match="mode_weight must not be negative"):
+        dataclasses.replace(tiny_config, mode_weight=-0.5)
 
 
 def test_the_train_flags_are_the_config_fields(tiny_config: TrainConfig, tmp_path: Path) -> None:
