@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from mtpgo_client import (
-    APITimeoutError,
+    APIConnectionError,
     Client,
     PredictRequest,
     RoundaboutRoad,
@@ -111,17 +111,19 @@ def _wait_ready(client: Client, proc: subprocess.Popen[bytes], log: Path, timeou
     A service whose loading has ended but that is not ready (e.g. no model for a road type) stays so.
     """
     deadline = time.monotonic() + timeout_s
-    while True:
-        if proc.poll() is not None:
-            raise RuntimeError(f"mtpgo serve exited with {proc.returncode} before it was ready; log: {log}")
+    while proc.poll() is None:
         try:
-            client.wait_until_ready(timeout=5.0)
+            status = client.ready()
+        except APIConnectionError:  # not listening yet
+            status = None
+        if status is not None and status.ready:
             return
-        except APITimeoutError as exc:
-            # still starting: no connection yet, or the models are loading (the message says which)
-            starting = "no connection" in str(exc) or "loading" in str(exc)
-            if not starting or time.monotonic() > deadline:
-                raise RuntimeError(f"mtpgo serve not ready: {exc}; log: {log}") from exc
+        if status is not None and "loading" not in (status.reason or ""):
+            raise RuntimeError(f"mtpgo serve not ready: {status.reason}; log: {log}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"mtpgo serve not ready after {timeout_s} s; log: {log}")
+        time.sleep(0.25)
+    raise RuntimeError(f"mtpgo serve exited with {proc.returncode} before it was ready; log: {log}")
 
 
 @contextmanager

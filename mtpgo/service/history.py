@@ -153,6 +153,30 @@ def _heading_from_velocity(v: NDArray[np.float64], fallback: float) -> NDArray[n
     return np.asarray(psi[nearest])
 
 
+def _sample_grid(
+    raw: NDArray[np.float64], t: NDArray[np.float64], t0: float, steps: int
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """(n, c) samples at times ``t`` -> (T, c) on the model's grid and the (T,) present steps.
+
+    The columns come in groups of the 7 kinematics (one group per agent), heading last in each: it is
+    wrapped after the interpolation.
+    """
+    n = len(t)
+    grid = t0 - DT * np.arange(steps - 1, -1, -1, dtype=np.float64)  # (T,), last = t0
+    present = grid >= t[0] - T0_TOLERANCE
+    present[-1] = True
+    out = np.zeros((steps, raw.shape[1]))
+    tg = np.clip(grid[present], t[0], t[-1])
+    m = len(tg)
+    if m <= n and np.abs(tg - t[n - m :]).max() <= 1e-9:  # sampled on the grid: nothing to interpolate
+        out[present] = raw[n - m :]
+    else:
+        for j in range(raw.shape[1]):
+            out[present, j] = np.interp(tg, t, raw[:, j])
+    out[present, _K - 1 :: _K] = wrap_angle(out[present, _K - 1 :: _K])
+    return out, present
+
+
 def resample_history(
     states: Sequence[State],
     t0: float,
@@ -215,28 +239,12 @@ def resample_history(
     psi = _heading_from_velocity(vel, fallback_heading) if head is None else head[:, 0] * y_sign
     psi = np.unwrap(psi)
 
-    grid = t0 - DT * np.arange(steps - 1, -1, -1, dtype=np.float64)  # (T,), last = t0
-    present = grid >= t[0] - T0_TOLERANCE
-    present[-1] = True
     raw = np.concatenate([pos, vel, acc, psi[:, None]], axis=1)  # (n, 7)
-    out = np.zeros((steps, _K))
-    tg = np.clip(grid[present], t[0], t[-1])
-    m = len(tg)
-    if m <= n and np.abs(tg - t[n - m :]).max() <= 1e-9:  # sampled on the grid: nothing to interpolate
-        out[present] = raw[n - m :]
-    else:
-        for j in range(_K):
-            out[present, j] = np.interp(tg, t, raw[:, j])
-    out[present, 6] = wrap_angle(out[present, 6])
-    return out, present
+    return _sample_grid(raw, t, t0, steps)
 
 
 _FIELDS: Final = ("t", "x", "y", "vx", "vy", "ax", "ay", "heading")
-_GROUPS: Final = (
-    (3, 5),
-    (5, 7),
-    (7, 8),
-)  # columns of _FIELDS given together: velocity, acceleration, heading
+_GROUPS: Final = ((3, 5), (5, 7), (7, 8))  # _FIELDS given together: velocity, acceleration, heading
 
 
 def resample_histories(
@@ -255,63 +263,43 @@ def resample_histories(
     axis. Returns ``None`` where that case does not apply or any check fails; the caller then takes
     :func:`resample_history` per agent, which names each problem.
     """
-    n = len(histories[0]) if histories else 0
+    a, n = len(histories), len(histories[0]) if histories else 0
     if n < 3 or any(len(h) != n for h in histories):
         return None
     rows = np.array([[getattr(s, f) for f in _FIELDS] for h in histories for s in h], dtype=object)
-    missing = np.asarray(rows == None).reshape(len(histories), n, len(_FIELDS))  # noqa: E711 (element-wise)
-    groups = []
-    for lo, hi in _GROUPS:
-        gap = missing[..., lo:hi]
-        if gap.any() and not gap.all():
-            return None
-        groups.append(not gap.any())
-    a = len(histories)
-    t_all = rows[:, 0].astype(np.float64).reshape(a, n)
-    t = t_all[0]
-    if not (t_all == t).all():
+    missing = np.asarray(rows == None).reshape(a, n, len(_FIELDS))  # noqa: E711 (element-wise)
+    if any(missing[..., lo:hi].any() and not missing[..., lo:hi].all() for lo, hi in _GROUPS):
         return None
-    try:
-        _check_times(t, t0, ())
-    except InvalidInput:
-        return None
-    values = rows[:, 1:].astype(np.float64) if all(groups) else None
+    given = [not missing[..., lo:hi].any() for lo, hi in _GROUPS]
 
     def columns(lo: int, hi: int, sign: NDArray[np.float64]) -> NDArray[np.float64]:
         """(n, a * width) values of fields lo:hi (agent-major columns), mirrored by ``sign``."""
-        block = rows[:, lo:hi] if values is None else values[:, lo - 1 : hi - 1]
-        width = hi - lo
-        return block.astype(np.float64).reshape(a, n, width).transpose(1, 0, 2).reshape(n, a * width) * sign
+        block = rows[:, lo:hi].astype(np.float64).reshape(a, n, hi - lo)
+        return block.transpose(1, 0, 2).reshape(n, a * (hi - lo)) * sign
 
+    t_all = columns(0, 1, np.ones(1))  # (n, a)
+    t = t_all[:, 0]
+    if not (t_all == t[:, None]).all():
+        return None
     mirror = np.tile(np.array([1.0, y_sign]), a)
     pos = columns(1, 3, mirror)
-    vel = columns(3, 5, mirror) if groups[0] else _gradient(pos, t)
-    if not groups[0] and not (np.abs(vel) <= MAX_SPEED).all():
+    try:  # the checks of resample_history; a failure is named there, agent by agent
+        _check_times(t, t0, ())
+        vel = columns(3, 5, mirror) if given[0] else _gradient(pos, t)
+        if not given[0]:
+            _check_bound(vel.reshape(-1, 2), ("vx", "vy"), MAX_SPEED, "velocity", ())
+        acc = columns(5, 7, mirror) if given[1] else _gradient(vel, t)
+        if not given[1]:
+            _check_bound(acc.reshape(-1, 2), ("ax", "ay"), MAX_ACCELERATION, "acceleration", ())
+    except InvalidInput:
         return None
-    acc = columns(5, 7, mirror) if groups[1] else _gradient(vel, t)
-    if not groups[1] and not (np.abs(acc) <= MAX_ACCELERATION).all():
-        return None
-    if groups[2]:
+    if given[2]:
         psi = columns(7, 8, np.array([y_sign]))
     else:
         v = vel.reshape(n, a, 2)
         psi = np.stack([_heading_from_velocity(v[:, i], fallback_heading) for i in range(a)], axis=1)
     psi = np.unwrap(psi, axis=0)
-
-    grid = t0 - DT * np.arange(steps - 1, -1, -1, dtype=np.float64)
-    present = grid >= t[0] - T0_TOLERANCE
-    present[-1] = True
-    raw = np.concatenate(
-        [pos.reshape(n, a, 2), vel.reshape(n, a, 2), acc.reshape(n, a, 2), psi[..., None]], 2
-    )
-    out = np.zeros((a, steps, _K))
-    tg = np.clip(grid[present], t[0], t[-1])
-    m = len(tg)
-    if m <= n and np.abs(tg - t[n - m :]).max() <= 1e-9:
-        out[:, present] = raw[n - m :].transpose(1, 0, 2)
-    else:
-        for i in range(a):
-            for j in range(_K):
-                out[i, present, j] = np.interp(tg, t, raw[:, i, j])
-    out[:, present, 6] = wrap_angle(out[:, present, 6])
-    return [(out[i], present.copy()) for i in range(a)]
+    raw = np.concatenate([x.reshape(n, a, 2) for x in (pos, vel, acc)] + [psi[..., None]], axis=2)
+    out, present = _sample_grid(raw.reshape(n, a * _K), t, t0, steps)
+    per_agent = out.reshape(steps, a, _K)
+    return [(per_agent[:, i].copy(), present.copy()) for i in range(a)]
